@@ -1,0 +1,1 @@
+//! fv-render execution stages, in pipeline order.

@@ -1,0 +1,1 @@
+//! Synthetic volumes (fv-synth) and their exact functions (the `--analytic` ground truth).

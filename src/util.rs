@@ -1,0 +1,179 @@
+//! Small shared helpers: byte sizes, atomic output files, progress bars.
+
+use crate::{Error, Result};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// Parses a byte size such as `512M`, `2G`, `1.5GiB`, `1000000` (binary multiples: K = 1024).
+pub fn parse_size(s: &str) -> Result<u64> {
+    let t = s.trim();
+    let lower = t.to_ascii_lowercase();
+    let stripped = lower.trim_end_matches("ib").trim_end_matches('b');
+    let (num, mult) = match stripped.chars().last() {
+        Some('k') => (&stripped[..stripped.len() - 1], 1u64 << 10),
+        Some('m') => (&stripped[..stripped.len() - 1], 1u64 << 20),
+        Some('g') => (&stripped[..stripped.len() - 1], 1u64 << 30),
+        Some('t') => (&stripped[..stripped.len() - 1], 1u64 << 40),
+        _ => (stripped, 1u64),
+    };
+    let v: f64 = num
+        .trim()
+        .parse()
+        .map_err(|_| Error::usage(format!("invalid size '{s}': expected e.g. 512M, 2G or a byte count")))?;
+    if !v.is_finite() || v <= 0.0 || v * mult as f64 > 1.0e18 {
+        return Err(Error::usage(format!("invalid size '{s}': must be positive and below 1 EB")));
+    }
+    Ok((v * mult as f64) as u64)
+}
+
+/// Formats a byte count for humans: `512M`, `1.50G`.
+pub fn format_bytes(b: u64) -> String {
+    const K: f64 = 1024.0;
+    let f = b as f64;
+    if f >= K * K * K {
+        format!("{:.2}G", f / (K * K * K))
+    } else if f >= K * K {
+        format!("{:.1}M", f / (K * K))
+    } else if f >= K {
+        format!("{:.1}K", f / K)
+    } else {
+        format!("{b}B")
+    }
+}
+
+/// An output file written under a temporary name in the target directory and renamed into place
+/// by [`AtomicFile::commit`] after an fsync. Dropping it without commit removes the temporary file,
+/// so an error or an interrupt never leaves a partial output and never touches an existing target.
+pub struct AtomicFile {
+    target: PathBuf,
+    tmp: Option<tempfile::NamedTempFile>,
+}
+
+impl AtomicFile {
+    pub fn create(target: &Path) -> Result<Self> {
+        let dir = match target.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
+        if target.is_dir() {
+            return Err(Error::invalid(target, "output path is a directory"));
+        }
+        let name = target.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let tmp = tempfile::Builder::new()
+            .prefix(&format!(".{name}."))
+            .suffix(".part")
+            .tempfile_in(&dir)
+            .map_err(|e| Error::io(&dir, e))?;
+        Ok(AtomicFile { target: target.to_path_buf(), tmp: Some(tmp) })
+    }
+
+    pub fn file(&self) -> &std::fs::File {
+        self.tmp.as_ref().expect("not committed").as_file()
+    }
+
+    pub fn file_mut(&mut self) -> &mut std::fs::File {
+        self.tmp.as_mut().expect("not committed").as_file_mut()
+    }
+
+    pub fn path(&self) -> &Path {
+        self.tmp.as_ref().expect("not committed").path()
+    }
+
+    pub fn target(&self) -> &Path {
+        &self.target
+    }
+
+    /// fsyncs and renames into place.
+    pub fn commit(mut self) -> Result<()> {
+        let tmp = self.tmp.take().expect("committed twice");
+        tmp.as_file().sync_all().map_err(|e| Error::io(&self.target, e))?;
+        tmp.persist(&self.target).map_err(|e| Error::io(&self.target, e.error))?;
+        if let Some(dir) = self.target.parent() {
+            let dir = if dir.as_os_str().is_empty() { Path::new(".") } else { dir };
+            if let Ok(d) = std::fs::File::open(dir) {
+                let _ = d.sync_all();
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Write for AtomicFile {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.file_mut().write(buf)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.file_mut().flush()
+    }
+}
+
+/// Writes `bytes` atomically to `target`.
+pub fn write_atomic(target: &Path, bytes: &[u8]) -> Result<()> {
+    let mut f = AtomicFile::create(target)?;
+    f.write_all(bytes).map_err(|e| Error::io(target, e))?;
+    f.commit()
+}
+
+/// A progress bar on stderr, hidden when stderr is not a terminal or when `quiet`.
+pub fn progress(len: u64, msg: &str, quiet: bool) -> indicatif::ProgressBar {
+    use std::io::IsTerminal;
+    if quiet || !std::io::stderr().is_terminal() {
+        return indicatif::ProgressBar::hidden();
+    }
+    let pb = indicatif::ProgressBar::new(len);
+    pb.set_style(
+        indicatif::ProgressStyle::with_template("{msg:>12} [{bar:40}] {pos}/{len} {elapsed_precise} eta {eta}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    pb.set_message(msg.to_string());
+    pb
+}
+
+/// Builds a rayon pool with `threads` workers (0 = all cores).
+pub fn thread_pool(threads: usize) -> Result<rayon::ThreadPool> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| Error::usage(format!("cannot start {threads} threads: {e}")))
+}
+
+/// Checked product of sizes, as an error naming `what` on overflow.
+pub fn checked_product(path: &Path, what: &str, factors: &[u64]) -> Result<u64> {
+    factors
+        .iter()
+        .try_fold(1u64, |acc, &f| acc.checked_mul(f))
+        .ok_or_else(|| Error::invalid(path, format!("{what} overflows 64 bits ({factors:?})")))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    #[test]
+    fn sizes() {
+        assert_eq!(parse_size("512M").unwrap(), 512 << 20);
+        assert_eq!(parse_size("2G").unwrap(), 2 << 30);
+        assert_eq!(parse_size("2GiB").unwrap(), 2 << 30);
+        assert_eq!(parse_size("1.5k").unwrap(), 1536);
+        assert_eq!(parse_size("1000").unwrap(), 1000);
+        assert!(parse_size("-1G").is_err());
+        assert!(parse_size("abc").is_err());
+        assert!(parse_size("0").is_err());
+    }
+    #[test]
+    fn atomic_leaves_nothing_on_drop() {
+        let d = tempfile::tempdir().unwrap();
+        let t = d.path().join("out.bin");
+        std::fs::write(&t, b"old").unwrap();
+        {
+            let mut f = AtomicFile::create(&t).unwrap();
+            f.write_all(b"new").unwrap();
+        }
+        assert_eq!(std::fs::read(&t).unwrap(), b"old");
+        assert_eq!(std::fs::read_dir(d.path()).unwrap().count(), 1);
+        let mut f = AtomicFile::create(&t).unwrap();
+        f.write_all(b"new").unwrap();
+        f.commit().unwrap();
+        assert_eq!(std::fs::read(&t).unwrap(), b"new");
+    }
+}

@@ -1,0 +1,91 @@
+//! Volumes on disk, read plane by plane. Consumes an input path; produces z-planes of f32 voxels in
+//! the input's original units for `prep`. Every reader validates sizes against the real file
+//! before trusting them, and never needs the whole volume in memory.
+
+use crate::Result;
+use std::path::{Path, PathBuf};
+
+/// Voxel type of an input file.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum Dtype {
+    U8,
+    I8,
+    U16,
+    I16,
+    U32,
+    I32,
+    F32,
+    F64,
+}
+
+impl Dtype {
+    pub fn size(self) -> usize {
+        match self {
+            Dtype::U8 | Dtype::I8 => 1,
+            Dtype::U16 | Dtype::I16 => 2,
+            Dtype::U32 | Dtype::I32 | Dtype::F32 => 4,
+            Dtype::F64 => 8,
+        }
+    }
+    /// Stable numeric code used in the .fvs header.
+    pub fn code(self) -> u8 {
+        self as u8
+    }
+    pub fn from_code(c: u8) -> Option<Dtype> {
+        use Dtype::*;
+        [U8, I8, U16, I16, U32, I32, F32, F64].get(c as usize).copied()
+    }
+    pub fn name(self) -> &'static str {
+        match self {
+            Dtype::U8 => "u8",
+            Dtype::I8 => "i8",
+            Dtype::U16 => "u16",
+            Dtype::I16 => "i16",
+            Dtype::U32 => "u32",
+            Dtype::I32 => "i32",
+            Dtype::F32 => "f32",
+            Dtype::F64 => "f64",
+        }
+    }
+}
+
+/// What a reader knows about its volume.
+#[derive(Clone, Debug, PartialEq)]
+pub struct VolumeMeta {
+    /// Voxels along x, y, z (x fastest in memory).
+    pub dims: [usize; 3],
+    /// Distance between voxel centres along x, y, z (world units, e.g. mm).
+    pub spacing: [f64; 3],
+    /// Voxel type in the file (values are converted to f32 in original units, after any rescale).
+    pub dtype: Dtype,
+    /// The file (or directory) the volume comes from, for error messages.
+    pub source: PathBuf,
+}
+
+/// A volume that yields z-planes. Planes may be requested in any order; increasing order is the
+/// fast path (sequential formats reopen on a backwards request).
+pub trait PlaneReader: Send {
+    fn meta(&self) -> &VolumeMeta;
+    /// Fills `out` (length dims[0]·dims[1], x fastest) with plane `z` converted to f32.
+    fn read_plane(&mut self, z: usize, out: &mut [f32]) -> Result<()>;
+}
+
+/// Options for headerless raw input (`--raw-dims` etc.).
+#[derive(Clone, Debug, Default)]
+pub struct RawOptions {
+    pub dims: Option<[usize; 3]>,
+    pub dtype: Option<Dtype>,
+    pub spacing: Option<[f64; 3]>,
+    pub big_endian: bool,
+    /// Bytes to skip at the start of the file (a header of known length).
+    pub header_bytes: u64,
+}
+
+pub mod nrrd;
+pub mod raw;
+
+/// Opens `path`: raw when `raw.dims` is given, otherwise by content/extension (NRRD `.nrrd`/`.nhdr`).
+pub fn open(path: &Path, raw: &RawOptions) -> Result<Box<dyn PlaneReader>> {
+    let _ = (path, raw);
+    todo!("volume::open: implemented by the volume helper")
+}

@@ -1,1 +1,386 @@
-//! plan
+//! RenderPlan: everything a view needs, computed once and printable (`--print-plan`), before any I/O or
+//! FFT. Consumes the stored geometry and the render options; produces the factorization, every FFT
+//! length, the slice range, the true step, the intermediate image, and the memory of each phase
+//! checked against `--mem`. Execution (`render`) takes the plan by reference.
+
+use crate::budget::{bytes, Phase};
+use crate::factor::{Factorization, StoredGeom};
+use crate::resample::Kernel;
+use crate::spectral::next_smooth;
+use crate::view::{Camera, ViewSpec};
+use crate::{Error, Result};
+
+/// Which reconstruction does the K-resampling, the shear and the zoom.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+pub enum Resampler {
+    /// Zero padding, phase ramps and the derivative theorem (sinc quality).
+    Fourier,
+    /// A spatial-domain kernel and its analytic derivative (the baselines).
+    Spatial(#[serde(skip)] Kernel),
+}
+
+impl Resampler {
+    pub fn from_name(s: &str) -> Option<Resampler> {
+        if s == "fourier" {
+            return Some(Resampler::Fourier);
+        }
+        Kernel::from_name(s).map(Resampler::Spatial)
+    }
+    pub fn name(&self) -> &'static str {
+        match self {
+            Resampler::Fourier => "fourier",
+            Resampler::Spatial(k) => k.name(),
+        }
+    }
+}
+
+/// Where the zoom happens (thesis §6.2.5): on the slices (zero padding, the default) or in the warp.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+pub enum ZoomIn {
+    Slices,
+    Warp,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct RenderOptions {
+    pub view: ViewSpec,
+    /// Distance between samples along a ray, in units of the smallest spacing.
+    pub step: f64,
+    /// Iso-surface value (original units): the shaded first crossing; None = direct volume rendering.
+    pub iso: Option<f64>,
+    pub shading: bool,
+    pub aov_normal: bool,
+    pub aov_depth: bool,
+    pub resampler: Resampler,
+    pub zoom_in: ZoomIn,
+    /// Peak resident memory budget of the whole process, bytes.
+    pub mem: u64,
+    /// Worker threads (0 = all cores). Never changes the output.
+    pub threads: usize,
+}
+
+/// Largest number of resampled slices we accept (K′); beyond it the step is absurdly small.
+pub const MAX_SLICES: usize = 1 << 20;
+/// Largest padded slice side (I′, J′).
+pub const MAX_SLICE_SIDE: usize = 1 << 16;
+
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct MemoryPlan {
+    /// J-rows of the K stage processed per band.
+    pub k_band: usize,
+    /// The K-stage output (density and ∂K spectra of the used slices) is kept in RAM (else in a scratch file).
+    pub slices_in_ram: bool,
+    pub slice_store_bytes: u64,
+    /// Slices computed in parallel per batch in the slice stage.
+    pub batch: usize,
+    pub phases: Vec<Phase>,
+    pub peak: u64,
+}
+
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct RenderPlan {
+    #[serde(skip)]
+    pub geom: StoredGeom,
+    #[serde(skip)]
+    pub cam: Camera,
+    #[serde(skip)]
+    pub fac: Factorization,
+    pub resampler: Resampler,
+    pub k_axis: usize,
+    /// World axes of I, J, K.
+    pub perm: [usize; 3],
+    pub shear: [f64; 2],
+    pub front_to_back_increasing_k: bool,
+    /// Stored length along K, and the resampled count K′ (2,3,5,7-smooth).
+    pub n_k: usize,
+    pub k_pad: usize,
+    /// The resampled slices m in [first, end) whose position lies inside the original extent.
+    pub slice_first: usize,
+    pub slice_end: usize,
+    /// Stored sizes along I and J (the I axis is halved in the K-stage slices).
+    pub n_i: usize,
+    pub n_j: usize,
+    /// Half bins along I: n_i/2 + 1.
+    pub h_i: usize,
+    /// Padded slice sizes I′, J′ and the exact zooms ζ = I′/N_I, J′/N_J.
+    pub m_i: usize,
+    pub m_j: usize,
+    pub zeta: [f64; 2],
+    /// Intermediate image size (pixels).
+    pub inter_w: usize,
+    pub inter_h: usize,
+    /// Final image size.
+    pub width: usize,
+    pub height: usize,
+    /// intermediate pixel = A · (x, y, 1) for image position (x, y).
+    pub intermediate_from_image: [[f64; 3]; 2],
+    /// True world distance between samples along a ray, and its ratio to the unit step s.
+    pub step_world: f64,
+    pub step_ratio: f64,
+    pub iso: Option<f64>,
+    pub shading: bool,
+    pub aov_normal: bool,
+    pub aov_depth: bool,
+    /// Gradients are computed (shading, iso normals or the normal AOV need them).
+    pub need_gradient: bool,
+    pub threads: usize,
+    pub mem: u64,
+    pub memory: MemoryPlan,
+    /// Bytes of spectrum the K stage reads from the file.
+    pub bytes_read: u64,
+}
+
+impl RenderPlan {
+    pub fn new(geom: &StoredGeom, opts: &RenderOptions) -> Result<RenderPlan> {
+        if !(opts.step.is_finite() && opts.step > 0.0) {
+            return Err(Error::usage(format!("--step {} must be a positive number", opts.step)));
+        }
+        let cam = Camera::new(&opts.view, &geom.volume_box())?;
+        let fac = Factorization::new(&cam, geom);
+        let perm = fac.perm;
+        let k_axis = perm[2];
+        let n_k = geom.dims[k_axis];
+        // K′ = N_K · s_K / (step · s · |d_K|)  (NUMERICS §7), then smooth; the true step follows from it.
+        let world_per_k = fac.world_step_per_k(geom, &cam);
+        let k_target = (n_k as f64 * world_per_k / (opts.step * cam.s)).round().max(1.0);
+        if !(k_target <= MAX_SLICES as f64) {
+            return Err(Error::usage(format!(
+                "--step {} needs {k_target} slices along the principal axis (at most {MAX_SLICES}); use a larger step",
+                opts.step
+            )));
+        }
+        let k_pad = next_smooth(k_target as usize);
+        let step_world = world_per_k * n_k as f64 / k_pad as f64;
+        // Slices inside the original extent [b, b + K_orig − 1] (positions m·N_K/K′).
+        let b_k = geom.border[k_axis] as f64;
+        let last = b_k + geom.dims_orig[k_axis] as f64 - 1.0;
+        let r = k_pad as f64 / n_k as f64;
+        let slice_first = ((b_k * r) - 1e-9).ceil().max(0.0) as usize;
+        let slice_end = (((last * r) + 1e-9).floor() as usize + 1).min(k_pad);
+
+        let (n_i, n_j) = (geom.dims[perm[0]], geom.dims[perm[1]]);
+        let (m_i, m_j) = match opts.zoom_in {
+            ZoomIn::Warp => (n_i, n_j),
+            ZoomIn::Slices => {
+                let target = |n: usize, axis: usize| -> Result<usize> {
+                    let t = (n as f64 * opts.view.zoom * geom.spacing[axis] / cam.s).round().max(1.0);
+                    if !(t <= MAX_SLICE_SIDE as f64) {
+                        return Err(Error::usage(format!(
+                            "--zoom {} makes slices of {t} pixels (at most {MAX_SLICE_SIDE}); use --zoom-in warp or a smaller zoom",
+                            opts.view.zoom
+                        )));
+                    }
+                    Ok(next_smooth(t as usize))
+                };
+                (target(n_i, perm[0])?, target(n_j, perm[1])?)
+            }
+        };
+        let zeta = [m_i as f64 / n_i as f64, m_j as f64 / n_j as f64];
+        let ext = fac.extent(geom);
+        let inter_w = (zeta[0] * ext[0] + 1e-9).floor() as usize + 1;
+        let inter_h = (zeta[1] * ext[1] + 1e-9).floor() as usize + 1;
+        let a = fac.intermediate_from_image(&cam, geom);
+        let intermediate_from_image = [
+            [a[0][0] * zeta[0], a[0][1] * zeta[0], a[0][2] * zeta[0]],
+            [a[1][0] * zeta[1], a[1][1] * zeta[1], a[1][2] * zeta[1]],
+        ];
+        let need_gradient = opts.shading || opts.aov_normal;
+        let h_i = n_i / 2 + 1;
+        let mut plan = RenderPlan {
+            geom: *geom,
+            cam,
+            fac,
+            resampler: opts.resampler,
+            k_axis,
+            perm,
+            shear: fac.shear,
+            front_to_back_increasing_k: fac.k_increasing,
+            n_k,
+            k_pad,
+            slice_first,
+            slice_end,
+            n_i,
+            n_j,
+            h_i,
+            m_i,
+            m_j,
+            zeta,
+            inter_w,
+            inter_h,
+            width: cam.width,
+            height: cam.height,
+            intermediate_from_image,
+            step_world,
+            step_ratio: step_world / cam.s,
+            iso: opts.iso,
+            shading: opts.shading,
+            aov_normal: opts.aov_normal,
+            aov_depth: opts.aov_depth,
+            need_gradient,
+            threads: opts.threads,
+            mem: opts.mem,
+            memory: MemoryPlan { k_band: 0, slices_in_ram: false, slice_store_bytes: 0, batch: 1, phases: vec![], peak: 0 },
+            bytes_read: 0,
+        };
+        plan.memory = plan.plan_memory()?;
+        Ok(plan)
+    }
+
+    /// Number of slices the slice stage composites.
+    pub fn slice_count(&self) -> usize {
+        self.slice_end.saturating_sub(self.slice_first)
+    }
+
+    /// Stored K position of resampled slice m.
+    pub fn slice_k(&self, m: usize) -> f64 {
+        m as f64 * self.n_k as f64 / self.k_pad as f64
+    }
+
+    /// Number of spectral volumes the K stage produces: density, and ∂K when gradients are needed.
+    pub fn k_volumes(&self) -> usize {
+        if self.need_gradient {
+            2
+        } else {
+            1
+        }
+    }
+
+    /// Channels of the intermediate image: RGBA, plus iso state and AOV accumulators.
+    pub fn intermediate_channels(&self) -> usize {
+        let mut c = 4;
+        if self.iso.is_some() {
+            c += 1 + if self.need_gradient { 3 } else { 0 };
+        }
+        if self.aov_normal {
+            c += 3;
+        }
+        if self.aov_depth {
+            c += 1;
+        }
+        c
+    }
+
+    pub fn output_channels(&self) -> usize {
+        4 + if self.aov_normal { 3 } else { 0 } + if self.aov_depth { 1 } else { 0 }
+    }
+
+    /// Bytes of the K-stage box read for one band of `band` J-rows (K = x reads a mirror box too).
+    fn k_box_bytes(&self, band: usize) -> u64 {
+        let g = &self.geom;
+        let hx = (g.dims[0] / 2 + 1) as u64;
+        let c = 8u64;
+        match self.k_axis {
+            2 => bytes(&[hx, band as u64, g.dims[2] as u64, c]),
+            1 => bytes(&[hx, g.dims[1] as u64, band as u64, c]),
+            _ => bytes(&[2, hx, g.dims[1] as u64, band as u64, c]),
+        }
+    }
+
+    fn plan_memory(&self) -> Result<MemoryPlan> {
+        let nvol = self.k_volumes() as u64;
+        let used = self.slice_count() as u64;
+        let c = 8u64;
+        let slice_spec = bytes(&[self.h_i as u64, self.n_j as u64, c]);
+        let store = bytes(&[slice_spec, used, nvol]);
+        let threads = if self.threads == 0 { rayon::current_num_threads() } else { self.threads }.max(1);
+        let batch = threads as u64;
+        let nfields = if self.need_gradient { 4u64 } else { 1 };
+        // Per slice in flight: its spectra, the real fields, and the transform's scratch (a padded
+        // half-spectrum of I′/2+1 × J′ complex values is the largest piece).
+        let per_slice = slice_spec * nvol
+            + bytes(&[nfields, self.m_i as u64, self.m_j as u64, 4])
+            + bytes(&[(self.m_i / 2 + 1) as u64, self.m_j.max(self.n_j) as u64, c, 2]);
+        let slice_stage = per_slice.saturating_mul(batch);
+        let inter = bytes(&[self.inter_w as u64, self.inter_h as u64, self.intermediate_channels() as u64, 4]);
+        let out = bytes(&[self.width as u64, self.height as u64, self.output_channels() as u64, 4]);
+        let encode = bytes(&[self.width as u64, self.height as u64, 8]);
+        // K stage per J-row of a band: the box read, and the resampled pencils of the used slices.
+        let k_pencil_scratch = bytes(&[self.k_pad.max(self.n_k) as u64, c, 4, threads as u64]);
+        let k_row_out = bytes(&[self.h_i as u64, used, c, nvol]);
+        let k_phase = |band: usize, in_ram: bool| {
+            let mut p = Phase::new("K stage (pencils along the principal axis)");
+            if in_ram {
+                p.add("slice store (K-stage output in RAM)", store);
+            }
+            p.add(format!("box of {band} rows read from the file"), self.k_box_bytes(band));
+            p.add("resampled pencils of the band", k_row_out.saturating_mul(band as u64));
+            p.add("pencil FFT scratch", k_pencil_scratch);
+            p
+        };
+        let slice_phase = |in_ram: bool| {
+            let mut p = Phase::new("slice stage (zoom, shear, gradients, compositing)");
+            if in_ram {
+                p.add("slice store (K-stage output in RAM)", store);
+            }
+            p.add(format!("{batch} slices in flight"), slice_stage);
+            p.add("intermediate image", inter);
+            p
+        };
+        let mut warp = Phase::new("warp and output");
+        warp.add("intermediate image", inter).add("final image", out).add("encoder buffer", encode);
+
+        let in_ram = k_phase(1, true).total() <= self.mem && slice_phase(true).total() <= self.mem;
+        let k1 = k_phase(1, in_ram);
+        k1.check(self.mem)?;
+        slice_phase(in_ram).check(self.mem)?;
+        warp.check(self.mem)?;
+        // The largest band that fits; more rows per band means fewer, longer reads.
+        let mut band = 1usize;
+        while band < self.n_j && k_phase((band * 2).min(self.n_j), in_ram).total() <= self.mem {
+            band = (band * 2).min(self.n_j);
+        }
+        let phases = vec![k_phase(band, in_ram), slice_phase(in_ram), warp];
+        let peak = phases.iter().map(|p| p.total()).max().unwrap_or(0);
+        Ok(MemoryPlan { k_band: band, slices_in_ram: in_ram, slice_store_bytes: store, batch: batch as usize, phases, peak })
+    }
+
+    /// Human-readable plan for `--print-plan`.
+    pub fn describe(&self) -> String {
+        use std::fmt::Write;
+        let mut s = String::new();
+        let ax = ["x", "y", "z"];
+        let _ = writeln!(s, "resampler: {}", self.resampler.name());
+        let _ = writeln!(
+            s,
+            "principal axis K = {} (I = {}, J = {}), shear ({:.6}, {:.6}), front to back: {} k",
+            ax[self.k_axis],
+            ax[self.perm[0]],
+            ax[self.perm[1]],
+            self.shear[0],
+            self.shear[1],
+            if self.front_to_back_increasing_k { "increasing" } else { "decreasing" }
+        );
+        let _ = writeln!(
+            s,
+            "K: {} stored → {} resampled slices, {} inside the volume (m = {}..{}), true step {:.6} (ratio {:.6})",
+            self.n_k,
+            self.k_pad,
+            self.slice_count(),
+            self.slice_first,
+            self.slice_end,
+            self.step_world,
+            self.step_ratio
+        );
+        let _ = writeln!(
+            s,
+            "slices: {}×{} stored → {}×{} padded (zoom {:.6}, {:.6}); intermediate {}×{}; image {}×{}",
+            self.n_i, self.n_j, self.m_i, self.m_j, self.zeta[0], self.zeta[1], self.inter_w, self.inter_h, self.width, self.height
+        );
+        let _ = writeln!(
+            s,
+            "gradients: {}; K-stage band {} rows; slice store {} in {}",
+            if self.need_gradient { "yes" } else { "no" },
+            self.memory.k_band,
+            crate::util::format_bytes(self.memory.slice_store_bytes),
+            if self.memory.slices_in_ram { "RAM" } else { "a scratch file" }
+        );
+        for p in &self.memory.phases {
+            let _ = writeln!(s, "memory, {}: {}", p.name, crate::util::format_bytes(p.total()));
+            for i in &p.items {
+                let _ = writeln!(s, "    {:>10}  {}", crate::util::format_bytes(i.bytes), i.what);
+            }
+        }
+        let _ = writeln!(s, "peak (planned): {} of --mem {}", crate::util::format_bytes(self.memory.peak), crate::util::format_bytes(self.mem));
+        s
+    }
+}

@@ -1,0 +1,144 @@
+//! Slice stage. Consumes the plan and, per resampled slice m, a source of its fields; produces the
+//! placement of the slice in the intermediate image and the real fields on its padded grid for
+//! `render::composite`. Sources: [`FourierSource`] (zero padding, fractional shear as a phase ramp,
+//! ∂I and ∂J by the derivative theorem, inverse 2D: `spectral::slice2d`), [`AnalyticSource`] (the
+//! exact function at the same sample positions: the ground truth) and the spatial-kernel baselines in
+//! `render::spatial`.
+
+use crate::plan::RenderPlan;
+use crate::render::slicestore::SliceStore;
+use crate::spectral::slice2d::{SliceFields as Wanted, SliceOut, SlicePlan, SliceSpec};
+use crate::synth::Field;
+use crate::{Result, C32};
+use std::ops::Range;
+
+/// Where slice m's padded grid sits: slice pixel (mf, ms) holds the volume at stored
+/// (i, j) = ((mf − a_i)/ζ_i, (ms − a_j)/ζ_j), k = k_m, and lands on intermediate pixel (mf + off_i, ms + off_j).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Placement {
+    pub m: usize,
+    pub k: f64,
+    pub a: [f64; 2],
+    pub off: [i64; 2],
+    /// Slice columns / rows whose positions lie inside the original extent (and inside the image).
+    pub cols: Range<usize>,
+    pub rows: Range<usize>,
+}
+
+pub fn placement(plan: &RenderPlan, m: usize) -> Placement {
+    let g = &plan.geom;
+    let k = plan.slice_k(m);
+    let c = plan.fac.slice_offset(g, k);
+    let mut a = [0.0; 2];
+    let mut off = [0i64; 2];
+    let mut ranges = [0..0, 0..0];
+    let sizes = [plan.m_i, plan.m_j];
+    let inter = [plan.inter_w, plan.inter_h];
+    for t in 0..2 {
+        let ax = plan.perm[t];
+        let z = plan.zeta[t];
+        let big_a = z * c[t];
+        let sd = big_a.floor();
+        a[t] = big_a - sd;
+        off[t] = sd as i64;
+        let b = g.border[ax] as f64;
+        let lo = (z * b + a[t] - 1e-9).ceil().max(0.0);
+        let hi = (z * (b + g.dims_orig[ax] as f64 - 1.0) + a[t] + 1e-9).floor();
+        // keep inside the slice grid and inside the intermediate image
+        let lo = lo.max(-(off[t] as f64)) as i64;
+        let hi = (hi.min(sizes[t] as f64 - 1.0).min(inter[t] as f64 - 1.0 - off[t] as f64)) as i64;
+        ranges[t] = if hi >= lo { lo as usize..(hi + 1) as usize } else { 0..0 };
+    }
+    let [cols, rows] = ranges;
+    Placement { m, k, a, off, cols, rows }
+}
+
+/// Produces the fields of a slice: density and (when wanted) ∂I, ∂J, ∂K per stored sample, each
+/// `[rows][m_i]`, densities without the mean.
+pub trait SliceSource: Sync {
+    /// Per-thread scratch, allocated once.
+    fn scratch(&self) -> Vec<C32>;
+    fn fields(&self, p: &Placement, rows: Range<usize>, out: &mut SliceOut, scratch: &mut Vec<C32>) -> Result<()>;
+}
+
+pub struct FourierSource<'a> {
+    store: &'a SliceStore,
+    plan: SlicePlan,
+    scale: f32,
+    gradient: bool,
+}
+
+impl<'a> FourierSource<'a> {
+    pub fn new(rp: &RenderPlan, store: &'a SliceStore) -> Self {
+        let spec = SliceSpec { n_fast: rp.n_i, n_slow: rp.n_j, m_fast: rp.m_i, m_slow: rp.m_j };
+        let g = rp.need_gradient;
+        let plan = SlicePlan::new(spec, Wanted { d: true, d_fast: g, d_slow: g, e: g });
+        let n = rp.geom.dims;
+        FourierSource { store, plan, scale: (1.0 / (n[0] as f64 * n[1] as f64 * n[2] as f64)) as f32, gradient: g }
+    }
+}
+
+impl SliceSource for FourierSource<'_> {
+    fn scratch(&self) -> Vec<C32> {
+        vec![C32::new(0.0, 0.0); self.plan.scratch_len()]
+    }
+    fn fields(&self, p: &Placement, rows: Range<usize>, out: &mut SliceOut, scratch: &mut Vec<C32>) -> Result<()> {
+        let mut buf = Vec::new();
+        let spec = self.store.slice(p.m, &mut buf)?;
+        let n = self.store.slice_elems();
+        let (d, e) = if self.gradient { (&spec[..n], Some(&spec[n..2 * n])) } else { (&spec[..n], None) };
+        self.plan.execute(d, e, p.a[0], p.a[1], rows, self.scale, out, scratch);
+        Ok(())
+    }
+}
+
+/// The exact function and its exact gradient at every sample position (`--analytic`).
+pub struct AnalyticSource<'a> {
+    pub field: &'a dyn Field,
+    pub plan: &'a RenderPlan,
+    /// Subtracted from the values, as fv-prep subtracts the mean (the compositor adds it back).
+    pub mean: f64,
+}
+
+impl SliceSource for AnalyticSource<'_> {
+    fn scratch(&self) -> Vec<C32> {
+        Vec::new()
+    }
+    fn fields(&self, p: &Placement, rows: Range<usize>, out: &mut SliceOut, _scratch: &mut Vec<C32>) -> Result<()> {
+        let rp = self.plan;
+        let g = &rp.geom;
+        let w = rp.m_i;
+        let len = rows.len() * w;
+        let grad = rp.need_gradient;
+        for v in [&mut out.d, &mut out.d_fast, &mut out.d_slow, &mut out.e] {
+            v.clear();
+        }
+        out.d.resize(len, 0.0);
+        if grad {
+            out.d_fast.resize(len, 0.0);
+            out.d_slow.resize(len, 0.0);
+            out.e.resize(len, 0.0);
+        }
+        let perm = rp.perm;
+        let kk = p.k - g.border[perm[2]] as f64;
+        for (r, ms) in rows.clone().enumerate() {
+            let j = (ms as f64 - p.a[1]) / rp.zeta[1] - g.border[perm[1]] as f64;
+            for mf in p.cols.clone() {
+                let i = (mf as f64 - p.a[0]) / rp.zeta[0] - g.border[perm[0]] as f64;
+                let mut idx = [0.0; 3];
+                idx[perm[0]] = i;
+                idx[perm[1]] = j;
+                idx[perm[2]] = kk;
+                let o = r * w + mf;
+                out.d[o] = (self.field.value(idx) - self.mean) as f32;
+                if grad {
+                    let gr = self.field.gradient(idx);
+                    out.d_fast[o] = gr[perm[0]] as f32;
+                    out.d_slow[o] = gr[perm[1]] as f32;
+                    out.e[o] = gr[perm[2]] as f32;
+                }
+            }
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,83 @@
+//! The K-stage output: for each used slice m, the half-spectrum `[J][I/2+1]` of the density and (when
+//! gradients are needed) of ∂K, held in RAM when the plan says it fits, otherwise in a scratch file
+//! that is written once with pwrite and read once with pread (page-cache pages are not part of the
+//! process's resident set, so the budget holds; the file is removed on drop, on error and on Ctrl-C).
+
+use crate::{Error, Result, C32};
+use std::os::unix::fs::FileExt;
+use std::path::{Path, PathBuf};
+
+enum Storage {
+    Ram(Vec<C32>),
+    File { file: tempfile::NamedTempFile, path: PathBuf },
+}
+
+pub struct SliceStore {
+    nvol: usize,
+    slice_elems: usize,
+    first: usize,
+    count: usize,
+    storage: Storage,
+}
+
+impl SliceStore {
+    /// `slice_elems` = (I/2+1)·J complex values per volume and slice; slices m in [first, first+count).
+    pub fn new(nvol: usize, slice_elems: usize, first: usize, count: usize, in_ram: bool, scratch: &Path) -> Result<Self> {
+        let total = nvol
+            .checked_mul(slice_elems)
+            .and_then(|v| v.checked_mul(count))
+            .ok_or_else(|| Error::usage("slice store size overflows"))?;
+        let storage = if in_ram {
+            Storage::Ram(vec![C32::new(0.0, 0.0); total])
+        } else {
+            let file = tempfile::Builder::new()
+                .prefix(".fv-render-slices.")
+                .tempfile_in(scratch)
+                .map_err(|e| Error::io(scratch, e))?;
+            let path = file.path().to_path_buf();
+            file.as_file().set_len(total as u64 * 8).map_err(|e| Error::io(&path, e))?;
+            Storage::File { file, path }
+        };
+        Ok(SliceStore { nvol, slice_elems, first, count, storage })
+    }
+
+    fn offset(&self, vol: usize, m: usize) -> usize {
+        debug_assert!(m >= self.first && m < self.first + self.count && vol < self.nvol);
+        ((m - self.first) * self.nvol + vol) * self.slice_elems
+    }
+
+    /// Writes rows starting at element `start` (= j0·(I/2+1)) of slice m, volume vol.
+    pub fn write(&mut self, vol: usize, m: usize, start: usize, data: &[C32]) -> Result<()> {
+        let off = self.offset(vol, m) + start;
+        match &mut self.storage {
+            Storage::Ram(v) => {
+                v[off..off + data.len()].copy_from_slice(data);
+                Ok(())
+            }
+            Storage::File { file, path } => file
+                .as_file()
+                .write_all_at(bytemuck::cast_slice(data), off as u64 * 8)
+                .map_err(|e| Error::io(&*path, e)),
+        }
+    }
+
+    /// The spectra of slice m (all volumes, contiguous: vol 0 then vol 1), borrowed when in RAM.
+    pub fn slice<'a>(&'a self, m: usize, buf: &'a mut Vec<C32>) -> Result<&'a [C32]> {
+        let off = self.offset(0, m);
+        let len = self.nvol * self.slice_elems;
+        match &self.storage {
+            Storage::Ram(v) => Ok(&v[off..off + len]),
+            Storage::File { file, path } => {
+                buf.resize(len, C32::new(0.0, 0.0));
+                file.as_file()
+                    .read_exact_at(bytemuck::cast_slice_mut(&mut buf[..]), off as u64 * 8)
+                    .map_err(|e| Error::io(path, e))?;
+                Ok(&buf[..])
+            }
+        }
+    }
+
+    pub fn slice_elems(&self) -> usize {
+        self.slice_elems
+    }
+}

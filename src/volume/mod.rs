@@ -33,7 +33,9 @@ impl Dtype {
     }
     pub fn from_code(c: u8) -> Option<Dtype> {
         use Dtype::*;
-        [U8, I8, U16, I16, U32, I32, F32, F64].get(c as usize).copied()
+        [U8, I8, U16, I16, U32, I32, F32, F64]
+            .get(c as usize)
+            .copied()
     }
     pub fn name(self) -> &'static str {
         match self {
@@ -84,8 +86,56 @@ pub struct RawOptions {
 pub mod nrrd;
 pub mod raw;
 
-/// Opens `path`: raw when `raw.dims` is given, otherwise by content/extension (NRRD `.nrrd`/`.nhdr`).
+pub use nrrd::NrrdReader;
+pub use raw::RawReader;
+
+/// The formats `open` recognises by content, for the "unsupported" message.
+pub const SUPPORTED_FORMATS: &str =
+    "NRRD (.nrrd, or .nhdr with a detached data file; raw or gzip encoding), and headerless raw with --raw-dims/--raw-dtype";
+
+/// Opens `path`: raw when `raw.dims` is given, otherwise by content (NRRD magic `NRRD000`).
 pub fn open(path: &Path, raw: &RawOptions) -> Result<Box<dyn PlaneReader>> {
-    let _ = (path, raw);
-    todo!("volume::open: implemented by the volume helper")
+    if raw.dims.is_some() {
+        return Ok(Box::new(RawReader::open(path, raw)?));
+    }
+    if raw.dtype.is_some() || raw.spacing.is_some() || raw.big_endian || raw.header_bytes != 0 {
+        return Err(crate::Error::usage(
+            "raw options (dtype, spacing, endianness, header bytes) were given without the raw dimensions",
+        ));
+    }
+    match detect(path)? {
+        // The one dispatch point: readers for other formats (DICOM, NIfTI, TIFF, Zarr, MHD) add a
+        // `Format` variant, its detection in `detect`, and an arm here.
+        Format::Nrrd => Ok(Box::new(NrrdReader::open(path)?)),
+    }
+}
+
+/// A format recognised by [`detect`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Format {
+    Nrrd,
+}
+
+/// Recognises the format of `path` from its content (never from the extension alone, which lies).
+pub fn detect(path: &Path) -> Result<Format> {
+    use std::io::Read;
+    let md = std::fs::metadata(path).map_err(|e| crate::Error::io(path, e))?;
+    if md.is_dir() {
+        return Err(crate::Error::unsupported(
+            path,
+            format!("a directory is not a volume fv can read yet; supported formats: {SUPPORTED_FORMATS}"),
+        ));
+    }
+    let (file, _) = raw::open_regular(path)?;
+    let mut magic = Vec::with_capacity(8);
+    file.take(8)
+        .read_to_end(&mut magic)
+        .map_err(|e| crate::Error::io(path, e))?;
+    if magic.starts_with(b"NRRD000") {
+        return Ok(Format::Nrrd);
+    }
+    Err(crate::Error::unsupported(
+        path,
+        format!("unrecognised file format; supported formats: {SUPPORTED_FORMATS}"),
+    ))
 }

@@ -225,8 +225,16 @@ fn read_header_lines(path: &Path, file: &File, len: u64) -> Result<(Vec<String>,
 /// Parses and validates the header of `path` (no data is read, but the data file must exist).
 pub fn parse_header(path: &Path) -> Result<NrrdHeader> {
     let (file, len) = open_regular(path)?;
-    let (lines, end) = read_header_lines(path, &file, len)?;
-    let magic = lines.first().map(String::as_str).unwrap_or("");
+    // The magic is checked before any other line, so a non-NRRD file is named as such rather than
+    // by whatever its second "line" happens to contain.
+    let mut first = [0u8; 9];
+    let n = {
+        use std::os::unix::fs::FileExt;
+        file.read_at(&mut first, 0)
+            .map_err(|e| Error::io(path, e))?
+    };
+    let magic = String::from_utf8_lossy(&first[..n]);
+    let magic = magic.trim_end_matches(['\n', '\r']);
     let version = match magic
         .strip_prefix("NRRD000")
         .and_then(|v| v.parse::<u32>().ok())
@@ -240,6 +248,13 @@ pub fn parse_header(path: &Path) -> Result<NrrdHeader> {
         }
         None => return Err(bad(path, "not a NRRD file (missing NRRD000x magic)")),
     };
+    let (lines, end) = read_header_lines(path, &file, len)?;
+    if lines.first().map(String::as_str) != Some(magic) {
+        return Err(bad(
+            path,
+            "not a NRRD file (the first line must be exactly the NRRD000x magic)",
+        ));
+    }
 
     let mut dtype = None;
     let mut dimension: Option<usize> = None;

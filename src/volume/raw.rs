@@ -289,7 +289,7 @@ mod tests {
         assert_eq!(out, [-32768.0, -1.0]);
         let mut b = Vec::new();
         b.extend_from_slice(&(-7i32).to_be_bytes());
-        b.extend_from_slice(&(1 << 20i32).to_be_bytes());
+        b.extend_from_slice(&(1i32 << 20).to_be_bytes());
         decode_samples(Dtype::I32, true, &b, &mut out);
         assert_eq!(out, [-7.0, 1048576.0]);
         let mut b = Vec::new();

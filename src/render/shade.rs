@@ -4,6 +4,8 @@
 //! viewing direction; produces the shaded straight colour in [0, 1]. The light sits at the camera
 //! (l = −view_dir) and the viewer looks along view_dir, so the half vector is h = l. Shading is
 //! two-sided (|n·l|) because a density gradient points either way across a surface.
+// `!(x > 0.0)` is used on purpose: it is also true for NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 /// Blinn–Phong coefficients; the specular highlight is white.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -8,6 +8,8 @@
 //! `s₀ = unit_step` voxels of the smallest spacing (1 by default); the compositor converts it to its
 //! actual step with [`correct_alpha`]. Outside the point range the end values are held (NUMERICS §9:
 //! zoomed data rings beyond [min, max], which must neither index out of bounds nor extrapolate).
+// `!(x > 0.0)` is used on purpose: it is also true for NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 use crate::{Error, Result};
 use std::path::Path;

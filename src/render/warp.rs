@@ -47,82 +47,80 @@ pub fn warp(
     let n_out = out_w
         .checked_mul(out_h)
         .expect("warp: output size overflows");
-    let row_len = out_w.checked_mul(nch).expect("warp: output row overflows");
 
     let idx = |n: &str| src.names.iter().position(|s| s == n);
     let alpha = idx("A");
     let colours: Vec<usize> = ["R", "G", "B"].iter().filter_map(|n| idx(n)).collect();
 
-    // Pixel-interleaved rows, so that rayon can hand out one output row at a time.
-    let mut inter = vec![0f32; n_out * nch];
+    let mut ch = vec![vec![0f32; n_out]; nch];
+    // One entry per output row holding that row of every channel, so rayon can hand out rows.
+    let mut rows: Vec<Vec<&mut [f32]>> = (0..out_h).map(|_| Vec::with_capacity(nch)).collect();
+    if out_w > 0 {
+        for plane in ch.iter_mut() {
+            for (r, line) in rows.iter_mut().zip(plane.chunks_mut(out_w)) {
+                r.push(line);
+            }
+        }
+    }
     let m = intermediate_from_image;
     let s = kernel.support();
     let taps = 2 * s;
     let (sw, sh) = (src.w as i64, src.h as i64);
-    if row_len > 0 && n_src > 0 {
-        inter
-            .par_chunks_mut(row_len)
-            .enumerate()
-            .for_each(|(py, row)| {
-                let mut wu = [0f32; MAX_TAPS];
-                let mut wv = [0f32; MAX_TAPS];
-                let mut acc = vec![0f32; nch];
-                let yc = py as f64 + 0.5;
-                for px in 0..out_w {
-                    let xc = px as f64 + 0.5;
-                    let u = m[0][0] * xc + m[0][1] * yc + m[0][2];
-                    let v = m[1][0] * xc + m[1][1] * yc + m[1][2];
-                    let out = &mut row[px * nch..(px + 1) * nch];
-                    // Entirely outside (or non-finite): every tap is 0 or out of the image.
-                    if !(u > -(s as f64)
-                        && u < (src.w - 1 + s) as f64
-                        && v > -(s as f64)
-                        && v < (src.h - 1 + s) as f64)
-                    {
-                        continue;
-                    }
-                    let fu = kernel.weights(u, &mut wu, None);
-                    let fv = kernel.weights(v, &mut wv, None);
-                    // Tap ranges clipped to the image (u, v are bounded above, so no overflow).
-                    let i0 = (-fu).clamp(0, taps as i64) as usize;
-                    let i1 = (sw - fu).clamp(0, taps as i64) as usize;
-                    let j0 = (-fv).clamp(0, taps as i64) as usize;
-                    let j1 = (sh - fv).clamp(0, taps as i64) as usize;
-                    acc.fill(0.0);
-                    for j in j0..j1 {
-                        let base = (fv + j as i64) as usize * src.w + (fu + i0 as i64) as usize;
-                        let wj = wv[j];
-                        for (c, a) in acc.iter_mut().enumerate() {
-                            let line = &src.ch[c][base..base + (i1 - i0)];
-                            let mut h = 0f32;
-                            for (x, w) in line.iter().zip(&wu[i0..i1]) {
-                                h += x * w;
-                            }
-                            *a += wj * h;
+    if out_w > 0 && n_src > 0 {
+        rows.into_par_iter().enumerate().for_each(|(py, mut row)| {
+            let mut wu = [0f32; MAX_TAPS];
+            let mut wv = [0f32; MAX_TAPS];
+            let mut acc = vec![0f32; nch];
+            let yc = py as f64 + 0.5;
+            for px in 0..out_w {
+                let xc = px as f64 + 0.5;
+                let u = m[0][0] * xc + m[0][1] * yc + m[0][2];
+                let v = m[1][0] * xc + m[1][1] * yc + m[1][2];
+                // Entirely outside (or non-finite): every tap is 0 or out of the image.
+                if !(u > -(s as f64)
+                    && u < (src.w - 1 + s) as f64
+                    && v > -(s as f64)
+                    && v < (src.h - 1 + s) as f64)
+                {
+                    continue;
+                }
+                let fu = kernel.weights(u, &mut wu, None);
+                let fv = kernel.weights(v, &mut wv, None);
+                // Tap ranges clipped to the image (u, v are bounded here, so no overflow).
+                let i0 = (-fu).clamp(0, taps as i64) as usize;
+                let i1 = (sw - fu).clamp(0, taps as i64) as usize;
+                let j0 = (-fv).clamp(0, taps as i64) as usize;
+                let j1 = (sh - fv).clamp(0, taps as i64) as usize;
+                acc.fill(0.0);
+                for j in j0..j1 {
+                    let base = (fv + j as i64) as usize * src.w + (fu + i0 as i64) as usize;
+                    let wj = wv[j];
+                    for (c, a) in acc.iter_mut().enumerate() {
+                        let line = &src.ch[c][base..base + (i1 - i0)];
+                        let mut h = 0f32;
+                        for (x, w) in line.iter().zip(&wu[i0..i1]) {
+                            h += x * w;
                         }
-                    }
-                    out.copy_from_slice(&acc);
-                    // Negative lobes: keep premultiplied colour valid.
-                    let amax = match alpha {
-                        Some(ai) => {
-                            out[ai] = out[ai].clamp(0.0, 1.0);
-                            out[ai]
-                        }
-                        None => 1.0,
-                    };
-                    for &ci in &colours {
-                        out[ci] = out[ci].clamp(0.0, amax);
+                        *a += wj * h;
                     }
                 }
-            });
+                // Negative lobes: keep premultiplied colour valid.
+                let amax = match alpha {
+                    Some(ai) => {
+                        acc[ai] = acc[ai].clamp(0.0, 1.0);
+                        acc[ai]
+                    }
+                    None => 1.0,
+                };
+                for &ci in &colours {
+                    acc[ci] = acc[ci].clamp(0.0, amax);
+                }
+                for (line, &a) in row.iter_mut().zip(&acc) {
+                    line[px] = a;
+                }
+            }
+        });
     }
-
-    let mut ch = vec![vec![0f32; n_out]; nch];
-    ch.par_iter_mut().enumerate().for_each(|(c, plane)| {
-        for (p, v) in plane.iter_mut().enumerate() {
-            *v = inter[p * nch + c];
-        }
-    });
     Planes {
         w: out_w,
         h: out_h,

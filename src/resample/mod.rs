@@ -213,6 +213,13 @@ impl Kernel {
     }
 }
 
+/// The warp's default: D0 C3 4EF (thesis §4.4.6).
+impl Default for Kernel {
+    fn default() -> Self {
+        Kernel::Cubic4ef
+    }
+}
+
 impl std::fmt::Display for Kernel {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.name())
@@ -252,6 +259,7 @@ mod tests {
             assert_eq!(Kernel::from_name(k.name()), Some(k));
         }
         assert_eq!(Kernel::from_name("cubic"), None);
+        assert_eq!(Kernel::default(), Kernel::Cubic4ef);
         assert_eq!(
             Kernel::ALL.map(|k| k.support()),
             [1, 2, 2, 3],

@@ -203,9 +203,9 @@ fn run() -> Result<()> {
                     (g, [h.value_min, h.value_max], Some(f), None)
                 }
                 (None, Some(name)) => {
-                    let field = fv::synth::analytic_by_name(name)?;
-                    let g = fv::prep::stored_geom(field.dims(), field.spacing(), args.analytic_border);
-                    let r = fv::synth::value_range(field.as_ref());
+                    let field = fv::render::analytic::by_name(name)?;
+                    let g = StoredGeom::like_prep(field.dims(), field.spacing(), args.analytic_border);
+                    let r = fv::render::analytic::value_range(field.as_ref());
                     (g, r, None, Some(field))
                 }
             };

@@ -90,7 +90,8 @@ impl Compositor {
         // NUMERICS §9: a gradient below 1e-6 of the data range per voxel (plus an f32 floor) is noise.
         let grad_floor = ((1e-6 * data_range + 10.0 * f32::EPSILON as f64 * (mean.abs() + data_range)) as f32) / smin;
         Compositor {
-            lut,
+            // Opacity per unit step → per true step, once per table entry instead of per sample.
+            lut: lut.corrected(plan.step_ratio as f32),
             shading,
             mean: mean as f32,
             perm: plan.perm,
@@ -190,11 +191,11 @@ impl Compositor {
     #[inline]
     #[allow(clippy::too_many_arguments)]
     fn dvr_sample(&self, px: &mut [f32], val: f32, grad: Option<Vec3>, u: usize, v: usize, k: f64) {
-        let rgba = self.lut.eval(val);
-        if !(rgba[3] > 0.0) {
+        let rgba = self.lut.lookup(val);
+        let a = rgba[3];
+        if !(a > 0.0) {
             return;
         }
-        let a = crate::render::tf::correct_alpha(rgba[3], self.step_ratio);
         let rgb = self.shade([rgba[0], rgba[1], rgba[2]], grad);
         let w = (1.0 - px[3]) * a;
         px[0] += w * rgb[0];

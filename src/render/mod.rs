@@ -2,6 +2,7 @@
 //! per-slice fields: Fourier, spatial kernels, analytic) → `composite` (shade, tf, over) → `warp` →
 //! `film` (PNG/EXR). [`render_file`] and [`render_field`] run a [`RenderPlan`] end to end.
 
+pub mod analytic;
 pub mod composite;
 pub mod film;
 pub mod kpencil;
@@ -52,11 +53,7 @@ pub fn render_file(fvs: &Fvs, plan: &RenderPlan, look: &Appearance, scratch: &Pa
     let pb = crate::util::progress(0, "K stage", quiet);
     let t0 = Instant::now();
     let data_range = h.value_max - h.value_min;
-    let lut = look.tf.lut(
-        (h.value_min - 0.5 * data_range) as f32,
-        (h.value_max + 0.5 * data_range) as f32,
-        4096,
-    );
+    let lut = look.tf.lut((h.value_min - 0.5 * data_range) as f32, (h.value_max + 0.5 * data_range) as f32, 4096)?;
     let comp = Compositor::new(plan, lut, look.shading, h.mean, data_range, look.iso_rgb);
     // Skip slices whose neighbourhood the transfer function maps to zero opacity (DVR only: an iso
     // crossing needs both bracketing samples). The margin covers sinc ringing (≤ 14% of a jump).
@@ -73,7 +70,7 @@ pub fn render_file(fvs: &Fvs, plan: &RenderPlan, look: &Appearance, scratch: &Pa
         lo[ka] = (k.floor() as i64 - 2).max(0) as usize;
         hi[ka] = ((k.floor() as i64 + 4) as usize).min(h.dims[ka]);
         match summary.range_in_box(lo, hi) {
-            Some([a, b]) => look.tf.max_alpha_in((a as f64 - margin) as f32, (b as f64 + margin) as f32) <= 0.0,
+            Some([a, b]) => comp.lut.max_alpha_in((a as f64 - margin) as f32, (b as f64 + margin) as f32) <= 0.0,
             None => false,
         }
     };
@@ -81,7 +78,7 @@ pub fn render_file(fvs: &Fvs, plan: &RenderPlan, look: &Appearance, scratch: &Pa
         Resampler::Fourier => {
             let store = kpencil::run(fvs, plan, scratch, &pb)?;
             report.seconds_k_stage = t0.elapsed().as_secs_f64();
-            let src = slice::FourierSource::new(plan, &store);
+            let src = slice::FourierSource::new(plan, &store)?;
             slice_stage(plan, &src, &comp, &skip, &mut report, quiet)?
         }
         Resampler::Spatial(kernel) => {
@@ -101,7 +98,7 @@ pub fn render_file(fvs: &Fvs, plan: &RenderPlan, look: &Appearance, scratch: &Pa
 pub fn render_field(field: &dyn Field, plan: &RenderPlan, look: &Appearance, value_range: [f64; 2], quiet: bool) -> Result<(Planes, RenderReport)> {
     let mut report = RenderReport::default();
     let data_range = value_range[1] - value_range[0];
-    let lut = look.tf.lut((value_range[0] - 0.5 * data_range) as f32, (value_range[1] + 0.5 * data_range) as f32, 4096);
+    let lut = look.tf.lut((value_range[0] - 0.5 * data_range) as f32, (value_range[1] + 0.5 * data_range) as f32, 4096)?;
     let comp = Compositor::new(plan, lut, look.shading, 0.0, data_range, look.iso_rgb);
     let src = slice::AnalyticSource { field, plan, mean: 0.0 };
     let inter = slice_stage(plan, &src, &comp, &|_| false, &mut report, quiet)?;

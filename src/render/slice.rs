@@ -69,12 +69,12 @@ pub struct FourierSource<'a> {
 }
 
 impl<'a> FourierSource<'a> {
-    pub fn new(rp: &RenderPlan, store: &'a SliceStore) -> Self {
+    pub fn new(rp: &RenderPlan, store: &'a SliceStore) -> Result<Self> {
         let spec = SliceSpec { n_fast: rp.n_i, n_slow: rp.n_j, m_fast: rp.m_i, m_slow: rp.m_j };
         let g = rp.need_gradient;
-        let plan = SlicePlan::new(spec, Wanted { d: true, d_fast: g, d_slow: g, e: g });
+        let plan = SlicePlan::new(spec, Wanted { d: true, d_fast: g, d_slow: g, e: g })?;
         let n = rp.geom.dims;
-        FourierSource { store, plan, scale: (1.0 / (n[0] as f64 * n[1] as f64 * n[2] as f64)) as f32, gradient: g }
+        Ok(FourierSource { store, plan, scale: (1.0 / (n[0] as f64 * n[1] as f64 * n[2] as f64)) as f32, gradient: g })
     }
 }
 
@@ -87,8 +87,7 @@ impl SliceSource for FourierSource<'_> {
         let spec = self.store.slice(p.m, &mut buf)?;
         let n = self.store.slice_elems();
         let (d, e) = if self.gradient { (&spec[..n], Some(&spec[n..2 * n])) } else { (&spec[..n], None) };
-        self.plan.execute(d, e, p.a[0], p.a[1], rows, self.scale, out, scratch);
-        Ok(())
+        self.plan.execute(d, e, p.a[0], p.a[1], rows, self.scale, out, scratch)
     }
 }
 

@@ -44,7 +44,7 @@ impl<'a> SpatialSource<'a> {
             plan,
             kernel,
             store,
-            native: SlicePlan::new(spec, Wanted { d: true, d_fast: false, d_slow: false, e: false }),
+            native: SlicePlan::new(spec, Wanted { d: true, d_fast: false, d_slow: false, e: false })?,
             scale: (1.0 / (n[0] as f64 * n[1] as f64 * n[2] as f64)) as f32,
             cache: Mutex::new(HashMap::new()),
             cache_cap: 4 * kernel.support() + 2 * plan.memory.batch + 4,
@@ -63,7 +63,7 @@ impl<'a> SpatialSource<'a> {
         let mut buf = Vec::new();
         let spec = self.store.slice(n, &mut buf)?;
         let mut out = SliceOut { d: Vec::new(), d_fast: Vec::new(), d_slow: Vec::new(), e: Vec::new() };
-        self.native.execute(spec, None, 0.0, 0.0, 0..self.plan.n_j, self.scale, &mut out, scratch);
+        self.native.execute(spec, None, 0.0, 0.0, 0..self.plan.n_j, self.scale, &mut out, scratch)?;
         let s = Arc::new(out.d);
         let mut c = self.cache.lock().expect("cache lock");
         if c.len() >= self.cache_cap {

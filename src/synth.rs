@@ -350,7 +350,7 @@ impl Phantom {
     pub const NOISE: f64 = 24.0;
 
     pub fn new(dims: [usize; 3], seed: u64) -> Phantom {
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_0f_facade);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x05ee_d0fa_cade);
         let mut jit = |s: f64| rng.gen_range(-s..=s);
         // Thin structures stay at least ~1.2 voxels thick so that they exist at every size.
         let nmin = dims.iter().copied().filter(|&n| n > 0).min().unwrap_or(1) as f64;
@@ -650,7 +650,7 @@ mod tests {
         }
         // Near r = 0 the sinc form agrees with the plain quotient.
         let p = [1e-9, 2e-9, 0.3];
-        let r = (p[0] * p[0] + p[1] * p[1]) as f64;
+        let r = p[0] * p[0] + p[1] * p[1];
         let g = marschner_lobb_gradient(p);
         let plain = ML_ALPHA / (2.0 * (1.0 + ML_ALPHA))
             * PI

@@ -116,7 +116,7 @@ fn bytes_i16(big: bool) -> Vec<u8> {
 }
 
 fn gz(data: &[u8]) -> Vec<u8> {
-    let mut e = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
+    let mut e = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
     e.write_all(data).unwrap();
     e.finish().unwrap()
 }
@@ -306,6 +306,7 @@ fn malformed_headers_are_errors() {
         (with(&format!("NRRD0004\n{H}endian: little\nencoding: gzip\n\n"), &gz(&data)[..30]), "truncated"),
         (with(&format!("NRRD0004\n{H}endian: little\nencoding: gzip\n\n"), &gz(&data[..40])), "expected 48"),
         (with(&format!("NRRD0004\n{H}endian: little\nencoding: gzip\n\n"), &data), "gzip magic"),
+        (with("NRRD0004\ntype: short\ndimension: 3\nsizes: 100000 100000 100\nendian: little\nencoding: gzip\n\n", &gz(&data)), "can hold"),
         (with("NRRD0004\ntype: short\ndimension: 3\nsizes: 1099511627776 1099511627776 1099511627776\nendian: little\nencoding: raw\n\n", &data), "overflows"),
         (with("NRRD0004\ntype: short\ndimension: 3\nsizes: 3 0 4\nendian: little\nencoding: raw\n\n", &data), "positive"),
         (with("NRRD0004\ntype: short\ndimension: 3\nsizes: 3 -2 4\nendian: little\nencoding: raw\n\n", &data), "sizes"),
@@ -387,6 +388,8 @@ fn damaged_headers_never_panic() {
     let p = dir.path().join("f.nrrd");
     let mut buf = vec![0f32; 6];
     let mut try_file = |bytes: &[u8]| {
+        // Unlink first: truncating a file in place makes ext4 flush it (auto_da_alloc), ~5 ms each.
+        let _ = std::fs::remove_file(&p);
         std::fs::write(&p, bytes).unwrap();
         if let Ok(mut r) = open(&p, &RawOptions::default()) {
             if r.meta().dims == [3, 2, 4] {
@@ -428,4 +431,34 @@ fn written_header_reads_back() {
         read_all(open(&p, &RawOptions::default()).unwrap().as_mut()),
         want()
     );
+}
+
+#[test]
+fn gzip_planes_larger_than_the_decode_chunk() {
+    // 600x500 f32 planes are 1.2 MB, more than the 1 MiB decode chunk; values encode (i, j, z).
+    let dir = tempfile::tempdir().unwrap();
+    let (nx, ny, nz) = (600usize, 500usize, 3usize);
+    let val = |i: usize, j: usize, z: usize| (i + 1000 * j) as f32 + 0.25 * z as f32;
+    let mut raw = Vec::with_capacity(nx * ny * nz * 4);
+    for z in 0..nz {
+        for j in 0..ny {
+            for i in 0..nx {
+                raw.extend_from_slice(&val(i, j, z).to_be_bytes());
+            }
+        }
+    }
+    let mut f = format!("NRRD0004\ntype: float\ndimension: 3\nsizes: {nx} {ny} {nz}\nendian: big\nencoding: gzip\n\n").into_bytes();
+    f.extend(gz(&raw));
+    let p = write(dir.path(), "big.nrrd", &f);
+    let mut r = open(&p, &RawOptions::default()).unwrap();
+    let mut plane = vec![0f32; nx * ny];
+    for z in [2usize, 0, 1] {
+        r.read_plane(z, &mut plane).unwrap();
+        for j in (0..ny).step_by(37) {
+            for i in 0..nx {
+                assert_eq!(plane[j * nx + i], val(i, j, z), "({i},{j},{z})");
+            }
+        }
+        assert_eq!(plane[nx * ny - 1], val(nx - 1, ny - 1, z));
+    }
 }

@@ -21,6 +21,12 @@ use std::path::{Path, PathBuf};
 /// Longest header we read before deciding the file is not a sane NRRD header.
 const MAX_HEADER_BYTES: u64 = 1 << 20;
 
+/// Bytes decoded per gzip read: bounds the reader's memory independently of the plane size.
+const GZIP_CHUNK: usize = 1 << 20;
+/// Deflate cannot compress better than about 1032:1, so sizes claiming more than this many
+/// decompressed bytes per compressed byte are wrong (and must not drive an allocation).
+const MAX_DEFLATE_RATIO: u64 = 1032;
+
 /// Data encodings we decode.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Encoding {
@@ -634,7 +640,8 @@ impl NrrdReader {
                 check_gzip(&dp, &file, start, len, total, header.byte_skip as u64)?;
                 Inner::Gzip {
                     stream: None,
-                    buf: vec![0u8; plane_bytes],
+                    // A whole number of samples of any type (8 divides 2^20).
+                    buf: vec![0u8; plane_bytes.min(GZIP_CHUNK)],
                     gz_start: start,
                     plane_bytes,
                     total,
@@ -701,6 +708,15 @@ fn check_gzip(path: &Path, file: &File, start: u64, len: u64, total: u64, skip: 
             format!("gzip data is truncated: only {avail} bytes after the header"),
         ));
     }
+    let want = skip
+        .checked_add(total)
+        .ok_or_else(|| bad(path, "byte skip overflows"))?;
+    if want / MAX_DEFLATE_RATIO > avail {
+        return Err(bad(
+            path,
+            format!("sizes need {want} decompressed bytes, more than {avail} bytes of gzip data can hold (truncated data or wrong sizes)"),
+        ));
+    }
     let mut magic = [0u8; 2];
     file.read_exact_at(&mut magic, start)
         .map_err(|e| Error::io(path, e))?;
@@ -713,9 +729,6 @@ fn check_gzip(path: &Path, file: &File, start: u64, len: u64, total: u64, skip: 
     let mut foot = [0u8; 4];
     file.read_exact_at(&mut foot, len - 4)
         .map_err(|e| Error::io(path, e))?;
-    let want = skip
-        .checked_add(total)
-        .ok_or_else(|| bad(path, "byte skip overflows"))?;
     if u32::from_le_bytes(foot) as u64 == want & 0xffff_ffff {
         return Ok(());
     }
@@ -778,33 +791,53 @@ impl PlaneReader for NrrdReader {
                     });
                 }
                 let s = stream.as_mut().expect("stream just opened");
-                if let Err(e) = advance_gzip(s, z, self.meta.dims[2], buf, *plane_bytes, *total, dp)
+                let nz = self.meta.dims[2];
+                if let Err(e) =
+                    advance_gzip(s, z, nz, buf, *plane_bytes, *total, dp, dtype, big, out)
                 {
                     // A failed stream is in an unknown position: start over on the next request.
                     *stream = None;
                     return Err(e);
                 }
-                decode_samples(dtype, big, buf, out);
                 Ok(())
             }
         }
     }
 }
 
-/// Decodes planes until plane `z` is in `buf`.
+/// Decodes planes until plane `z`, which is converted into `out`; earlier planes are discarded.
+/// Works through `chunk` (a whole number of samples) so no plane-sized byte buffer is needed.
+#[allow(clippy::too_many_arguments)]
 fn advance_gzip(
     s: &mut GzipStream,
     z: usize,
     nz: usize,
-    buf: &mut [u8],
+    chunk: &mut [u8],
     plane_bytes: usize,
     total: u64,
     dp: &Path,
+    dtype: Dtype,
+    big: bool,
+    out: &mut [f32],
 ) -> Result<()> {
+    let size = dtype.size();
     while s.next_z <= z {
-        let done = s.next_z as u64 * plane_bytes as u64;
-        read_full(&mut s.decoder, buf)
-            .map_err(|(e, got)| gzip_error(dp, e, done + got as u64, total))?;
+        let mut off = 0usize;
+        while off < plane_bytes {
+            let n = chunk.len().min(plane_bytes - off);
+            let done = s.next_z as u64 * plane_bytes as u64 + off as u64;
+            read_full(&mut s.decoder, &mut chunk[..n])
+                .map_err(|(e, got)| gzip_error(dp, e, done + got as u64, total))?;
+            if s.next_z == z {
+                decode_samples(
+                    dtype,
+                    big,
+                    &chunk[..n],
+                    &mut out[off / size..(off + n) / size],
+                );
+            }
+            off += n;
+        }
         s.next_z += 1;
         if s.next_z == nz {
             // The stream must end exactly after the last plane.

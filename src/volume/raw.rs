@@ -86,7 +86,7 @@ pub fn decode_samples(dtype: Dtype, big_endian: bool, bytes: &[u8], out: &mut [f
 /// Checks dims (all > 0) and returns (voxels per plane, bytes per plane, bytes of the whole volume),
 /// each a checked product.
 pub fn volume_sizes(path: &Path, dims: [usize; 3], dtype: Dtype) -> Result<(usize, usize, u64)> {
-    if dims.iter().any(|&d| d == 0) {
+    if dims.contains(&0) {
         return Err(Error::invalid(
             path,
             format!(

@@ -93,15 +93,11 @@ pub use raw::RawReader;
 pub const SUPPORTED_FORMATS: &str =
     "NRRD (.nrrd, or .nhdr with a detached data file; raw or gzip encoding), and headerless raw with --raw-dims/--raw-dtype";
 
-/// Opens `path`: raw when `raw.dims` is given, otherwise by content (NRRD magic `NRRD000`).
+/// Opens `path`: raw when `raw.dims` is given, otherwise by content (NRRD magic `NRRD000`); the
+/// other raw fields only apply to raw input and are ignored otherwise (a CLI may carry defaults).
 pub fn open(path: &Path, raw: &RawOptions) -> Result<Box<dyn PlaneReader>> {
     if raw.dims.is_some() {
         return Ok(Box::new(RawReader::open(path, raw)?));
-    }
-    if raw.dtype.is_some() || raw.spacing.is_some() || raw.big_endian || raw.header_bytes != 0 {
-        return Err(crate::Error::usage(
-            "raw options (dtype, spacing, endianness, header bytes) were given without the raw dimensions",
-        ));
     }
     match detect(path)? {
         // The one dispatch point: readers for other formats (DICOM, NIfTI, TIFF, Zarr, MHD) add a
@@ -121,14 +117,16 @@ pub fn detect(path: &Path) -> Result<Format> {
     use std::io::Read;
     let md = std::fs::metadata(path).map_err(|e| crate::Error::io(path, e))?;
     if md.is_dir() {
+        // Directory formats (a DICOM series, an OME-Zarr store) are recognised here.
         return Err(crate::Error::unsupported(
             path,
             format!("a directory is not a volume fv can read yet; supported formats: {SUPPORTED_FORMATS}"),
         ));
     }
     let (file, _) = raw::open_regular(path)?;
-    let mut magic = Vec::with_capacity(8);
-    file.take(8)
+    // Enough for every magic we know of (DICOM puts "DICM" at byte 128, NIfTI-1 its magic at 344).
+    let mut magic = Vec::with_capacity(512);
+    file.take(512)
         .read_to_end(&mut magic)
         .map_err(|e| crate::Error::io(path, e))?;
     if magic.starts_with(b"NRRD000") {

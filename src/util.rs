@@ -95,6 +95,8 @@ impl AtomicFile {
     /// fsyncs and renames into place.
     pub fn commit(mut self) -> Result<()> {
         let tmp = self.tmp.take().expect("committed twice");
+        // tempfile creates 0600; an output is an ordinary file (0666 less the umask, like `>`).
+        set_default_permissions(tmp.as_file(), &self.target)?;
         tmp.as_file()
             .sync_all()
             .map_err(|e| Error::io(&self.target, e))?;
@@ -121,6 +123,18 @@ impl Write for AtomicFile {
     fn flush(&mut self) -> std::io::Result<()> {
         self.file_mut().flush()
     }
+}
+
+fn set_default_permissions(f: &std::fs::File, target: &Path) -> Result<()> {
+    use std::os::unix::fs::PermissionsExt;
+    // umask can only be read by setting it; restore it at once (no other thread creates files here).
+    let mask = unsafe {
+        let m = libc::umask(0o022);
+        libc::umask(m);
+        m
+    };
+    f.set_permissions(std::fs::Permissions::from_mode(0o666 & !(mask as u32)))
+        .map_err(|e| Error::io(target, e))
 }
 
 /// Writes `bytes` atomically to `target`.
@@ -193,5 +207,8 @@ mod tests {
         f.write_all(b"new").unwrap();
         f.commit().unwrap();
         assert_eq!(std::fs::read(&t).unwrap(), b"new");
+        use std::os::unix::fs::PermissionsExt;
+        let mode = std::fs::metadata(&t).unwrap().permissions().mode() & 0o777;
+        assert_ne!(mode, 0o600, "outputs get the umask's permissions, not tempfile's");
     }
 }

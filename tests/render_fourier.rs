@@ -80,3 +80,98 @@ fn bandlimited_matches_exact_function_on_every_axis() {
         assert!(d < 2e-2, "view {v:?}: normals differ by {d}");
     }
 }
+
+fn prep_bandlimited(dims: [usize; 3], seed: u64, dir: &std::path::Path) -> (fv::store::Fvs, StoredGeom, [f64; 2]) {
+    let field = Bandlimited::new(dims, seed);
+    let path = dir.join(format!("bl-{seed}.fvs"));
+    let mut vol = common::sample(&field);
+    common::prep(&mut vol, 1, &path);
+    let fvs = fv::store::Fvs::open(&path).unwrap();
+    let h = fvs.header();
+    let geom = StoredGeom { dims_orig: h.dims_orig, border: h.border, dims: h.dims, spacing: h.spacing };
+    let range = [h.value_min, h.value_max];
+    (fvs, geom, range)
+}
+
+/// Bit-identical output for any thread count and for the slice store in RAM or in a scratch file.
+#[test]
+fn identical_for_any_threads_and_memory() {
+    let dir = tempfile::tempdir().unwrap();
+    let (fvs, geom, range) = prep_bandlimited([21, 17, 19], 3, dir.path());
+    for v in [[0.4, -0.3, 1.0], [1.0, 0.7, 0.2], [-0.2, 1.0, -0.6]] {
+        let mut results = Vec::new();
+        for (threads, mem) in [(1usize, 1u64 << 30), (2, 1 << 30), (3, 1 << 30), (2, 26 << 20)] {
+            let mut o = opts(v, 1.5, 0.5);
+            o.threads = threads;
+            o.mem = mem;
+            let mut plan = RenderPlan::new(&geom, &o).unwrap();
+            if mem < 1 << 30 {
+                // as when the budget is too small for the store: the same data through a scratch file
+                plan.memory.slices_in_ram = false;
+            }
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            let (img, _) = pool.install(|| render::render_file(&fvs, &plan, &look(range), dir.path(), true)).unwrap();
+            results.push(img);
+        }
+        for r in &results[1..] {
+            assert_eq!(r.ch, results[0].ch, "view {v:?}: output depends on threads or memory");
+        }
+    }
+    // the scratch file was removed
+    let left: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert_eq!(left.len(), 1, "only the .fvs remains: {left:?}");
+}
+
+/// Views just either side of a principal-axis switch (45° between x and y) give nearly the same
+/// picture: the sample positions change, the band-limited function does not. What may change is the
+/// quadrature along the rays (where the first and last samples fall inside the box), so the change
+/// across the switch must stay within the step's own discretization error on either side (measured
+/// against a render with a five times finer step).
+#[test]
+fn continuous_across_principal_axis_switch() {
+    let dir = tempfile::tempdir().unwrap();
+    let field = Bandlimited::new([20, 20, 16], 5);
+    let path = dir.path().join("bl.fvs");
+    let mut vol = common::sample(&field);
+    common::prep(&mut vol, 0, &path);
+    let fvs = fv::store::Fvs::open(&path).unwrap();
+    let h = fvs.header();
+    let geom = StoredGeom { dims_orig: h.dims_orig, border: h.border, dims: h.dims, spacing: h.spacing };
+    let pt = |value: f64, a: f32| fv::render::tf::TfPoint { value, rgba: [1.0, 1.0, 1.0, a] };
+    let tf = TransferFunction::new(vec![pt(h.value_min, 0.0), pt(h.value_max, 0.05)], 1.0, std::path::Path::new("t")).unwrap();
+    let l = Appearance { tf, shading: Some(Shading::default()), background: [0.0; 3], iso_rgb: [1.0; 3] };
+    let at = |deg: f64, step: f64| {
+        let a = deg.to_radians();
+        // zoom 3: the intermediate image is then finely sampled, so the warp filter (whose grid
+        // differs on the two sides) adds little of its own
+        let mut o = opts([a.cos(), a.sin(), 0.15], 3.0, step);
+        o.view.size = Some([120, 120]);
+        let plan = RenderPlan::new(&geom, &o).unwrap();
+        let (img, _) = render::render_file(&fvs, &plan, &l, dir.path(), true).unwrap();
+        (plan.k_axis, img)
+    };
+    let mean_diff = |a: &Planes, b: &Planes| {
+        let n = a.ch[0].len() as f32;
+        (0..4).map(|c| a.ch[c].iter().zip(&b.ch[c]).map(|(x, y)| (x - y).abs()).sum::<f32>() / n).fold(0.0, f32::max)
+    };
+    let (ka, a) = at(44.9, 0.5);
+    let (kb, b) = at(45.1, 0.5);
+    assert_eq!((ka, kb), (0, 1), "the switch happens between the two views");
+    let (_, af) = at(44.9, 0.1);
+    let (_, bf) = at(45.1, 0.1);
+    let d_switch = mean_diff(&a, &b);
+    let d_same = mean_diff(&a, &af) + mean_diff(&b, &bf);
+    if std::env::var("FV_DEBUG").is_ok() {
+        for y in (0..120).step_by(3) {
+            let row: String = (0..120).step_by(3).map(|x| {
+                let d = (a.ch[3][y * 120 + x] - b.ch[3][y * 120 + x]).abs();
+                if d > 0.01 { '#' } else if d > 0.002 { '+' } else if a.ch[3][y*120+x] > 0.0 { '.' } else { ' ' }
+            }).collect();
+            eprintln!("{row}");
+        }
+    }
+    assert!(d_switch <= 2.0 * d_same, "mean change across the switch {d_switch} vs the step error {d_same}");
+    // and with the finer step the two sides converge
+    let d_fine = mean_diff(&af, &bf);
+    assert!(d_fine < 0.5 * d_switch, "finer step: {d_fine} vs {d_switch}");
+}

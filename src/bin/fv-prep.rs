@@ -201,13 +201,15 @@ fn run() -> Result<()> {
                 let _ = e.print();
                 return Ok(());
             }
+            // clap's message spans several lines; keep its substance on one line.
             let msg = e.to_string();
-            let first = msg
+            let text: Vec<&str> = msg
                 .lines()
-                .next()
-                .unwrap_or("invalid arguments")
-                .trim_start_matches("error: ");
-            return Err(Error::usage(format!("{first} (see --help)")));
+                .take_while(|l| !l.starts_with("Usage:") && !l.starts_with("For more information"))
+                .map(|l| l.trim().trim_start_matches("error: "))
+                .filter(|l| !l.is_empty())
+                .collect();
+            return Err(Error::usage(format!("{} (see --help)", text.join(" "))));
         }
     };
     let (raw, opts) = config(&cli)?;

@@ -369,3 +369,30 @@ fn random_damage_never_panics() {
         }
     }
 }
+
+#[test]
+fn concurrent_reads_from_threads() {
+    fn assert_sync<T: Send + Sync>() {}
+    assert_sync::<Fvs>();
+    let dir = tempfile::tempdir().unwrap();
+    for level in [0u8, 1] {
+        let (p, h, s) = write(dir.path(), [16, 12, 10], [4, 4, 4], level);
+        let f = Fvs::open(&p).unwrap();
+        let hd = h.half_dims();
+        std::thread::scope(|sc| {
+            for t in 0..4usize {
+                let (f, s) = (&f, &s);
+                sc.spawn(move || {
+                    for rep in 0..20usize {
+                        let y0 = (t + rep) % hd[1];
+                        let (lo, hi) = ([0, y0, 0], [hd[0], (y0 + 3).min(hd[1]), hd[2]]);
+                        let want = expect_box(s, hd, lo, hi);
+                        let mut got = vec![C32::new(0.0, 0.0); want.len()];
+                        f.read_box(lo, hi, &mut got).unwrap();
+                        assert_eq!(got, want);
+                    }
+                });
+            }
+        });
+    }
+}

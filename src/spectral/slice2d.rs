@@ -28,6 +28,10 @@ use std::sync::Arc;
 /// Largest accepted axis length (stored or output); guards allocations derived from sizes.
 pub const MAX_AXIS_LEN: usize = 1 << 24;
 
+/// Rows (and fast columns) handled together: 8 C32 = one 64-byte cache line of a column, so the
+/// column-major → row gather and the fill read whole lines instead of one value per line.
+const ROW_BLOCK: usize = 8;
+
 /// Stored (`n_*`) and output (`m_*`) lengths of the two slice axes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct SliceSpec {
@@ -141,7 +145,7 @@ impl SlicePlan {
         let col_len = cf
             .checked_mul(spec.m_slow)
             .ok_or_else(|| bad("slice size overflows"))?;
-        let row_len = spec.m_fast.max(spec.m_fast / 2 + 1);
+        let row_len = ROW_BLOCK * spec.m_fast.max(spec.m_fast / 2 + 1);
         let scratch_len = [
             2 * map_fast.len(),
             2 * map_slow.len(),
@@ -321,28 +325,29 @@ impl SlicePlan {
                 self.rows_packed(ta, tb, rows.clone(), scale, oa, ob, row, fft_scratch);
             } else {
                 let oa = &mut outs[fa as usize][..];
-                self.rows_single(
-                    ta,
-                    rows.clone(),
-                    scale,
-                    oa,
-                    &mut row[..sp.m_fast / 2 + 1],
-                    fft_scratch,
-                )?;
+                self.rows_single(ta, rows.clone(), scale, oa, row, fft_scratch)?;
             }
         }
         Ok(())
     }
 
     /// The resampled, shifted (and differentiated) spectrum in column-major layout
-    /// `t[c·m_slow + s]`, c < cf the nonzero fast columns.
+    /// `t[c·m_slow + s]`, c < cf the nonzero fast columns. Blocks of ROW_BLOCK fast columns: one
+    /// source cache line per slow entry, few write streams.
     fn fill_columns(&self, src: &[C32], ff: &[C32], fs: &[C32], t: &mut [C32]) {
         let ms = self.spec.m_slow;
-        t.fill(C32::new(0.0, 0.0));
-        for (ef, &a) in self.map_fast.iter().zip(ff) {
-            let col = &mut t[ef.dst * ms..(ef.dst + 1) * ms];
+        let hf = self.hf;
+        // map_fast is the identity on 0..cf (src = dst = k), see axis_map_half
+        for c0 in (0..self.cf).step_by(ROW_BLOCK) {
+            let c1 = (c0 + ROW_BLOCK).min(self.cf);
+            let block = &mut t[c0 * ms..c1 * ms];
+            block.fill(C32::new(0.0, 0.0));
+            let fa = &ff[c0..c1];
             for (es, &b) in self.map_slow.iter().zip(fs) {
-                col[es.dst] += (a * b) * src[es.src * self.hf + ef.src];
+                let srow = &src[es.src * hf + c0..es.src * hf + c1];
+                for (i, (&a, &v)) in fa.iter().zip(srow).enumerate() {
+                    block[i * ms + es.dst] += (a * b) * v;
+                }
             }
         }
     }
@@ -357,30 +362,40 @@ impl SlicePlan {
         scale: f32,
         oa: &mut [f32],
         ob: &mut [f32],
-        z: &mut [C32],
+        zbuf: &mut [C32],
         fft_scratch: &mut [C32],
     ) {
-        let (mf, ms) = (self.spec.m_fast, self.spec.m_slow);
-        let z = &mut z[..mf];
+        let (mf, ms, cf) = (self.spec.m_fast, self.spec.m_slow, self.cf);
         let plan = self
             .ifft_fast
             .as_ref()
             .expect("packed path planned when ≥ 2 fields");
-        for (i, r) in rows.enumerate() {
-            z.fill(C32::new(0.0, 0.0));
-            for c in 0..self.cf {
-                let a = ta[c * ms + r];
-                let b = tb[c * ms + r];
-                if c == 0 || 2 * c == mf {
-                    // DC and target Nyquist: only Re is meaningful (fold rule; c2r semantics)
-                    z[c] = C32::new(a.re, b.re);
-                } else {
-                    z[c] = C32::new(a.re - b.im, a.im + b.re);
-                    z[mf - c] = C32::new(a.re + b.im, b.re - a.im);
+        let r_base = rows.start;
+        for r0 in rows.clone().step_by(ROW_BLOCK) {
+            let nb = (r0 + ROW_BLOCK).min(rows.end) - r0;
+            let z = &mut zbuf[..nb * mf];
+            // only the gap between the positive and the mirrored negative columns needs zeros
+            for zr in z.chunks_exact_mut(mf) {
+                let hi = (mf + 1).saturating_sub(cf).max(cf);
+                zr[cf.min(mf)..hi.min(mf)].fill(C32::new(0.0, 0.0));
+            }
+            for c in 0..cf {
+                let ca = &ta[c * ms + r0..c * ms + r0 + nb];
+                let cb = &tb[c * ms + r0..c * ms + r0 + nb];
+                for (i, (&a, &b)) in ca.iter().zip(cb).enumerate() {
+                    let zr = &mut z[i * mf..(i + 1) * mf];
+                    if c == 0 || 2 * c == mf {
+                        // DC and target Nyquist: only Re is meaningful (fold rule; c2r semantics)
+                        zr[c] = C32::new(a.re, b.re);
+                    } else {
+                        zr[c] = C32::new(a.re - b.im, a.im + b.re);
+                        zr[mf - c] = C32::new(a.re + b.im, b.re - a.im);
+                    }
                 }
             }
             plan.process_with_scratch(z, fft_scratch);
-            let (ra, rb) = (&mut oa[i * mf..(i + 1) * mf], &mut ob[i * mf..(i + 1) * mf]);
+            let o0 = (r0 - r_base) * mf;
+            let (ra, rb) = (&mut oa[o0..o0 + nb * mf], &mut ob[o0..o0 + nb * mf]);
             for ((x, y), v) in ra.iter_mut().zip(rb.iter_mut()).zip(z.iter()) {
                 *x = v.re * scale;
                 *y = v.im * scale;
@@ -395,30 +410,40 @@ impl SlicePlan {
         rows: Range<usize>,
         scale: f32,
         o: &mut [f32],
-        h: &mut [C32],
+        hbuf: &mut [C32],
         fft_scratch: &mut [C32],
     ) -> Result<()> {
-        let (mf, ms) = (self.spec.m_fast, self.spec.m_slow);
+        let (mf, ms, cf) = (self.spec.m_fast, self.spec.m_slow, self.cf);
+        let mh = mf / 2 + 1;
         let plan = self
             .c2r_fast
             .as_ref()
             .expect("c2r planned for an odd number of fields");
-        let mh = h.len();
-        for (i, r) in rows.enumerate() {
-            h.fill(C32::new(0.0, 0.0));
-            for c in 0..self.cf {
-                h[c] = t[c * ms + r];
+        let r_base = rows.start;
+        for r0 in rows.clone().step_by(ROW_BLOCK) {
+            let nb = (r0 + ROW_BLOCK).min(rows.end) - r0;
+            let h = &mut hbuf[..nb * mh];
+            for hr in h.chunks_exact_mut(mh) {
+                hr[cf..].fill(C32::new(0.0, 0.0));
             }
-            // c2r requires these exactly real (it is also the "keep Re" of the fold rule)
-            h[0].im = 0.0;
-            if mf % 2 == 0 {
-                h[mh - 1].im = 0.0;
+            for c in 0..cf {
+                for (i, &v) in t[c * ms + r0..c * ms + r0 + nb].iter().enumerate() {
+                    h[i * mh + c] = v;
+                }
             }
-            let orow = &mut o[i * mf..(i + 1) * mf];
-            plan.process_with_scratch(h, orow, fft_scratch)
-                .map_err(|e| bad(format!("c2r failed: {e}")))?;
-            for v in orow.iter_mut() {
-                *v *= scale;
+            for (i, hr) in h.chunks_exact_mut(mh).enumerate() {
+                // c2r requires these exactly real (it is also the "keep Re" of the fold rule)
+                hr[0].im = 0.0;
+                if mf % 2 == 0 {
+                    hr[mh - 1].im = 0.0;
+                }
+                let o0 = (r0 - r_base + i) * mf;
+                let orow = &mut o[o0..o0 + mf];
+                plan.process_with_scratch(hr, orow, fft_scratch)
+                    .map_err(|e| bad(format!("c2r failed: {e}")))?;
+                for v in orow.iter_mut() {
+                    *v *= scale;
+                }
             }
         }
         Ok(())
@@ -553,6 +578,7 @@ mod tests {
         )
         .unwrap();
         let data_max = 1.0f64;
+        #[allow(clippy::type_complexity)]
         let cases: [(bool, &Vec<f32>, &[C64], bool, bool); 4] = [
             (fields.d, &out.d, &full_d, false, false),
             (fields.d_fast, &out.d_fast, &full_d, true, false),

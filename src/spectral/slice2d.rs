@@ -81,6 +81,10 @@ pub struct SlicePlan {
     cf: usize,
     map_fast: Vec<MapEntry>,
     map_slow: Vec<MapEntry>,
+    /// per slow entry: the first to hit its dst (assigns instead of accumulating)
+    slow_first: Vec<bool>,
+    /// slow output bins no entry reaches (zeroed per column; all others are assigned)
+    slow_gaps: Vec<Range<usize>>,
     ifft_slow: Arc<dyn Fft<f32>>,
     ifft_fast: Option<Arc<dyn Fft<f32>>>,
     c2r_fast: Option<Arc<dyn ComplexToReal<f32>>>,
@@ -130,6 +134,25 @@ impl SlicePlan {
         let map_fast = axis_map_half(spec.n_fast, spec.m_fast);
         let map_slow = axis_map_full(spec.n_slow, spec.m_slow);
         debug_assert_eq!(map_fast.len(), cf);
+        let mut hit = vec![false; spec.m_slow];
+        let slow_first: Vec<bool> = map_slow
+            .iter()
+            .map(|e| !std::mem::replace(&mut hit[e.dst], true))
+            .collect();
+        let mut slow_gaps = Vec::new();
+        let mut i = 0;
+        while i < hit.len() {
+            if hit[i] {
+                i += 1;
+                continue;
+            }
+            let j = hit[i..]
+                .iter()
+                .position(|&h| h)
+                .map_or(hit.len(), |p| i + p);
+            slow_gaps.push(i..j);
+            i = j;
+        }
         let mut planner = FftPlanner::<f32>::new();
         let ifft_slow = planner.plan_fft_inverse(spec.m_slow);
         let mut fft_scratch = ifft_slow.get_inplace_scratch_len();
@@ -166,6 +189,8 @@ impl SlicePlan {
             cf,
             map_fast,
             map_slow,
+            slow_first,
+            slow_gaps,
             ifft_slow,
             ifft_fast,
             c2r_fast,
@@ -341,12 +366,18 @@ impl SlicePlan {
         for c0 in (0..self.cf).step_by(ROW_BLOCK) {
             let c1 = (c0 + ROW_BLOCK).min(self.cf);
             let block = &mut t[c0 * ms..c1 * ms];
-            block.fill(C32::new(0.0, 0.0));
+            for col in block.chunks_exact_mut(ms) {
+                for g in &self.slow_gaps {
+                    col[g.clone()].fill(C32::new(0.0, 0.0));
+                }
+            }
             let fa = &ff[c0..c1];
-            for (es, &b) in self.map_slow.iter().zip(fs) {
+            for ((es, &b), &first) in self.map_slow.iter().zip(fs).zip(&self.slow_first) {
                 let srow = &src[es.src * hf + c0..es.src * hf + c1];
                 for (i, (&a, &v)) in fa.iter().zip(srow).enumerate() {
-                    block[i * ms + es.dst] += (a * b) * v;
+                    let x = (a * b) * v;
+                    let dst = &mut block[i * ms + es.dst];
+                    *dst = if first { x } else { *dst + x };
                 }
             }
         }

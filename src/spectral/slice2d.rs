@@ -224,8 +224,9 @@ impl SlicePlan {
     /// pixels, for the output rows (slow-axis output indices) in `rows` only. `d_spec`:
     /// `[n_slow][n_fast/2+1]`; `e_spec`: the second field of the same shape (required iff `e` is
     /// requested; resampled and shifted, no derivative). Each requested output is
-    /// `[rows.len()][m_fast]` real f32 times `scale`; d_fast / d_slow are derivatives per STORED
-    /// sample. Errors (never panics) on wrong buffer lengths or rows outside 0..m_slow.
+    /// `[rows.len()][m_fast]` real f32 times `scale` (transforms unnormalised: `scale =
+    /// 1/(n_fast·n_slow)` gives the interpolant of this slice itself); d_fast / d_slow are
+    /// derivatives per STORED sample (factor 2πik/n with the stored n). Errors (never panics) on wrong buffer lengths or rows outside 0..m_slow.
     #[allow(clippy::too_many_arguments)]
     pub fn execute(
         &self,

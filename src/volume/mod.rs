@@ -33,7 +33,9 @@ impl Dtype {
     }
     pub fn from_code(c: u8) -> Option<Dtype> {
         use Dtype::*;
-        [U8, I8, U16, I16, U32, I32, F32, F64].get(c as usize).copied()
+        [U8, I8, U16, I16, U32, I32, F32, F64]
+            .get(c as usize)
+            .copied()
     }
     pub fn name(self) -> &'static str {
         match self {
@@ -81,8 +83,14 @@ pub struct RawOptions {
     pub header_bytes: u64,
 }
 
+pub mod dicom;
+pub mod formats;
+pub mod mhd;
+pub mod nifti;
 pub mod nrrd;
 pub mod raw;
+pub mod tiff;
+pub mod zarr;
 
 /// Opens `path`: raw when `raw.dims` is given, otherwise by content/extension (NRRD `.nrrd`/`.nhdr`).
 pub fn open(path: &Path, raw: &RawOptions) -> Result<Box<dyn PlaneReader>> {

@@ -40,22 +40,13 @@ pub enum Error {
 
 impl Error {
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        Error::Io {
-            path: path.into(),
-            source,
-        }
+        Error::Io { path: path.into(), source }
     }
     pub fn invalid(path: impl Into<PathBuf>, what: impl Into<String>) -> Self {
-        Error::Invalid {
-            path: path.into(),
-            what: what.into(),
-        }
+        Error::Invalid { path: path.into(), what: what.into() }
     }
     pub fn unsupported(path: impl Into<PathBuf>, what: impl Into<String>) -> Self {
-        Error::Unsupported {
-            path: path.into(),
-            what: what.into(),
-        }
+        Error::Unsupported { path: path.into(), what: what.into() }
     }
     pub fn usage(what: impl Into<String>) -> Self {
         Error::Usage(what.into())

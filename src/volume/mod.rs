@@ -33,9 +33,7 @@ impl Dtype {
     }
     pub fn from_code(c: u8) -> Option<Dtype> {
         use Dtype::*;
-        [U8, I8, U16, I16, U32, I32, F32, F64]
-            .get(c as usize)
-            .copied()
+        [U8, I8, U16, I16, U32, I32, F32, F64].get(c as usize).copied()
     }
     pub fn name(self) -> &'static str {
         match self {

@@ -570,12 +570,14 @@ impl DicomReader {
                 let c = normalize([iop[3], iop[4], iop[5]]);
                 match (r, c) {
                     (Some(r), Some(c)) if dot(r, c).abs() < 1e-3 => (r, c),
-                    _ => return Err(dcm_err(
-                        &h0.path,
-                        format!(
+                    _ => {
+                        return Err(dcm_err(
+                            &h0.path,
+                            format!(
                             "ImageOrientationPatient {iop:?} is not two orthogonal unit vectors"
                         ),
-                    )),
+                        ))
+                    }
                 }
             }
             None => ([1.0, 0.0, 0.0], [0.0, 1.0, 0.0]),
@@ -632,10 +634,11 @@ impl DicomReader {
             for i in 0..n - 1 {
                 let di = p[i + 1] - p[i];
                 if (di - median).abs() > tol {
-                    let what = if di > 1.5 * median {
+                    let mult = (di / median).round();
+                    let what = if mult >= 2.0 && (di - mult * median).abs() <= tol * mult {
                         format!(
                             "gap in the series: {:.4} mm between slices at {:.4} mm ({}) and {:.4} mm ({}), the usual step is {:.4} mm (about {} missing slice(s))",
-                            di, p[i], name(i), p[i + 1], name(i + 1), median, ((di / median).round() as i64 - 1).max(1)
+                            di, p[i], name(i), p[i + 1], name(i + 1), median, mult as i64 - 1
                         )
                     } else {
                         format!(

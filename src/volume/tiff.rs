@@ -97,16 +97,33 @@ fn page_info(path: &Path, d: &mut Dec, page: usize) -> Result<PageInfo> {
     let what = format!("page {page}");
     let (width, height) = d.dimensions().map_err(|e| terr(path, &what, e))?;
     let colortype = d.colortype().map_err(|e| terr(path, &what, e))?;
-    let sample_format = d
-        .find_tag_unsigned::<u16>(Tag::SampleFormat)
+    // One value per sample (a list for RGB): the first decides, mixed formats are refused by colortype.
+    let sample_format = match d
+        .find_tag(Tag::SampleFormat)
         .map_err(|e| terr(path, &what, e))?
-        .unwrap_or(1);
+    {
+        None => 1,
+        Some(v) => first_unsigned(&v)
+            .ok_or_else(|| Error::invalid(path, format!("TIFF {what}: bad SampleFormat {v:?}")))?,
+    };
     Ok(PageInfo {
         width,
         height,
         colortype,
         sample_format,
     })
+}
+
+fn first_unsigned(v: &tiff::decoder::ifd::Value) -> Option<u16> {
+    use tiff::decoder::ifd::Value::*;
+    match v {
+        Byte(x) => Some(*x as u16),
+        Short(x) => Some(*x),
+        Unsigned(x) => u16::try_from(*x).ok(),
+        UnsignedBig(x) => u16::try_from(*x).ok(),
+        List(l) => l.first().and_then(first_unsigned),
+        _ => None,
+    }
 }
 
 fn page_dtype(path: &Path, p: &PageInfo) -> Result<Dtype> {

@@ -273,6 +273,40 @@ fn dicom_unsupported_transfer_syntax() {
     assert!(matches!(e, Error::Unsupported { .. }), "{e}");
     let name = files[12].file_name().unwrap().to_string_lossy().to_string();
     assert_msg(&e, &name, &["1.2.840.10008.1.2.4.80", "JPEG-LS"]);
+    // An undecodable file of another series does not stop the chosen one.
+    let (tmp, files) = copy_series(&[]);
+    edit_dicom(&files[107], |o| {
+        o.put(DataElement::new(
+            tags::SERIES_INSTANCE_UID,
+            VR::UI,
+            PrimitiveValue::from("1.2.3"),
+        ));
+    });
+    patch_transfer_syntax(&files[107], "1.2.840.10008.1.2.4.80");
+    let main_uid = ct_expected()["files"]["dicom/"]["series_instance_uid"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let opts = FormatOptions {
+        dicom_series: Some(main_uid),
+        ..Default::default()
+    };
+    let o = formats::open_other_with(tmp.path(), &opts)
+        .unwrap()
+        .unwrap();
+    assert_eq!(o.reader.meta().dims, [256, 256, 107]);
+    let opts = FormatOptions {
+        dicom_series: Some("1.2.3".into()),
+        ..Default::default()
+    };
+    let e = formats::open_other_with(tmp.path(), &opts)
+        .unwrap()
+        .unwrap_err();
+    assert_msg(
+        &e,
+        &files[107].file_name().unwrap().to_string_lossy(),
+        &["JPEG-LS"],
+    );
     // An unknown UID.
     let (tmp, files) = copy_series(&[]);
     patch_transfer_syntax(&files[3], "1.2.3.4.5.6");

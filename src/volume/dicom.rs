@@ -56,6 +56,8 @@ pub struct SeriesInfo {
 struct FileHeader {
     path: PathBuf,
     ts: String,
+    /// Why the pixel data cannot be decoded (reported only if the file is used).
+    ts_problem: Option<String>,
     sop_class: String,
     series_uid: String,
     modality: String,
@@ -113,8 +115,10 @@ fn arr<const N: usize>(v: Option<Vec<f64>>) -> Option<[f64; N]> {
         })
 }
 
-/// Reads the file meta group and checks that the transfer syntax can be decoded.
-fn check_transfer_syntax(path: &Path) -> Result<String> {
+/// Reads the file meta group: the transfer syntax UID and, when its pixel data cannot be decoded
+/// by this build, the error to give if the file turns out to be needed. A UID whose data set
+/// cannot even be parsed is an error at once.
+fn check_transfer_syntax(path: &Path) -> Result<(String, Option<String>)> {
     let mut f = BufReader::new(File::open(path).map_err(|e| Error::io(path, e))?);
     f.seek(SeekFrom::Start(128))
         .map_err(|e| Error::io(path, e))?;
@@ -126,19 +130,26 @@ fn check_transfer_syntax(path: &Path) -> Result<String> {
             path,
             format!("DICOM transfer syntax {ts} is unknown"),
         )),
-        Some(t) if !t.can_decode_all() || t.is_unsupported() => Err(Error::unsupported(
+        Some(t) if t.is_unsupported() || !t.can_decode_dataset() => Err(Error::unsupported(
             path,
             format!(
-                "DICOM transfer syntax {ts} ({}): its pixel data cannot be decoded by this build",
+                "DICOM transfer syntax {ts} ({}) cannot be read by this build",
                 t.name()
             ),
         )),
-        Some(_) => Ok(ts),
+        Some(t) if !t.can_decode_all() => {
+            let why = format!(
+                "DICOM transfer syntax {ts} ({}): its pixel data cannot be decoded by this build",
+                t.name()
+            );
+            Ok((ts, Some(why)))
+        }
+        Some(_) => Ok((ts, None)),
     }
 }
 
 fn read_header(path: &Path) -> Result<Option<FileHeader>> {
-    let ts = check_transfer_syntax(path)?;
+    let (ts, ts_problem) = check_transfer_syntax(path)?;
     let obj = OpenFileOptions::new()
         .read_until(tags::PIXEL_DATA)
         .open_file(path)
@@ -290,6 +301,7 @@ fn read_header(path: &Path) -> Result<Option<FileHeader>> {
     Ok(Some(FileHeader {
         path: path.to_path_buf(),
         ts,
+        ts_problem,
         series_uid: get_str(o, tags::SERIES_INSTANCE_UID).unwrap_or_default(),
         modality: get_str(o, tags::MODALITY).unwrap_or_default(),
         description: get_str(o, tags::SERIES_DESCRIPTION).unwrap_or_default(),
@@ -492,6 +504,9 @@ impl DicomReader {
     }
 
     fn build(source: &Path, headers: Vec<FileHeader>) -> Result<DicomReader> {
+        if let Some(h) = headers.iter().find(|h| h.ts_problem.is_some()) {
+            return Err(Error::unsupported(&h.path, h.ts_problem.clone().unwrap()));
+        }
         let h0 = &headers[0];
         let fmt = PixelFormat {
             rows: h0.rows,

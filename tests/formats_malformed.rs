@@ -889,6 +889,25 @@ fn tiff_multipage_inconsistent_and_truncated() {
         Ok(mut r) => read_all(r.as_mut()).unwrap_err(),
     };
     assert_msg(&e, "cut.tif", &[]);
+    // ImageJ hyperstack with two channels: refused (pages would interleave channels and slices).
+    let p = tmp.path().join("channels.tif");
+    {
+        let f = std::fs::File::create(&p).unwrap();
+        let mut enc = tiff::encoder::TiffEncoder::new(f).unwrap();
+        for _ in 0..4 {
+            let mut im = enc
+                .new_image::<tiff::encoder::colortype::GrayI16>(2, 2)
+                .unwrap();
+            im.encoder()
+                .write_tag(
+                    tiff::tags::Tag::ImageDescription,
+                    "ImageJ=1.11a\nimages=4\nchannels=2\nslices=2\nhyperstack=true\n",
+                )
+                .unwrap();
+            im.write_data(&[1i16, 2, 3, 4]).unwrap();
+        }
+    }
+    assert_msg(&open_err(&p), "channels.tif", &["channels=2"]);
     // RGB is refused by name.
     let p = tmp.path().join("rgb.tif");
     {

@@ -183,14 +183,17 @@ fn read_header(path: &Path) -> Result<Option<FileHeader>> {
             format!("DICOM PhotometricInterpretation {pi}"),
         ));
     }
-    let bits_allocated = need_u32(tags::BITS_ALLOCATED, "BitsAllocated")? as u16;
-    let bits_stored = get_u32(o, tags::BITS_STORED).unwrap_or(bits_allocated as u32) as u16;
-    let high_bit = get_u32(o, tags::HIGH_BIT).unwrap_or(bits_stored as u32 - 1) as u16;
+    // Clamp before narrowing so that absurd values fail the check below instead of wrapping.
+    let small = |v: u32| v.min(u16::MAX as u32) as u16;
+    let bits_allocated = small(need_u32(tags::BITS_ALLOCATED, "BitsAllocated")?);
+    let bits_stored = small(get_u32(o, tags::BITS_STORED).unwrap_or(bits_allocated as u32));
+    let high_bit =
+        small(get_u32(o, tags::HIGH_BIT).unwrap_or((bits_stored as u32).saturating_sub(1)));
     if !matches!(bits_allocated, 8 | 16 | 32)
         || bits_stored == 0
         || bits_stored > bits_allocated
         || high_bit >= bits_allocated
-        || high_bit + 1 < bits_stored
+        || (high_bit as u32) + 1 < bits_stored as u32
     {
         return Err(Error::unsupported(
             path,

@@ -211,6 +211,21 @@ fn page_spacing(path: &Path, d: &mut Dec) -> Result<([f64; 3], Option<u64>)> {
         .filter(|v| v.is_finite() && *v > 0.0)
         .map(|v| v * ij_unit.unwrap_or(1.0))
         .unwrap_or(1.0);
+    if imagej {
+        // Hyperstacks interleave channels/time points with the slices: refuse rather than mix them.
+        for key in ["channels", "frames"] {
+            if let Some(n) = imagej_field(&desc, key).and_then(|s| s.parse::<u64>().ok()) {
+                if n > 1 {
+                    return Err(Error::unsupported(
+                        path,
+                        format!(
+                            "ImageJ hyperstack with {key}={n} (only one channel and time point)"
+                        ),
+                    ));
+                }
+            }
+        }
+    }
     let images = if imagej {
         imagej_field(&desc, "images").and_then(|s| s.parse::<u64>().ok())
     } else {

@@ -83,8 +83,14 @@ pub struct RawOptions {
     pub header_bytes: u64,
 }
 
+pub mod dicom;
+pub mod formats;
+pub mod mhd;
+pub mod nifti;
 pub mod nrrd;
 pub mod raw;
+pub mod tiff;
+pub mod zarr;
 
 pub use nrrd::NrrdReader;
 pub use raw::RawReader;

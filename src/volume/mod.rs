@@ -96,14 +96,24 @@ pub use nrrd::NrrdReader;
 pub use raw::RawReader;
 
 /// The formats `open` recognises by content, for the "unsupported" message.
-pub const SUPPORTED_FORMATS: &str =
-    "NRRD (.nrrd, or .nhdr with a detached data file; raw or gzip encoding), and headerless raw with --raw-dims/--raw-dtype";
+pub const SUPPORTED_FORMATS: &str = "NRRD (.nrrd, or .nhdr with a detached data file; raw or gzip encoding), \
+DICOM series (a directory) or multi-frame file, NIfTI-1/2 (.nii, .nii.gz, .hdr/.img), MetaImage (.mhd, .mha), \
+TIFF (multi-page file or a directory of slices), OME-Zarr (NGFF 0.4 directory), \
+and headerless raw with --raw-dims/--raw-dtype";
 
 /// Opens `path`: raw when `raw.dims` is given, otherwise by content (NRRD magic `NRRD000`); the
 /// other raw fields only apply to raw input and are ignored otherwise (a CLI may carry defaults).
 pub fn open(path: &Path, raw: &RawOptions) -> Result<Box<dyn PlaneReader>> {
+    open_with(path, raw, &formats::FormatOptions::default())
+}
+
+/// As [`open`], with the options of the DICOM and OME-Zarr readers (series, level).
+pub fn open_with(path: &Path, raw: &RawOptions, opts: &formats::FormatOptions) -> Result<Box<dyn PlaneReader>> {
     if raw.dims.is_some() {
         return Ok(Box::new(RawReader::open(path, raw)?));
+    }
+    if let Some(r) = formats::open_other_with(path, opts) {
+        return r.map(|o| o.reader);
     }
     match detect(path)? {
         // The one dispatch point: readers for other formats (DICOM, NIfTI, TIFF, Zarr, MHD) add a

@@ -282,34 +282,43 @@ impl Blob {
         }
     }
 
-    fn inside(&self, p: [f64; 3]) -> bool {
+    /// Partial-volume coverage of the voxel centred at `p` (normalised units; `h` = voxel size per
+    /// axis in the same units), from the signed distance estimate (q − 1)/|∇q| in voxels: a smooth
+    /// edge about two voxels wide, like a scanner's point spread.
+    fn coverage(&self, p: [f64; 3], h: [f64; 3]) -> f64 {
+        let mut cov = 1.0;
         if let Some((a, lo, hi)) = self.clip {
-            if p[a] < lo || p[a] > hi {
-                return false;
+            cov *= edge((p[a] - lo) / h[a]) * edge((hi - p[a]) / h[a]);
+            if cov == 0.0 {
+                return 0.0;
             }
         }
         let (s, c) = self.phi.sin_cos();
         let d = [p[0] - self.c[0], p[1] - self.c[1], p[2] - self.c[2]];
-        let q1 = c * d[0] + s * d[1];
-        let q2 = -s * d[0] + c * d[1];
-        let q3 = d[2];
-        (q1 / self.semi[0]).powi(2) + (q2 / self.semi[1]).powi(2) + (q3 / self.semi[2]).powi(2)
-            <= 1.0
+        let r = [c * d[0] + s * d[1], -s * d[0] + c * d[1], d[2]];
+        let q: f64 = (0..3).map(|a| (r[a] / self.semi[a]).powi(2)).sum();
+        // ∂q/∂r_a = 2 r_a / s_a²; back to p by the rotation's transpose; to voxels by h.
+        let g = [2.0 * r[0] / self.semi[0].powi(2), 2.0 * r[1] / self.semi[1].powi(2), 2.0 * r[2] / self.semi[2].powi(2)];
+        let gp = [c * g[0] - s * g[1], s * g[0] + c * g[1], g[2]];
+        let gv = ((gp[0] * h[0]).powi(2) + (gp[1] * h[1]).powi(2) + (gp[2] * h[2]).powi(2)).sqrt();
+        let dist = if gv > 0.0 { (q - 1.0) / gv } else { f64::NEG_INFINITY };
+        cov * edge(-dist)
     }
 
     /// The x-interval (in normalised units) of the row (·, y, z) inside the blob, before clipping
     /// by index. The blob is convex, so it is one interval.
-    fn row_interval(&self, y: f64, z: f64) -> Option<(f64, f64)> {
+    fn row_interval(&self, y: f64, z: f64, grow: f64) -> Option<(f64, f64)> {
+        let semi = self.semi.map(|a| a + grow);
         let (s, c) = self.phi.sin_cos();
         let (py, pz) = (y - self.c[1], z - self.c[2]);
         let (i1, i2) = (
-            1.0 / (self.semi[0] * self.semi[0]),
-            1.0 / (self.semi[1] * self.semi[1]),
+            1.0 / (semi[0] * semi[0]),
+            1.0 / (semi[1] * semi[1]),
         );
         // q1 = c t + s py, q2 = −s t + c py, t = x − cx.
         let a = c * c * i1 + s * s * i2;
         let b = 2.0 * py * s * c * (i1 - i2);
-        let cc = py * py * (s * s * i1 + c * c * i2) + (pz / self.semi[2]).powi(2) - 1.0;
+        let cc = py * py * (s * s * i1 + c * c * i2) + (pz / semi[2]).powi(2) - 1.0;
         let disc = b * b - 4.0 * a * cc;
         if disc < 0.0 {
             return None;
@@ -322,11 +331,11 @@ impl Blob {
         if let Some((axis, l, h)) = self.clip {
             match axis {
                 0 => {
-                    lo = lo.max(l);
-                    hi = hi.min(h);
+                    lo = lo.max(l - grow);
+                    hi = hi.min(h + grow);
                 }
-                1 if y < l || y > h => return None,
-                2 if z < l || z > h => return None,
+                1 if y < l - grow || y > h + grow => return None,
+                2 if z < l - grow || z > h + grow => return None,
                 _ => {}
             }
         }
@@ -336,7 +345,9 @@ impl Blob {
 
 /// A CT-like head phantom: a 3D Shepp–Logan-style skull shell (≈2000), brain (≈1020), ventricles
 /// (≈980), small lesions, thin high-contrast rods and plates, and mild noise hashed from the voxel
-/// index and seed (any plane can be generated alone). Values are integers in [0, 65535]: air 0.
+/// index and seed (any plane can be generated alone). Edges are smooth partial-volume ramps about two
+/// voxels wide (as a scanner's point spread blurs them), so surfaces are not voxel staircases. Values are
+/// integers in [0, 65535]: air 0.
 /// Voxel i on an axis of N sits at normalised u = (2i + 1)/N − 1.
 #[derive(Clone, Debug)]
 pub struct Phantom {
@@ -465,12 +476,15 @@ impl Phantom {
     /// The value of voxel `idx` (direct inside tests; [`Phantom::plane`] must agree exactly).
     pub fn value(&self, idx: [usize; 3]) -> f32 {
         let p = [0, 1, 2].map(|a| Self::norm(idx[a], self.dims[a]));
-        let base: f64 = self
-            .blobs
-            .iter()
-            .filter(|b| b.inside(p))
-            .map(|b| b.value)
-            .sum();
+        let h = self.voxel_size();
+        // Same terms in the same order as `plane` (which skips the zero ones: adding 0 is exact).
+        let mut base = 0.0f64;
+        for b in &self.blobs {
+            let c = b.coverage(p, h);
+            if c > 0.0 {
+                base += b.value * c;
+            }
+        }
         self.finish(base, idx[0], idx[1], idx[2])
     }
 
@@ -490,52 +504,32 @@ impl Phantom {
             return;
         }
         let zn = Self::norm(z, nz);
+        let h = self.voxel_size();
+        // Voxels farther than EDGE_HALF_WIDTH outside get no coverage; a margin of twice that on
+        // the row intervals is ample for the distance estimate.
+        let grow = 2.0 * EDGE_HALF_WIDTH * h.iter().cloned().fold(0.0, f64::max);
         out.par_chunks_mut(nx).enumerate().for_each_init(
             || vec![0f64; nx],
             |acc, (j, row)| {
                 acc.iter_mut().for_each(|a| *a = 0.0);
                 let yn = Self::norm(j, ny);
                 for b in &self.blobs {
-                    let Some((lo, hi)) = b.row_interval(yn, zn) else {
+                    let Some((lo, hi)) = b.row_interval(yn, zn, grow) else {
                         continue;
                     };
-                    let inside = |i: usize| b.inside([Self::norm(i, nx), yn, zn]);
                     // u = (2i+1)/N − 1  ⇔  i = ((u + 1)N − 1)/2.
                     let to_i = |u: f64| ((u + 1.0) * nx as f64 - 1.0) / 2.0;
-                    let (fl, fh) = (to_i(lo).ceil(), to_i(hi).floor());
-                    if fh < -1.0 || fl > nx as f64 {
+                    let (fl, fh) = (to_i(lo).floor() - 1.0, to_i(hi).ceil() + 1.0);
+                    if fh < 0.0 || fl > (nx - 1) as f64 {
                         continue;
                     }
-                    let clamp_i = |f: f64| f.clamp(0.0, (nx - 1) as f64) as usize;
-                    let (mut i0, mut i1) = (clamp_i(fl), clamp_i(fh));
-                    if i0 > i1 {
-                        // No centre strictly inside by the quadratic: check the two neighbours.
-                        if inside(i1) {
-                            i0 = i1;
-                        } else if inside(i0) {
-                            i1 = i0;
-                        } else {
-                            continue;
+                    let i0 = fl.max(0.0) as usize;
+                    let i1 = fh.min((nx - 1) as f64) as usize;
+                    for (i, a) in acc.iter_mut().enumerate().take(i1 + 1).skip(i0) {
+                        let c = b.coverage([Self::norm(i, nx), yn, zn], h);
+                        if c > 0.0 {
+                            *a += b.value * c;
                         }
-                    }
-                    // Snap both ends to the exact inside test (the run is contiguous: convex blob).
-                    while i0 < i1 && !inside(i0) {
-                        i0 += 1;
-                    }
-                    while i1 > i0 && !inside(i1) {
-                        i1 -= 1;
-                    }
-                    if !inside(i0) {
-                        continue;
-                    }
-                    while i0 > 0 && inside(i0 - 1) {
-                        i0 -= 1;
-                    }
-                    while i1 + 1 < nx && inside(i1 + 1) {
-                        i1 += 1;
-                    }
-                    for a in &mut acc[i0..=i1] {
-                        *a += b.value;
                     }
                 }
                 for (i, (o, &base)) in row.iter_mut().zip(acc.iter()).enumerate() {
@@ -544,7 +538,22 @@ impl Phantom {
             },
         );
     }
+
+    /// One voxel in normalised units, per axis.
+    fn voxel_size(&self) -> [f64; 3] {
+        self.dims.map(|n| 2.0 / n.max(1) as f64)
+    }
 }
+
+/// Edge profile of the phantom at signed distance `t` voxels inside a surface: 0 below −1.5, 1
+/// above 1.5, a C² smootherstep between (a scanner-like blur; exact zeros keep row intervals exact).
+fn edge(t: f64) -> f64 {
+    let x = ((t + EDGE_HALF_WIDTH) / (2.0 * EDGE_HALF_WIDTH)).clamp(0.0, 1.0);
+    x * x * x * (x * (6.0 * x - 15.0) + 10.0)
+}
+
+/// Half-width of the phantom's edge profile, voxels.
+const EDGE_HALF_WIDTH: f64 = 1.5;
 
 /// SplitMix64 finaliser.
 fn mix(mut x: u64) -> u64 {

@@ -37,22 +37,26 @@ fn run() -> fv::Result<()> {
     let meta = VolumeMeta { dims, spacing: p.spacing(), dtype: Dtype::U16, source: PathBuf::from("phantom") };
     let mut reader = PhantomReader { p, meta };
     let fvs_path = dir.join("phantom.fvs");
-    let plan = PrepPlan::new(reader.meta(), &PrepOptions { mem: 256 << 20, ..Default::default() })?;
+    let plan = PrepPlan::new(
+        reader.meta(),
+        &PrepOptions { mem: 256 << 20, ..Default::default() },
+    )?;
     eprintln!("fv-demo: preprocessing a {}x{}x{} phantom into {}", dims[0], dims[1], dims[2], fvs_path.display());
     fv::prep::run(&mut reader, &plan, &fvs_path, false)?;
     let fvs = fv::store::Fvs::open(&fvs_path)?;
     let h = fvs.header();
     let geom = StoredGeom { dims_orig: h.dims_orig, border: h.border, dims: h.dims, spacing: h.spacing };
-    // Soft tissue faint and warm, bone opaque and off-white (phantom units: air 0, brain ≈1020, bone ≈2000).
+    // Soft tissue faint and warm, bone translucent off-white, the thin dense rods brightest (phantom units: air 0, brain ≈1020, bone ≈2000).
     let pt = |value: f64, rgba: [f32; 4]| TfPoint { value, rgba };
     let tf = TransferFunction::new(
         vec![
             pt(0.0, [0.0, 0.0, 0.0, 0.0]),
             pt(900.0, [0.8, 0.5, 0.4, 0.0]),
-            pt(1040.0, [0.9, 0.55, 0.45, 0.01]),
-            pt(1400.0, [0.9, 0.8, 0.7, 0.02]),
-            pt(1800.0, [1.0, 0.97, 0.9, 0.8]),
-            pt(3000.0, [1.0, 1.0, 1.0, 1.0]),
+            pt(1000.0, [0.9, 0.55, 0.45, 0.004]),
+            pt(1100.0, [0.9, 0.6, 0.5, 0.01]),
+            pt(1400.0, [0.9, 0.8, 0.7, 0.0]),
+            pt(1900.0, [1.0, 0.97, 0.9, 0.05]),
+            pt(2600.0, [1.0, 1.0, 1.0, 0.5]),
         ],
         1.0,
         Path::new("fv-demo"),

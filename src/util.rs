@@ -212,3 +212,17 @@ mod tests {
         assert_ne!(mode, 0o600, "outputs get the umask's permissions, not tempfile's");
     }
 }
+
+/// Makes freed buffers go back to the operating system. glibc raises its mmap threshold after a
+/// large buffer is freed, so later buffers of the same size come from the heap arenas (one per
+/// thread) and stay resident after they are freed; over a render that piles up hundreds of MiB
+/// that no stage holds. A fixed threshold keeps every large buffer in its own mapping, released
+/// on free, so the resident set follows the plan's accounting. Binaries call this first.
+pub fn tune_allocator() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only changes allocator parameters; it is called before any threads exist.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 1 << 20);
+        libc::mallopt(libc::M_ARENA_MAX, 2);
+    }
+}

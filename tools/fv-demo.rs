@@ -29,6 +29,7 @@ impl PlaneReader for PhantomReader {
 }
 
 fn run() -> fv::Result<()> {
+    fv::util::tune_allocator();
     fv::interrupt::install();
     let dir = std::env::args().nth(1).map(PathBuf::from).unwrap_or_else(|| PathBuf::from("fv-demo-out"));
     std::fs::create_dir_all(&dir).map_err(|e| fv::Error::io(&dir, e))?;

@@ -247,6 +247,7 @@ fn run() -> Result<()> {
 }
 
 fn main() -> ExitCode {
+    fv::util::tune_allocator();
     fv::interrupt::install();
     match run() {
         Ok(()) => ExitCode::SUCCESS,

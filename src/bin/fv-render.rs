@@ -126,6 +126,7 @@ fn parse_size(s: &str) -> Result<[usize; 2]> {
 }
 
 fn run() -> Result<()> {
+    fv::util::tune_allocator();
     fv::interrupt::install();
     let args = Args::parse();
     let out = args.output.clone();

@@ -232,7 +232,7 @@ pub fn detect(path: &Path) -> Option<Format> {
     }
     let name = lower_name(path);
     let mut head = [0u8; 132];
-    let n = File::open(path)
+    let n = open_regular_nonblocking(path)
         .and_then(|mut f| read_up_to(&mut f, &mut head))
         .unwrap_or(0);
     let head = &head[..n];
@@ -253,7 +253,7 @@ pub fn detect(path: &Path) -> Option<Format> {
     if n >= 2 && head[0] == 0x1f && head[1] == 0x8b {
         // gzip: look at the decompressed start for a NIfTI header.
         let mut buf = [0u8; 348];
-        let m = File::open(path)
+        let m = open_regular_nonblocking(path)
             .map(|f| flate2::read::MultiGzDecoder::new(BufReader::new(f)))
             .and_then(|mut d| read_up_to(&mut d, &mut buf))
             .unwrap_or(0);
@@ -282,10 +282,28 @@ pub(crate) fn is_tiff_name(p: &Path) -> bool {
 /// True when `p` is a file with the DICOM preamble ("DICM" at byte 128).
 pub(crate) fn sniff_dicom(p: &Path) -> bool {
     let mut head = [0u8; 132];
-    match File::open(p).and_then(|mut f| read_up_to(&mut f, &mut head)) {
+    match open_regular_nonblocking(p).and_then(|mut f| read_up_to(&mut f, &mut head)) {
         Ok(132) => &head[128..132] == b"DICM",
         _ => false,
     }
+}
+
+/// Opens `p` for reading and refuses anything but a regular file. `O_NONBLOCK` makes opening a FIFO
+/// return at once instead of waiting for a writer (a blocked open would also ignore SIGINT/SIGTERM,
+/// whose handler only sets a flag); on a regular file the flag has no effect.
+pub(crate) fn open_regular_nonblocking(p: &Path) -> std::io::Result<File> {
+    use std::os::unix::fs::OpenOptionsExt;
+    let f = std::fs::OpenOptions::new()
+        .read(true)
+        .custom_flags(libc::O_NONBLOCK)
+        .open(p)?;
+    if !f.metadata()?.is_file() {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            "not a regular file (directory, FIFO or device)",
+        ));
+    }
+    Ok(f)
 }
 
 /// Reads until `buf` is full or EOF; returns the count.
@@ -414,7 +432,7 @@ impl SeqStream {
     }
 
     fn reopen(&mut self) -> Result<()> {
-        let mut f = File::open(&self.path).map_err(|e| Error::io(&self.path, e))?;
+        let mut f = open_regular_nonblocking(&self.path).map_err(|e| Error::io(&self.path, e))?;
         f.seek(SeekFrom::Start(self.file_offset))
             .map_err(|e| Error::io(&self.path, e))?;
         let b = BufReader::with_capacity(1 << 16, f);
@@ -455,7 +473,7 @@ impl SeqStream {
     pub(crate) fn read_at(&mut self, offset: u64, buf: &mut [u8]) -> Result<()> {
         if self.compression == Compression::None {
             if self.raw.is_none() {
-                self.raw = Some(File::open(&self.path).map_err(|e| Error::io(&self.path, e))?);
+                self.raw = Some(open_regular_nonblocking(&self.path).map_err(|e| Error::io(&self.path, e))?);
             }
             let f = self.raw.as_mut().unwrap();
             let at = self.file_offset.checked_add(offset).ok_or_else(|| {

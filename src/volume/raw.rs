@@ -15,7 +15,15 @@ use std::path::{Path, PathBuf};
 pub fn open_regular(path: &Path) -> Result<(File, u64)> {
     let md = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
     check_regular(path, &md)?;
-    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    // O_NONBLOCK: if the path was replaced by a FIFO in between, open returns instead of hanging.
+    let file = {
+        use std::os::unix::fs::OpenOptionsExt;
+        std::fs::OpenOptions::new()
+            .read(true)
+            .custom_flags(libc::O_NONBLOCK)
+            .open(path)
+            .map_err(|e| Error::io(path, e))?
+    };
     // Re-check on the opened handle: the path may have been replaced in between.
     let md = file.metadata().map_err(|e| Error::io(path, e))?;
     check_regular(path, &md)?;

@@ -65,7 +65,7 @@ impl Error {
             stage: stage.into(),
             need,
             have,
-            need_h: crate::util::format_bytes(need),
+            need_h: crate::util::format_bytes_ceil(need),
             have_h: crate::util::format_bytes(have),
         }
     }

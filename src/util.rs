@@ -44,6 +44,23 @@ pub fn format_bytes(b: u64) -> String {
     }
 }
 
+/// Formats a byte count for humans, rounded up (`8401120` → `8.1M`), so that the text parsed back
+/// by [`parse_size`] is never below `b`: what a "use --mem X" hint needs.
+pub fn format_bytes_ceil(b: u64) -> String {
+    const K: f64 = 1024.0;
+    let f = b as f64;
+    let up = |unit: f64, scale: f64| (f / unit * scale).ceil() / scale;
+    if f >= K * K * K {
+        format!("{:.2}G", up(K * K * K, 100.0))
+    } else if f >= K * K {
+        format!("{:.1}M", up(K * K, 10.0))
+    } else if f >= K {
+        format!("{:.1}K", up(K, 10.0))
+    } else {
+        format!("{b}B")
+    }
+}
+
 /// An output file written under a temporary name in the target directory and renamed into place
 /// by [`AtomicFile::commit`] after an fsync. Dropping it without commit removes the temporary file,
 /// so an error or an interrupt never leaves a partial output and never touches an existing target.
@@ -191,6 +208,15 @@ mod tests {
         assert!(parse_size("-1G").is_err());
         assert!(parse_size("abc").is_err());
         assert!(parse_size("0").is_err());
+    }
+    #[test]
+    fn ceil_sizes_parse_back_to_at_least_the_value() {
+        assert_eq!(format_bytes_ceil(8401120), "8.1M");
+        assert_eq!(format_bytes_ceil(8 << 20), "8.0M");
+        for b in [1u64, 1023, 1024, 1025, 25952816, (3 << 30) + 1, 999_999_999_999] {
+            let s = format_bytes_ceil(b);
+            assert!(parse_size(&s).unwrap() >= b, "{b} -> {s}");
+        }
     }
     #[test]
     fn atomic_leaves_nothing_on_drop() {

@@ -51,7 +51,15 @@ impl OutType {
 /// (u16), round(65535v) − 32768 (i16); phantom values as is (u16), minus 1024 (i16, Hounsfield
 /// units) or round(v/16) (u8).
 #[derive(Parser, Debug)]
-#[command(name = "fv-synth", version)]
+#[command(
+    name = "fv-synth",
+    version,
+    after_help = "Examples:
+  fv-synth marschner-lobb -o ml.nrrd
+  fv-synth bandlimited --dims 64,48,40 --seed 7 -o bl.nrrd
+  fv-synth phantom --dims 256,256,200 --dtype i16 -o head.nrrd
+  fv-synth bandlimited --dims 32 --dtype u8 -q -o small.nrrd"
+)]
 struct Cli {
     /// What to generate.
     #[arg(value_enum)]

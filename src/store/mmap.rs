@@ -1,11 +1,13 @@
-//! The only unsafe code of the store: a read-only memory map of an `.fvs` file and the release of
-//! its pages (`madvise(MADV_DONTNEED)`) once a tile has been copied out, so that mapped file pages
-//! never pile up in the resident set.
+//! The only unsafe code of the store: a read-only memory map of an `.fvs` file, used by
+//! `Fvs::open` to validate the header, index and summary, and the release of its pages
+//! (`madvise(MADV_DONTNEED)`) once they have been decoded, so that mapped pages never pile up in the
+//! resident set.
 //!
 //! Safety argument: the map is read-only (`PROT_READ`, private), we never hand out references that
-//! outlive a call, and callers re-check the file length with fstat before touching a range, so a
-//! file truncated after open yields an error instead of SIGBUS (a concurrent truncation racing the
-//! copy remains possible; that is outside what a reader can defend against).
+//! outlive a call, its length is the file's fstat length just before mapping, and it is dropped when
+//! `open` returns. Tile data is read with pread, so a file truncated after open yields a short read
+//! (an error) instead of SIGBUS; only a truncation racing the few microseconds of `open` itself
+//! could still fault.
 
 use memmap2::{Mmap, MmapOptions, UncheckedAdvice};
 use std::fs::File;

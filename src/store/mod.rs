@@ -1,7 +1,8 @@
 //! The `.fvs` half-spectrum file (docs/FORMAT.md): header, brick index, checksums, optional zstd,
 //! spatial min/max summaries. Consumes files written by [`FvsWriter`] (from `prep`); produces
 //! half-spectrum boxes for the renderer's K stage. [`Fvs::open`] validates everything before
-//! trusting a single offset; `mmap.rs` holds the only unsafe code.
+//! trusting a single offset (header, index and summary through a read-only map that lives only
+//! during `open`; tiles with pread); `mmap.rs` holds the only unsafe code.
 
 pub mod header;
 pub mod mmap;
@@ -113,7 +114,6 @@ impl Summary {
 pub struct Fvs {
     path: PathBuf,
     file: File,
-    map: MappedFile,
     header: FvsHeader,
     layout: Layout,
     index: Vec<TileEntry>,
@@ -125,9 +125,23 @@ impl Fvs {
     /// arithmetic), the index and summary (offsets within the real file, CRCs), and every tile entry
     /// (alignment, order, length bounds) before any offset is used.
     pub fn open(path: &Path) -> Result<Fvs> {
-        let file = File::open(path).map_err(|e| Error::io(path, e))?;
-        let real_len = file.metadata().map_err(|e| Error::io(path, e))?.len();
+        // O_NONBLOCK: opening a FIFO returns at once (a blocked open would ignore Ctrl-C) and is
+        // then refused below with the other non-regular files; it has no effect on regular files.
+        let file = {
+            use std::os::unix::fs::OpenOptionsExt;
+            std::fs::OpenOptions::new()
+                .read(true)
+                .custom_flags(libc::O_NONBLOCK)
+                .open(path)
+                .map_err(|e| Error::io(path, e))?
+        };
+        let md = file.metadata().map_err(|e| Error::io(path, e))?;
         let bad = |what: String| Error::invalid(path, what);
+        if !md.is_file() {
+            let kind = if md.is_dir() { "a directory" } else { "not a regular file (FIFO, socket or device)" };
+            return Err(bad(format!("is {kind}; expected an .fvs file written by fv-prep")));
+        }
+        let real_len = md.len();
         if real_len < HEADER_LEN as u64 {
             return Err(bad(format!(
                 "file is {real_len} bytes, shorter than the {HEADER_LEN}-byte .fvs header"
@@ -238,7 +252,6 @@ impl Fvs {
         Ok(Fvs {
             path: path.to_path_buf(),
             file,
-            map,
             header,
             layout,
             index,
@@ -290,21 +303,34 @@ impl Fvs {
         Ok(())
     }
 
-    /// Checks the CRC of tile i, decompresses it if needed (into `dbuf`), and returns its raw
-    /// little-endian bytes. The caller releases the tile's pages.
+    /// Reads tile i with pread into `sbuf`, checks its CRC, decompresses it if needed (into `dbuf`),
+    /// and returns its raw little-endian bytes. pread, not the map: a file truncated after open (even
+    /// while this copy runs) then gives a short read, i.e. an error, never a SIGBUS; and page-cache
+    /// pages never count in the resident set.
     fn tile_bytes<'a>(
         &'a self,
         i: usize,
         dctx: &mut Option<zstd::bulk::Decompressor<'static>>,
+        sbuf: &'a mut Vec<u8>,
         dbuf: &'a mut Vec<u8>,
     ) -> Result<&'a [u8]> {
+        use std::os::unix::fs::FileExt;
         let e = self.index[i];
         let t = self.header.tile_coords(i);
         let bad = |what: String| Error::invalid(&self.path, format!("tile {t:?} (#{i}): {what}"));
-        let stored = self
-            .map
-            .get(e.offset as usize, e.len as usize)
-            .ok_or_else(|| bad("outside the file".into()))?;
+        // Lengths were bounded by the real file length at open.
+        sbuf.resize(e.len as usize, 0);
+        match self.file.read_exact_at(sbuf, e.offset) {
+            Ok(()) => {}
+            Err(err) if err.kind() == std::io::ErrorKind::UnexpectedEof => {
+                return Err(bad(format!(
+                    "the file ends inside this tile [{}, +{}): it was truncated after it was opened",
+                    e.offset, e.len
+                )))
+            }
+            Err(err) => return Err(Error::io(&self.path, err)),
+        }
+        let stored: &'a [u8] = sbuf;
         let crc = crc32fast::hash(stored);
         if crc != e.crc {
             return Err(bad(format!(
@@ -334,14 +360,9 @@ impl Fvs {
         Ok(&dbuf[..])
     }
 
-    fn release_tile(&self, i: usize) {
-        let e = self.index[i];
-        self.map.release(e.offset as usize, e.len as usize);
-    }
-
     /// Copies the half-spectrum box [lo, hi) (stored coordinates, kx in 0..Nx/2+1) into out (x
     /// fastest, len = product of (hi−lo)), verifying the CRC of every touched tile, decompressing if
-    /// needed, then releasing the touched tiles' mapped pages. Thread-safe. Tiles are visited in file
+    /// needed. Thread-safe. Tiles are visited in file
     /// order, so brick-aligned boxes read sequential runs.
     pub fn read_box(&self, lo: [usize; 3], hi: [usize; 3], out: &mut [C32]) -> Result<()> {
         let h = self.header.half_dims();
@@ -369,21 +390,14 @@ impl Fvs {
         let t0 = [0, 1, 2].map(|a| lo[a] / tile[a]);
         let t1 = [0, 1, 2].map(|a| (hi[a] - 1) / tile[a]);
         let mut dctx = None;
-        let mut dbuf = Vec::new();
+        let (mut sbuf, mut dbuf) = (Vec::new(), Vec::new());
         for ty in t0[1]..=t1[1] {
             for tx in t0[0]..=t1[0] {
                 for tz in t0[2]..=t1[2] {
                     let t = [tx, ty, tz];
                     let i = self.header.tile_index(t);
                     let (tlo, thi) = self.header.tile_box(t);
-                    let bytes = self.tile_bytes(i, &mut dctx, &mut dbuf);
-                    let bytes = match bytes {
-                        Ok(b) => b,
-                        Err(e) => {
-                            self.release_tile(i);
-                            return Err(e);
-                        }
-                    };
+                    let bytes = self.tile_bytes(i, &mut dctx, &mut sbuf, &mut dbuf)?;
                     let te = [0, 1, 2].map(|a| thi[a] - tlo[a]);
                     let x0 = lo[0].max(tlo[0]);
                     let x1 = hi[0].min(thi[0]);
@@ -401,23 +415,20 @@ impl Fvs {
                             }
                         }
                     }
-                    self.release_tile(i);
                 }
             }
         }
         Ok(())
     }
 
-    /// Verifies every tile's checksum (and decompressed size), releasing pages as it goes.
+    /// Verifies every tile's checksum (and decompressed size).
     pub fn verify_all(&self) -> Result<()> {
         self.check_len()?;
         let mut dctx = None;
-        let mut dbuf = Vec::new();
+        let (mut sbuf, mut dbuf) = (Vec::new(), Vec::new());
         for i in 0..self.index.len() {
             crate::interrupt::check()?;
-            let r = self.tile_bytes(i, &mut dctx, &mut dbuf).map(|_| ());
-            self.release_tile(i);
-            r?;
+            self.tile_bytes(i, &mut dctx, &mut sbuf, &mut dbuf)?;
         }
         Ok(())
     }

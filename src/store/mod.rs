@@ -418,12 +418,6 @@ impl Fvs {
                 }
             }
         }
-        // The kernel maps whole page-cache folios on a fault (fault-around, large folios), so
-        // pages of tiles released earlier come back into the resident set when a neighbour is
-        // read. Releasing the whole mapping after each box keeps the mapped pages bounded by one
-        // box (measured at 1024³: 520 MB of file pages piled up without this). Zapping the page
-        // tables of a mostly unmapped range is cheap, and concurrent readers simply fault again.
-        self.map.release(0, self.map.len());
         Ok(())
     }
 

@@ -23,6 +23,7 @@
 //! - The stored volume is the padded one minus its mean (the mean is kept in f64 in the header).
 //! - Transforms are named by the spaces they connect, read right to left (`image_from_intermediate`).
 
+pub mod batch;
 pub mod budget;
 pub mod error;
 pub mod factor;

@@ -1,9 +1,11 @@
 //! fv-prep: converts a volume into an `.fvs` half-spectrum file for fv-render. Thin: parses the
-//! arguments, validates them into `RawOptions` + `PrepOptions`, plans, runs, reports.
+//! arguments, validates them into `RawOptions` + `FormatOptions` + `PrepOptions`, plans, runs,
+//! reports; `--list` prints the DICOM series (or OME-Zarr levels) of a directory instead.
 
 use clap::Parser;
 use fv::prep::{self, NonFinite, PrepOptions, PrepPlan};
 use fv::spectral::Window;
+use fv::volume::formats::{self, FormatOptions, Orientation};
 use fv::volume::{self, Dtype, RawOptions};
 use fv::{util, Error, Result};
 use std::path::PathBuf;
@@ -12,6 +14,9 @@ use std::process::ExitCode;
 const EXAMPLES: &str = "\
 Examples:
   fv-prep head.nrrd -o head.fvs
+  fv-prep series_dir/ -o ct.fvs --series 1.2.840.113619.2.55.3.1234 --mem 128M
+  fv-prep --list dicom_dir/
+  fv-prep image.ome.zarr -o img.fvs --zarr-level 1
   fv-prep ct.raw --raw-dims 512,512,300 --raw-dtype u16 --raw-spacing 0.5,0.5,1 -o ct.fvs --mem 256M
   fv-prep mri.nhdr -o mri.fvs --window hamming --border 2 --compress 3 --threads 2
   fv-prep big.nrrd -o big.fvs --scratch /fast/tmp --print-plan";
@@ -24,11 +29,22 @@ Examples:
     after_help = EXAMPLES
 )]
 struct Cli {
-    /// Input volume (NRRD .nrrd/.nhdr, or headerless raw with --raw-dims)
+    /// Input volume: NRRD, DICOM series directory or file, NIfTI, MetaImage, TIFF, OME-Zarr, or
+    /// headerless raw with --raw-dims
     input: PathBuf,
     /// Output .fvs file (written atomically)
     #[arg(short = 'o', long = "output", value_name = "OUT.fvs")]
-    output: PathBuf,
+    output: Option<PathBuf>,
+    /// List the DICOM series (UID, modality, description, files, size) or OME-Zarr levels of the
+    /// input directory and exit
+    #[arg(long)]
+    list: bool,
+    /// DICOM: the SeriesInstanceUID to read from a directory holding several series
+    #[arg(long, value_name = "UID")]
+    series: Option<String>,
+    /// OME-Zarr: multiscale level to read (0 = full resolution)
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    zarr_level: usize,
     /// Raw input: extents X,Y,Z (x fastest)
     #[arg(long, value_name = "X,Y,Z")]
     raw_dims: Option<String>,
@@ -76,34 +92,21 @@ struct Cli {
 fn parse_list<T: std::str::FromStr>(flag: &str, s: &str) -> Result<[T; 3]> {
     let parts: Vec<&str> = s.split(',').map(str::trim).collect();
     if parts.len() != 3 {
-        return Err(Error::usage(format!(
-            "{flag} '{s}': expected three comma-separated values"
-        )));
+        return Err(Error::usage(format!("{flag} '{s}': expected three comma-separated values")));
     }
     let mut v = Vec::with_capacity(3);
     for p in parts {
-        v.push(
-            p.parse::<T>()
-                .map_err(|_| Error::usage(format!("{flag} '{s}': '{p}' is not a valid number")))?,
-        );
+        v.push(p.parse::<T>().map_err(|_| Error::usage(format!("{flag} '{s}': '{p}' is not a valid number")))?);
     }
     let mut it = v.into_iter();
-    Ok([
-        it.next().expect("3"),
-        it.next().expect("3"),
-        it.next().expect("3"),
-    ])
+    Ok([it.next().expect("3"), it.next().expect("3"), it.next().expect("3")])
 }
 
 fn parse_dtype(s: &str) -> Result<Dtype> {
     (0..8)
         .filter_map(Dtype::from_code)
         .find(|d| d.name() == s.to_ascii_lowercase())
-        .ok_or_else(|| {
-            Error::usage(format!(
-                "--raw-dtype '{s}': expected u8, i8, u16, i16, u32, i32, f32 or f64"
-            ))
-        })
+        .ok_or_else(|| Error::usage(format!("--raw-dtype '{s}': expected u8, i8, u16, i16, u32, i32, f32 or f64")))
 }
 
 /// Turns raw CLI arguments into validated reader and prep options.
@@ -112,71 +115,44 @@ fn config(cli: &Cli) -> Result<(RawOptions, PrepOptions)> {
     if let Some(d) = &cli.raw_dims {
         let dims = parse_list::<usize>("--raw-dims", d)?;
         if dims.contains(&0) {
-            return Err(Error::usage(format!(
-                "--raw-dims '{d}': extents must be positive"
-            )));
+            return Err(Error::usage(format!("--raw-dims '{d}': extents must be positive")));
         }
         raw.dims = Some(dims);
-        let t = cli
-            .raw_dtype
-            .as_deref()
-            .ok_or_else(|| Error::usage("--raw-dims needs --raw-dtype"))?;
+        let t = cli.raw_dtype.as_deref().ok_or_else(|| Error::usage("--raw-dims needs --raw-dtype"))?;
         raw.dtype = Some(parse_dtype(t)?);
     } else if cli.raw_dtype.is_some() || cli.raw_spacing.is_some() || cli.raw_header_bytes != 0 {
-        return Err(Error::usage(
-            "--raw-dtype, --raw-spacing and --raw-header-bytes need --raw-dims",
-        ));
+        return Err(Error::usage("--raw-dtype, --raw-spacing and --raw-header-bytes need --raw-dims"));
     }
     if let Some(s) = &cli.raw_spacing {
         let sp = parse_list::<f64>("--raw-spacing", s)?;
         if sp.iter().any(|&x| !(x.is_finite() && x > 0.0)) {
-            return Err(Error::usage(format!(
-                "--raw-spacing '{s}': spacings must be positive"
-            )));
+            return Err(Error::usage(format!("--raw-spacing '{s}': spacings must be positive")));
         }
         raw.spacing = Some(sp);
     }
     raw.big_endian = match cli.raw_endian.to_ascii_lowercase().as_str() {
         "little" => false,
         "big" => true,
-        e => {
-            return Err(Error::usage(format!(
-                "--raw-endian '{e}': expected little or big"
-            )))
-        }
+        e => return Err(Error::usage(format!("--raw-endian '{e}': expected little or big"))),
     };
     raw.header_bytes = cli.raw_header_bytes;
     let window = match cli.window.to_ascii_lowercase().as_str() {
         "none" => Window::None,
         "hamming" => Window::Hamming,
         "hann" | "hanning" => Window::Hann,
-        w => {
-            return Err(Error::usage(format!(
-                "--window '{w}': expected none, hamming or hann"
-            )))
-        }
+        w => return Err(Error::usage(format!("--window '{w}': expected none, hamming or hann"))),
     };
     let nonfinite = match cli.nonfinite.to_ascii_lowercase().as_str() {
         "error" => NonFinite::Error,
         "zero" => NonFinite::Zero,
-        n => {
-            return Err(Error::usage(format!(
-                "--nonfinite '{n}': expected error or zero"
-            )))
-        }
+        n => return Err(Error::usage(format!("--nonfinite '{n}': expected error or zero"))),
     };
     if cli.compress > 22 {
-        return Err(Error::usage(format!(
-            "--compress {}: zstd levels are 1..=22 (0 = off)",
-            cli.compress
-        )));
+        return Err(Error::usage(format!("--compress {}: zstd levels are 1..=22 (0 = off)", cli.compress)));
     }
     if let Some(d) = &cli.scratch {
         if !d.is_dir() {
-            return Err(Error::usage(format!(
-                "--scratch {}: not a directory",
-                d.display()
-            )));
+            return Err(Error::usage(format!("--scratch {}: not a directory", d.display())));
         }
     }
     let opts = PrepOptions {
@@ -190,6 +166,65 @@ fn config(cli: &Cli) -> Result<(RawOptions, PrepOptions)> {
         ..Default::default()
     };
     Ok((raw, opts))
+}
+
+/// `--list`: the DICOM series or OME-Zarr levels of `dir`, one per line.
+fn list(dir: &std::path::Path) -> Result<()> {
+    match formats::detect(dir) {
+        Some(formats::Format::OmeZarr) => {
+            println!("level\tpath\tshape\tspacing_mm");
+            for (i, l) in volume::zarr::list_levels(dir)?.iter().enumerate() {
+                println!("{i}\t{}\t{:?}\t{:?}", l.path, l.shape, l.spacing);
+            }
+            Ok(())
+        }
+        _ if dir.is_dir() => {
+            let series = volume::dicom::list_series(dir)?;
+            if series.is_empty() {
+                return Err(Error::invalid(dir, "no DICOM CT/MR image series in this directory"));
+            }
+            println!("series_uid\tmodality\tdescription\tsop_class\tfiles\tsize");
+            for s in series {
+                println!(
+                    "{}\t{}\t{}\t{}\t{}\t{}x{}x{}",
+                    s.series_uid, s.modality, s.description, s.sop_class, s.files, s.columns, s.rows, s.frames
+                );
+            }
+            Ok(())
+        }
+        _ => Err(Error::usage(format!(
+            "--list {}: expected a directory (a DICOM series folder or an OME-Zarr image)",
+            dir.display()
+        ))),
+    }
+}
+
+/// One line on the file's patient frame, and the index-space view direction that shows an
+/// anatomical anterior view when the frame is not the LPS identity `fv-render --view` assumes.
+fn orientation_note(o: &Orientation) -> Option<String> {
+    use fv::batch::{is_identity, preset_for_axes, ViewPreset};
+    if !o.is_known() {
+        return Some(
+            "no patient orientation in the file: fv-render --view presets assume x → left, y → posterior, z → superior"
+                .into(),
+        );
+    }
+    if is_identity(&o.axes) {
+        return None;
+    }
+    let (d, u) = preset_for_axes(ViewPreset::Anterior, &o.axes);
+    // Rounded, and +0 for −0, so the suggestion can be pasted as it is.
+    let f = |v: [f64; 3]| v.map(|c| format!("{}", (c * 1e6).round() / 1e6 + 0.0)).join(",");
+    Some(format!(
+        "the voxel axes i, j, k point along LPS ({}), ({}), ({}) ({:?}); fv-render --view assumes identity, \
+         so for an anterior view use --view-dir {} --up {}",
+        f(o.axes[0]),
+        f(o.axes[1]),
+        f(o.axes[2]),
+        o.source,
+        f(d),
+        f(u)
+    ))
 }
 
 fn run() -> Result<()> {
@@ -212,26 +247,68 @@ fn run() -> Result<()> {
             return Err(Error::usage(format!("{} (see --help)", text.join(" "))));
         }
     };
+    if cli.list {
+        if cli.output.is_some() {
+            return Err(Error::usage("--list prints the series of a directory; it takes no -o"));
+        }
+        return list(&cli.input);
+    }
+    let output = cli.output.clone().ok_or_else(|| {
+        Error::usage("the following required argument was not provided: --output <OUT.fvs> (see --help)")
+    })?;
+    if cli.series.as_deref().is_some_and(|s| s.trim().is_empty()) {
+        return Err(Error::usage("--series: expected a SeriesInstanceUID (fv-prep --list DIR shows them)"));
+    }
     let (raw, opts) = config(&cli)?;
-    let mut reader = volume::open(&cli.input, &raw)?;
+    let fopts =
+        FormatOptions { dicom_series: cli.series.as_ref().map(|s| s.trim().to_string()), zarr_level: cli.zarr_level };
+    let mut reader = match (raw.dims.is_none()).then(|| formats::open_other_with(&cli.input, &fopts)).flatten() {
+        Some(opened) => {
+            let o = opened?;
+            if cli.series.is_some() && o.format != formats::Format::Dicom {
+                return Err(Error::usage(format!(
+                    "--series: {} is {}, not a DICOM directory",
+                    cli.input.display(),
+                    o.format.name()
+                )));
+            }
+            if cli.zarr_level != 0 && o.format != formats::Format::OmeZarr {
+                return Err(Error::usage(format!(
+                    "--zarr-level: {} is {}, not OME-Zarr",
+                    cli.input.display(),
+                    o.format.name()
+                )));
+            }
+            if let (Some(note), false) = (orientation_note(&o.orientation), cli.quiet) {
+                eprintln!("fv-prep: {}: {note}", o.format.name());
+            }
+            o.reader
+        }
+        None => {
+            if cli.series.is_some() || cli.zarr_level != 0 {
+                return Err(Error::usage(format!(
+                    "--series/--zarr-level: {} is not a DICOM directory or OME-Zarr image",
+                    cli.input.display()
+                )));
+            }
+            volume::open(&cli.input, &raw)?
+        }
+    };
     let plan = PrepPlan::new(reader.meta(), &opts)?;
     if cli.print_plan {
         println!("{plan}");
         return Ok(());
     }
-    let report = prep::run(reader.as_mut(), &plan, &cli.output, cli.quiet)?;
+    let report = prep::run(reader.as_mut(), &plan, &output, cli.quiet)?;
     if report.nonfinite_replaced > 0 {
-        eprintln!(
-            "fv-prep: warning: replaced {} non-finite voxels by 0",
-            report.nonfinite_replaced
-        );
+        eprintln!("fv-prep: warning: replaced {} non-finite voxels by 0", report.nonfinite_replaced);
     }
     if !cli.quiet {
         let s = report.seconds;
         eprintln!(
             "fv-prep: wrote {} ({}, {:?} → {:?}, tiles ×{:.2} compression) in {:.2}s \
              (scan {:.2}s, x·y {:.2}s, z {:.2}s, verify {:.2}s)",
-            cli.output.display(),
+            output.display(),
             util::format_bytes(report.bytes_written),
             plan.dims_orig,
             plan.dims,

@@ -1,6 +1,10 @@
-//! fv-render: renders a view of a `.fvs` half-spectrum file (or an exact function) within a memory budget.
+//! fv-render: renders views of a `.fvs` half-spectrum file (or an exact function) within a memory budget.
+//! Thin: parses the arguments into `batch::Frame`s (one view, a `--turntable` or a `--views` file),
+//! opens the volume once, plans every frame (failing before any rendering), renders them in turn and
+//! writes each image and the optional contact sheet.
 
 use clap::Parser;
+use fv::batch::{self, Frame, SheetLayout};
 use fv::factor::StoredGeom;
 use fv::plan::{RenderOptions, RenderPlan, Resampler, ZoomIn};
 use fv::render::{self, shade::Shading, tf::TransferFunction, Appearance};
@@ -19,7 +23,10 @@ use std::process::ExitCode;
   fv-render head.fvs -o head.exr --aov normal,depth --zoom 2 --mem 512M
   fv-render ml.fvs -o iso.png --iso 0.5 --view-dir 1,1,1 --zoom 10 --step 0.05
   fv-render --analytic marschner-lobb-ext -o truth.png --iso 0.5 --view-dir 1,1,1 --zoom 10
-  fv-render head.fvs -o x.png --print-plan"
+  fv-render head.fvs -o face.png --tf ct-skin --view anterior --zoom 0.5
+  fv-render head.fvs -o spin.png --turntable 36 --contact-sheet sheet.png --tf ct-bone
+  fv-render head.fvs -o shots.png --views views.json    (schema: docs/FORMATS.md)
+  fv-render head.fvs -o x.png --print-plan --json"
 )]
 struct Args {
     /// The .fvs file written by fv-prep (omit with --analytic).
@@ -34,9 +41,23 @@ struct Args {
     /// Border the analytic geometry assumes (as fv-prep --border, so sample positions match).
     #[arg(long, default_value_t = 1)]
     analytic_border: usize,
-    /// Direction the camera looks along, object space (default 0,1,0: a front view with +z up).
+    /// Direction the camera looks along, in the volume's index/object space (x, y, z = the file's
+    /// voxel axes i, j, k); default 0,1,0 with +z up.
     #[arg(long, value_name = "X,Y,Z", allow_hyphen_values = true)]
     view_dir: Option<String>,
+    /// Anatomical view preset (anterior, posterior, left, right, superior, inferior): direction and
+    /// up assuming the voxel axes are LPS (x → patient left, y → posterior, z → superior).
+    #[arg(long, value_name = "PRESET")]
+    view: Option<String>,
+    /// Render N frames turning around the up axis, starting at the given view; files OUT_0000.png, ….
+    #[arg(long, value_name = "N")]
+    turntable: Option<usize>,
+    /// Render the named views of a JSON file (schema in docs/FORMATS.md), each with its own options.
+    #[arg(long, value_name = "FILE.json")]
+    views: Option<PathBuf>,
+    /// Also tile every frame into one PNG (with -o optional for --turntable/--views).
+    #[arg(long, value_name = "SHEET.png")]
+    contact_sheet: Option<PathBuf>,
     /// Camera azimuth in degrees (with --elevation): the camera sits at (cos e·cos a, cos e·sin a, sin e) from the centre.
     #[arg(long, allow_hyphen_values = true)]
     azimuth: Option<f64>,
@@ -93,7 +114,7 @@ struct Args {
     /// Print the plan (factorization, sizes, memory per stage) and exit without rendering.
     #[arg(long)]
     print_plan: bool,
-    /// With --print-plan: JSON instead of text.
+    /// With --print-plan: JSON instead of text (one object; an array of them for several frames).
     #[arg(long)]
     json: bool,
     /// No progress bar or summary.
@@ -113,149 +134,293 @@ fn parse_vec3(flag: &str, s: &str) -> Result<[f64; 3]> {
     Ok([v[0], v[1], v[2]])
 }
 
-fn parse_size(s: &str) -> Result<[usize; 2]> {
-    let (w, h) = s
-        .split_once(['x', 'X'])
-        .ok_or_else(|| Error::usage(format!("--size {s}: expected WxH, e.g. 512x512")))?;
-    let p = |t: &str| t.trim().parse::<usize>().map_err(|_| Error::usage(format!("--size {s}: expected WxH with positive integers")));
-    let (w, h) = (p(w)?, p(h)?);
-    if w == 0 || h == 0 {
-        return Err(Error::usage(format!("--size {s}: the image is empty")));
+fn is_ext(p: &std::path::Path, ext: &str) -> bool {
+    p.extension().is_some_and(|e| e.eq_ignore_ascii_case(ext))
+}
+
+/// The frames the command line asks for.
+fn frames(args: &Args) -> Result<Vec<Frame>> {
+    let out = args.output.as_deref();
+    let view_dir = args.view_dir.as_deref().map(|v| parse_vec3("--view-dir", v)).transpose()?;
+    let (dir, preset_up) = batch::view_direction(args.view.as_deref(), view_dir, args.azimuth, args.elevation)?
+        .unwrap_or(([0.0, 1.0, 0.0], None));
+    let up = args.up.as_deref().map(|u| parse_vec3("--up", u)).transpose()?;
+    let base = Frame {
+        name: "view".into(),
+        dir,
+        up: up.or(preset_up),
+        center: args.center.as_deref().map(|c| parse_vec3("--center", c)).transpose()?,
+        zoom: args.zoom,
+        size: args.size.as_deref().map(|s| batch::parse_size("--size", s)).transpose()?,
+        step: args.step,
+        tf: args.tf.clone(),
+        iso: args.iso,
+        shading: args.shading == "on",
+        background: parse_vec3("--background", &args.background)?,
+        output: out.map(|o| o.to_path_buf()),
+    };
+    let need_output = args.contact_sheet.is_none() && !args.print_plan;
+    let frames = match (args.turntable, &args.views) {
+        (Some(_), Some(_)) => return Err(Error::usage("give either --turntable or --views, not both")),
+        (Some(n), None) => {
+            if need_output && out.is_none() {
+                return Err(Error::usage("--turntable needs -o OUT.png (frames OUT_0000.png, …) or --contact-sheet"));
+            }
+            batch::turntable(&base, n, out)?
+        }
+        (None, Some(v)) => batch::frames_from_views(&base, &batch::read_views(v)?, out, need_output)?,
+        (None, None) => {
+            if need_output && out.is_none() {
+                return Err(Error::usage("-o OUT.png|OUT.exr is required"));
+            }
+            vec![base]
+        }
+    };
+    if let Some(s) = &args.contact_sheet {
+        if !is_ext(s, "png") {
+            return Err(Error::usage(format!("--contact-sheet {}: must end in .png", s.display())));
+        }
     }
-    Ok([w, h])
+    batch::check_outputs(&frames, args.contact_sheet.as_deref())?;
+    for f in &frames {
+        if let Some(iso) = f.iso {
+            if !iso.is_finite() {
+                return Err(Error::usage(format!("--iso of {:?} must be finite", f.name)));
+            }
+        }
+    }
+    Ok(frames)
+}
+
+fn render_options(args: &Args, f: &Frame, mem: u64, aov: [bool; 2], resampler: Resampler) -> RenderOptions {
+    RenderOptions {
+        view: ViewSpec { dir: f.dir, up: f.up, center: f.center, zoom: f.zoom, size: f.size },
+        step: f.step,
+        iso: f.iso,
+        shading: f.shading,
+        aov_normal: aov[0],
+        aov_depth: aov[1],
+        resampler,
+        zoom_in: if args.zoom_in == "warp" { ZoomIn::Warp } else { ZoomIn::Slices },
+        mem,
+        threads: args.threads,
+    }
+}
+
+/// The plan as JSON, with what the plan itself leaves out: the frame, the camera and the bytes read.
+fn plan_json(f: &Frame, plan: &RenderPlan, bytes_read: Option<u64>) -> Result<serde_json::Value> {
+    let mut v = serde_json::to_value(plan).map_err(|e| Error::usage(e.to_string()))?;
+    if let serde_json::Value::Object(m) = &mut v {
+        let c = &plan.cam;
+        m.insert("frame".into(), serde_json::json!(f.name));
+        m.insert("output".into(), serde_json::json!(f.output.as_ref().map(|o| o.display().to_string())));
+        m.insert(
+            "camera".into(),
+            serde_json::json!({
+                "dir": c.d.to_array(), "right": c.r.to_array(), "up": c.u.to_array(),
+                "center": c.c.to_array(), "zoom": c.zoom, "pixel_world": c.s / c.zoom,
+            }),
+        );
+        // Predicted from the file's tile index (the plan's own field is not filled in).
+        m.insert("bytes_read".into(), serde_json::json!(bytes_read));
+    }
+    Ok(v)
+}
+
+fn plan_text(f: &Frame, plan: &RenderPlan, bytes_read: Option<u64>, file_bytes: Option<u64>) -> String {
+    let c = &plan.cam;
+    let mut s = format!(
+        "frame {}{}\ncamera: dir ({:.4}, {:.4}, {:.4}), right ({:.4}, {:.4}, {:.4}), up ({:.4}, {:.4}, {:.4}), centre ({:.3}, {:.3}, {:.3}), zoom {}\n",
+        f.name,
+        f.output.as_ref().map(|o| format!(" → {}", o.display())).unwrap_or_default(),
+        c.d.x, c.d.y, c.d.z, c.r.x, c.r.y, c.r.z, c.u.x, c.u.y, c.u.z, c.c.x, c.c.y, c.c.z, c.zoom
+    );
+    s.push_str(&plan.describe());
+    match (bytes_read, file_bytes) {
+        (Some(b), Some(t)) => s.push_str(&format!(
+            "bytes read (predicted, K stage): {} of the {} file\n",
+            fv::util::format_bytes(b),
+            fv::util::format_bytes(t)
+        )),
+        _ => s.push_str("bytes read: none (analytic field)\n"),
+    }
+    s
 }
 
 fn run() -> Result<()> {
     fv::interrupt::install();
-    let args = Args::parse();
-    let out = args.output.clone();
-    if out.is_none() && !args.print_plan {
-        return Err(Error::usage("-o OUT.png|OUT.exr is required"));
-    }
-    if let Some(o) = &out {
-        match o.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).as_deref() {
-            Some("png") | Some("exr") => {}
-            _ => return Err(Error::usage(format!("{}: output must end in .png or .exr", o.display()))),
+    let args = match Args::try_parse() {
+        Ok(a) => a,
+        Err(e) => {
+            use clap::error::ErrorKind;
+            if matches!(e.kind(), ErrorKind::DisplayHelp | ErrorKind::DisplayVersion) {
+                let _ = e.print();
+                return Ok(());
+            }
+            // clap's message spans several lines; keep its substance on one line.
+            let msg = e.to_string();
+            let text: Vec<&str> = msg
+                .lines()
+                .take_while(|l| !l.starts_with("Usage:") && !l.starts_with("For more information"))
+                .map(|l| l.trim().trim_start_matches("error: "))
+                .filter(|l| !l.is_empty())
+                .collect();
+            return Err(Error::usage(format!("{} (see --help)", text.join(" "))));
         }
-    }
-    let dir = match (&args.view_dir, args.azimuth, args.elevation) {
-        (Some(_), Some(_), _) | (Some(_), _, Some(_)) => {
-            return Err(Error::usage("give either --view-dir or --azimuth/--elevation, not both"))
-        }
-        (Some(v), None, None) => parse_vec3("--view-dir", v)?,
-        (None, a, e) if a.is_some() || e.is_some() => ViewSpec::dir_from_angles(a.unwrap_or(0.0), e.unwrap_or(0.0)),
-        _ => [0.0, 1.0, 0.0],
     };
-    let view = ViewSpec {
-        dir,
-        up: args.up.as_deref().map(|u| parse_vec3("--up", u)).transpose()?,
-        center: args.center.as_deref().map(|c| parse_vec3("--center", c)).transpose()?,
-        zoom: args.zoom,
-        size: args.size.as_deref().map(parse_size).transpose()?,
-    };
-    let mut aov_normal = false;
-    let mut aov_depth = false;
+    let frames = frames(&args)?;
+    let mut aov = [false, false];
     if let Some(a) = &args.aov {
         for t in a.split(',') {
             match t.trim() {
-                "normal" => aov_normal = true,
-                "depth" => aov_depth = true,
+                "normal" => aov[0] = true,
+                "depth" => aov[1] = true,
                 other => return Err(Error::usage(format!("--aov {other}: expected normal and/or depth"))),
             }
         }
-        if (aov_normal || aov_depth) && out.as_ref().is_some_and(|o| o.extension().is_some_and(|e| e.eq_ignore_ascii_case("png"))) {
-            return Err(Error::usage("--aov needs an .exr output"));
+        if let Some(f) = frames.iter().find(|f| f.output.as_ref().is_some_and(|o| !is_ext(o, "exr"))) {
+            return Err(Error::usage(format!(
+                "--aov needs .exr outputs ({} is not)",
+                f.output.as_ref().expect("some").display()
+            )));
         }
     }
     let resampler = Resampler::from_name(&args.resample).ok_or_else(|| {
-        Error::usage(format!("--resample {}: expected fourier, linear, catmull-rom, bspline or cubic-4ef", args.resample))
+        Error::usage(format!(
+            "--resample {}: expected fourier, linear, catmull-rom, bspline or cubic-4ef",
+            args.resample
+        ))
     })?;
-    let opts = RenderOptions {
-        view,
-        step: args.step,
-        iso: args.iso,
-        shading: args.shading == "on",
-        aov_normal,
-        aov_depth,
-        resampler,
-        zoom_in: if args.zoom_in == "warp" { ZoomIn::Warp } else { ZoomIn::Slices },
-        mem: fv::util::parse_size(&args.mem)?,
-        threads: args.threads,
-    };
-    if let Some(iso) = args.iso {
-        if !iso.is_finite() {
-            return Err(Error::usage("--iso must be finite"));
-        }
-    }
-    let bg = parse_vec3("--background", &args.background)?;
+    let mem = fv::util::parse_size(&args.mem)?;
     let pool = fv::util::thread_pool(args.threads)?;
     let scratch = args.scratch.clone().unwrap_or_else(std::env::temp_dir);
 
     pool.install(|| -> Result<()> {
-        let (geom, value_range, fvs, field): (StoredGeom, [f64; 2], Option<fv::store::Fvs>, Option<Box<dyn fv::synth::Field>>) =
-            match (&args.volume, &args.analytic) {
-                (Some(_), Some(_)) => return Err(Error::usage("give a VOLUME.fvs or --analytic, not both")),
-                (None, None) => return Err(Error::usage("a VOLUME.fvs (or --analytic NAME) is required")),
-                (Some(p), None) => {
-                    let f = fv::store::Fvs::open(p)?;
-                    let h = f.header();
-                    let g = StoredGeom { dims_orig: h.dims_orig, border: h.border, dims: h.dims, spacing: h.spacing };
-                    (g, [h.value_min, h.value_max], Some(f), None)
-                }
-                (None, Some(name)) => {
-                    let field = fv::render::analytic::by_name(name)?;
-                    let g = StoredGeom::like_prep(field.dims(), field.spacing(), args.analytic_border);
-                    let r = fv::render::analytic::value_range(field.as_ref());
-                    (g, r, None, Some(field))
-                }
-            };
-        let plan = RenderPlan::new(&geom, &opts)?;
-        if args.print_plan {
-            if args.json {
-                println!("{}", serde_json::to_string_pretty(&plan).map_err(|e| Error::usage(e.to_string()))?);
-            } else {
-                print!("{}", plan.describe());
+        // Everything view-independent is done once: the file is opened, validated and mapped here.
+        let (geom, value_range, fvs, field): (
+            StoredGeom,
+            [f64; 2],
+            Option<fv::store::Fvs>,
+            Option<Box<dyn fv::synth::Field>>,
+        ) = match (&args.volume, &args.analytic) {
+            (Some(_), Some(_)) => return Err(Error::usage("give a VOLUME.fvs or --analytic, not both")),
+            (None, None) => return Err(Error::usage("a VOLUME.fvs (or --analytic NAME) is required")),
+            (Some(p), None) => {
+                let f = fv::store::Fvs::open(p)?;
+                let h = f.header();
+                let g = StoredGeom { dims_orig: h.dims_orig, border: h.border, dims: h.dims, spacing: h.spacing };
+                (g, [h.value_min, h.value_max], Some(f), None)
             }
-            if out.is_none() {
+            (None, Some(name)) => {
+                let field = fv::render::analytic::by_name(name)?;
+                let g = StoredGeom::like_prep(field.dims(), field.spacing(), args.analytic_border);
+                let r = fv::render::analytic::value_range(field.as_ref());
+                (g, r, None, Some(field))
+            }
+        };
+        // Plan every frame first, so a bad view fails before anything is rendered. The contact
+        // sheet stays in memory throughout; the frames get the rest of the budget.
+        let plan_all = |mem: u64| -> Result<Vec<RenderPlan>> {
+            frames.iter().map(|f| RenderPlan::new(&geom, &render_options(&args, f, mem, aov, resampler))).collect()
+        };
+        let mut plans = plan_all(mem)?;
+        let sheet = match &args.contact_sheet {
+            None => None,
+            Some(p) => {
+                let sizes: Vec<[usize; 2]> = plans.iter().map(|p| [p.width, p.height]).collect();
+                let layout = SheetLayout::new(&sizes)?;
+                if layout.bytes() >= mem / 2 {
+                    return Err(Error::budget("contact sheet", layout.bytes().saturating_mul(2), mem));
+                }
+                plans = plan_all(mem - layout.bytes())?;
+                Some((p.clone(), layout))
+            }
+        };
+        if args.print_plan {
+            let bytes: Vec<Option<u64>> =
+                plans.iter().map(|p| fvs.as_ref().map(|f| batch::predicted_bytes_read(f, p))).collect();
+            let single = frames.len() == 1;
+            if args.json {
+                let list = frames
+                    .iter()
+                    .zip(&plans)
+                    .zip(&bytes)
+                    .map(|((f, p), b)| plan_json(f, p, *b))
+                    .collect::<Result<Vec<_>>>()?;
+                let v = if single { list.into_iter().next().expect("one") } else { serde_json::Value::Array(list) };
+                println!("{}", serde_json::to_string_pretty(&v).map_err(|e| Error::usage(e.to_string()))?);
+            } else {
+                for ((f, p), b) in frames.iter().zip(&plans).zip(&bytes) {
+                    print!("{}", plan_text(f, p, *b, fvs.as_ref().map(|f| f.file_len())));
+                }
+                if let Some((p, l)) = &sheet {
+                    println!(
+                        "contact sheet {}: {}×{} cells of {}×{}, {}×{} pixels",
+                        p.display(),
+                        l.cols,
+                        l.rows,
+                        l.cell_w,
+                        l.cell_h,
+                        l.width,
+                        l.height
+                    );
+                }
+            }
+            if args.output.is_none() && sheet.is_none() {
                 return Ok(());
             }
         }
-        let tf = match args.tf.as_str() {
-            p if p.ends_with(".json") => TransferFunction::from_json_file(std::path::Path::new(p))?,
-            p => TransferFunction::preset(p, value_range[0], value_range[1])?,
-        };
-        let iso_rgb = if args.iso.is_some() && args.tf != "grey" {
-            let c = tf.eval(args.iso.unwrap_or(0.0) as f32);
-            [c[0], c[1], c[2]]
-        } else {
-            [1.0, 1.0, 1.0]
-        };
-        let look = Appearance {
-            tf,
-            shading: if opts.shading { Some(Shading::default()) } else { None },
-            background: [bg[0] as f32, bg[1] as f32, bg[2] as f32],
-            iso_rgb,
-        };
-        let (img, report) = match (&fvs, &field) {
-            (Some(f), _) => render::render_file(f, &plan, &look, &scratch, args.quiet)?,
-            (None, Some(field)) => render::render_field(field.as_ref(), &plan, &look, value_range, args.quiet)?,
-            _ => unreachable!("either a file or a field"),
-        };
-        let out = out.as_ref().expect("checked above");
-        render::write_output(out, &img, &look, args.png16)?;
-        if !args.quiet {
-            eprintln!(
-                "fv-render: {} ({}x{}), K stage {:.3}s, slices {:.3}s ({} composited, {} skipped{}), warp {:.3}s",
-                out.display(),
-                plan.width,
-                plan.height,
-                report.seconds_k_stage,
-                report.seconds_slices,
-                report.slices_composited,
-                report.slices_skipped,
-                if report.stopped_early { ", stopped early: opaque" } else { "" },
-                report.seconds_warp
-            );
+        let mut sheet_img = sheet.as_ref().map(|(_, l)| l.new_image()).transpose()?;
+        for (i, (f, plan)) in frames.iter().zip(&plans).enumerate() {
+            let tf = match f.tf.as_str() {
+                p if p.ends_with(".json") => TransferFunction::from_json_file(std::path::Path::new(p))?,
+                p => TransferFunction::preset(p, value_range[0], value_range[1])?,
+            };
+            let iso_rgb = match f.iso {
+                Some(iso) if f.tf != "grey" => {
+                    let c = tf.eval(iso as f32);
+                    [c[0], c[1], c[2]]
+                }
+                _ => [1.0, 1.0, 1.0],
+            };
+            let look = Appearance {
+                tf,
+                shading: if f.shading { Some(Shading::default()) } else { None },
+                background: f.background.map(|v| v as f32),
+                iso_rgb,
+            };
+            let (img, report) = match (&fvs, &field) {
+                (Some(file), _) => render::render_file(file, plan, &look, &scratch, args.quiet)?,
+                (None, Some(field)) => render::render_field(field.as_ref(), plan, &look, value_range, args.quiet)?,
+                _ => unreachable!("either a file or a field"),
+            };
+            if let Some(out) = &f.output {
+                render::write_output(out, &img, &look, args.png16)?;
+            }
+            if let (Some((_, layout)), Some(s)) = (&sheet, sheet_img.as_mut()) {
+                layout.paste(s, i, &img)?;
+            }
+            if !args.quiet {
+                eprintln!(
+                    "fv-render: {} ({}x{}), K stage {:.3}s, slices {:.3}s ({} composited, {} skipped{}), warp {:.3}s",
+                    f.output.as_ref().map(|o| o.display().to_string()).unwrap_or_else(|| format!("frame {}", f.name)),
+                    plan.width,
+                    plan.height,
+                    report.seconds_k_stage,
+                    report.seconds_slices,
+                    report.slices_composited,
+                    report.slices_skipped,
+                    if report.stopped_early { ", stopped early: opaque" } else { "" },
+                    report.seconds_warp
+                );
+            }
+        }
+        if let (Some((path, _)), Some(img)) = (&sheet, &sheet_img) {
+            let bg = parse_vec3("--background", &args.background)?;
+            fv::render::film::write_png(path, img, bg.map(|v| v as f32), args.png16)?;
+            if !args.quiet {
+                eprintln!("fv-render: contact sheet {} ({}x{}, {} frames)", path.display(), img.w, img.h, frames.len());
+            }
         }
         Ok(())
     })

@@ -206,3 +206,41 @@ fn mri_prep_and_render() {
     assert!((0.3..0.97).contains(&lit), "{lit}");
     assert!((left / right - 1.0).abs() < 0.25, "{left} vs {right}");
 }
+
+#[test]
+fn prep_list_series_and_zarr_level() {
+    let e = expected("ct-head");
+    let uid = e["files"]["dicom/"]["series_instance_uid"].as_str().unwrap();
+    let dicom = data_dir().join("ct-head/dicom");
+    let zarr = data_dir().join("ct-head/ct-head.ome.zarr");
+    let prep_bin = env!("CARGO_BIN_EXE_fv-prep");
+    let o = Command::new(prep_bin).arg("--list").arg(&dicom).output().unwrap();
+    assert!(o.status.success());
+    let out = String::from_utf8_lossy(&o.stdout);
+    let lines: Vec<&str> = out.lines().collect();
+    assert_eq!(lines.len(), 2, "{out}");
+    let cols: Vec<&str> = lines[1].split('\t').collect();
+    assert_eq!((cols[0], cols[1], cols[4], cols[5]), (uid, "CT", "108", "256x256x108"), "{out}");
+    let o = Command::new(prep_bin).arg("--list").arg(&zarr).output().unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success() && out.lines().nth(1).unwrap().starts_with("0\t0\t[108, 256, 256]"), "{out}");
+    let tmp = tempfile::tempdir().unwrap();
+    let fvs = tmp.path().join("s.fvs");
+    let run_prep = |args: &[&std::ffi::OsStr]| Command::new(prep_bin).args(args).arg("-q").output().unwrap();
+    let o = run_prep(&[dicom.as_os_str(), "-o".as_ref(), fvs.as_os_str(), "--series".as_ref(), uid.as_ref()]);
+    assert!(o.status.success() && fvs.is_file());
+    // A wrong UID lists the real one; a level that does not exist, or --series on a non-DICOM
+    // input, is refused before anything is written.
+    let other = tmp.path().join("o.fvs");
+    let o = run_prep(&[dicom.as_os_str(), "-o".as_ref(), other.as_os_str(), "--series".as_ref(), "1.2.3".as_ref()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(3), "{err}");
+    assert!(err.contains(uid) && err.contains("1.2.3"), "{err}");
+    let o = run_prep(&[zarr.as_os_str(), "-o".as_ref(), other.as_os_str(), "--zarr-level".as_ref(), "1".as_ref()]);
+    assert_ne!(o.status.code(), Some(0));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("level"));
+    let nrrd = data_dir().join("ct-head/ct-head.nrrd");
+    let o = run_prep(&[nrrd.as_os_str(), "-o".as_ref(), other.as_os_str(), "--series".as_ref(), uid.as_ref()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(!other.exists());
+}

@@ -63,7 +63,14 @@ pub struct Compositor {
 }
 
 impl Compositor {
-    pub fn new(plan: &RenderPlan, lut: Lut, shading: Option<Shading>, mean: f64, data_range: f64, iso_rgb: [f32; 3]) -> Compositor {
+    pub fn new(
+        plan: &RenderPlan,
+        lut: Lut,
+        shading: Option<Shading>,
+        mean: f64,
+        data_range: f64,
+        iso_rgb: [f32; 3],
+    ) -> Compositor {
         let g = &plan.geom;
         let mut nch = 4;
         let ch_iso = nch;
@@ -132,10 +139,13 @@ impl Compositor {
         Vec3::from_array(g)
     }
 
-    /// Composites one slice into the intermediate image `img` of width `w`.
-    pub fn composite(&self, img: &mut [f32], w: usize, f: &SliceFields) {
+    /// Composites one slice into the intermediate image `img` of width `w`. `done` is the
+    /// [`Coverage`](super::coverage::Coverage) mask of the same rows as `img` (`[v][u]`, 1 =
+    /// finished): finished pixels are not sampled, and pixels that become opaque are marked.
+    pub fn composite(&self, img: &mut [f32], done: &mut [u8], w: usize, f: &SliceFields) {
         let nch = self.nch;
         let h = img.len() / (w * nch);
+        debug_assert_eq!(done.len(), w * h);
         // intermediate rows touched: v = ms + off[1] for ms in row0..row0+rows
         let v0 = (f.row0 as i64 + f.off[1]).max(0) as usize;
         let v1 = ((f.row0 + f.rows) as i64 + f.off[1]).clamp(0, h as i64) as usize;
@@ -144,23 +154,58 @@ impl Compositor {
         }
         let u_lo = (f.cols.start as i64 + f.off[0]).max(0) as usize;
         let u_hi = ((f.cols.end as i64) + f.off[0]).clamp(0, w as i64) as usize;
-        img[v0 * w * nch..v1 * w * nch].par_chunks_mut(w * nch).enumerate().for_each(|(dv, row)| {
+        let img_rows = img[v0 * w * nch..v1 * w * nch].par_chunks_mut(w * nch);
+        let done_rows = done[v0 * w..v1 * w].par_chunks_mut(w);
+        img_rows.zip(done_rows).enumerate().for_each(|(dv, (row, drow))| {
             let v = v0 + dv;
             let ms = (v as i64 - f.off[1]) as usize;
             let r = ms - f.row0;
-            let base = r * f.stride;
-            for u in u_lo..u_hi {
-                let px = &mut row[u * nch..(u + 1) * nch];
-                if px[3] >= OPAQUE {
-                    continue;
+            // slice index of intermediate column u_lo; every per-row slice below is u_lo..u_hi
+            let s0 = r * f.stride + (u_lo as i64 - f.off[0]) as usize;
+            let s1 = s0 + (u_hi - u_lo);
+            let drow = &mut drow[u_lo..u_hi];
+            let px_row = &mut row[u_lo * nch..u_hi * nch];
+            let d = &f.d[s0..s1];
+            match self.iso {
+                Some(iso) if self.need_gradient => {
+                    let (gi, gj, gk) = (&f.gi[s0..s1], &f.gj[s0..s1], &f.gk[s0..s1]);
+                    for (q, (px, done)) in px_row.chunks_exact_mut(nch).zip(drow.iter_mut()).enumerate() {
+                        if *done != 0 {
+                            continue;
+                        }
+                        let val = d[q] + self.mean;
+                        if self.iso_step(px, val, [gi[q], gj[q], gk[q]], iso, u_lo + q, v, f.k) {
+                            *done = 1;
+                        }
+                    }
                 }
-                let mf = (u as i64 - f.off[0]) as usize;
-                let idx = base + mf;
-                let val = f.d[idx] + self.mean;
-                let grad = if self.need_gradient { Some(self.world_gradient(f.gi[idx], f.gj[idx], f.gk[idx])) } else { None };
-                match self.iso {
-                    Some(iso) => self.iso_sample(px, val, grad, iso, u, v, f.k),
-                    None => self.dvr_sample(px, val, grad, u, v, f.k),
+                Some(iso) => {
+                    for (q, (px, done)) in px_row.chunks_exact_mut(nch).zip(drow.iter_mut()).enumerate() {
+                        if *done != 0 {
+                            continue;
+                        }
+                        let val = d[q] + self.mean;
+                        if self.iso_step(px, val, [0.0; 3], iso, u_lo + q, v, f.k) {
+                            *done = 1;
+                        }
+                    }
+                }
+                None => {
+                    for (q, (px, done)) in px_row.chunks_exact_mut(nch).zip(drow.iter_mut()).enumerate() {
+                        if *done != 0 {
+                            continue;
+                        }
+                        let val = d[q] + self.mean;
+                        let grad = if self.need_gradient {
+                            Some(self.world_gradient(f.gi[s0 + q], f.gj[s0 + q], f.gk[s0 + q]))
+                        } else {
+                            None
+                        };
+                        self.dvr_sample(px, val, grad, u_lo + q, v, f.k);
+                        if px[3] >= OPAQUE {
+                            *done = 1;
+                        }
+                    }
                 }
             }
         });
@@ -214,41 +259,53 @@ impl Compositor {
         }
     }
 
-    #[inline]
+    /// One iso-mode sample: records (val, raw slice gradient) as the ray's previous sample, or, at
+    /// the first crossing, shades the surface there; returns true when the pixel is finished. The
+    /// gradient is kept in slice (I, J, K) index units and turned into world units only at the hit
+    /// (the map is linear, so interpolating first is the same surface normal).
+    #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    fn iso_sample(&self, px: &mut [f32], val: f32, grad: Option<Vec3>, iso: f32, u: usize, v: usize, k: f64) {
+    fn iso_step(&self, px: &mut [f32], val: f32, graw: [f32; 3], iso: f32, u: usize, v: usize, k: f64) -> bool {
         let ci = self.ch_iso;
         let prev = px[ci];
         let crossed = !prev.is_nan() && ((prev < iso) != (val < iso) || val == iso);
-        if crossed {
-            // Root between the two bracketing samples, by linear interpolation of the density.
-            let t = if val != prev { ((iso - prev) / (val - prev)).clamp(0.0, 1.0) } else { 1.0 };
-            let g = if self.need_gradient {
-                let gp = Vec3::new(px[ci + 1], px[ci + 2], px[ci + 3]);
-                Some(gp + (grad.unwrap_or(Vec3::ZERO) - gp) * t)
-            } else {
-                None
-            };
-            let rgb = self.shade(self.iso_rgb, g);
-            px[0] = rgb[0];
-            px[1] = rgb[1];
-            px[2] = rgb[2];
-            px[3] = 1.0;
-            if self.aov_normal {
-                let n = g.and_then(|g| self.normal_of(g)).unwrap_or(Vec3::ZERO);
-                px[self.ch_normal..self.ch_normal + 3].copy_from_slice(&n.to_array());
-            }
-            if self.aov_depth {
-                // The previous sample lies one slice step back along the traversal.
-                px[self.ch_depth] = self.depth(u, v, k - (1.0 - t) as f64 * self.k_step);
-            }
-        } else {
+        if !crossed {
             px[ci] = val;
-            if let Some(g) = grad {
-                px[ci + 1] = g.x;
-                px[ci + 2] = g.y;
-                px[ci + 3] = g.z;
+            if self.need_gradient {
+                px[ci + 1] = graw[0];
+                px[ci + 2] = graw[1];
+                px[ci + 3] = graw[2];
             }
+            return false;
+        }
+        self.iso_hit(px, prev, val, graw, iso, u, v, k);
+        true
+    }
+
+    #[inline(never)]
+    #[allow(clippy::too_many_arguments)]
+    fn iso_hit(&self, px: &mut [f32], prev: f32, val: f32, graw: [f32; 3], iso: f32, u: usize, v: usize, k: f64) {
+        let ci = self.ch_iso;
+        // Root between the two bracketing samples, by linear interpolation of the density.
+        let t = if val != prev { ((iso - prev) / (val - prev)).clamp(0.0, 1.0) } else { 1.0 };
+        let g = if self.need_gradient {
+            let lerp = |c: usize| px[ci + 1 + c] + (graw[c] - px[ci + 1 + c]) * t;
+            Some(self.world_gradient(lerp(0), lerp(1), lerp(2)))
+        } else {
+            None
+        };
+        let rgb = self.shade(self.iso_rgb, g);
+        px[0] = rgb[0];
+        px[1] = rgb[1];
+        px[2] = rgb[2];
+        px[3] = 1.0;
+        if self.aov_normal {
+            let n = g.and_then(|g| self.normal_of(g)).unwrap_or(Vec3::ZERO);
+            px[self.ch_normal..self.ch_normal + 3].copy_from_slice(&n.to_array());
+        }
+        if self.aov_depth {
+            // The previous sample lies one slice step back along the traversal.
+            px[self.ch_depth] = self.depth(u, v, k - (1.0 - t) as f64 * self.k_step);
         }
     }
 }

@@ -4,6 +4,7 @@
 
 pub mod analytic;
 pub mod composite;
+pub mod coverage;
 pub mod film;
 pub mod kpencil;
 pub mod shade;
@@ -19,7 +20,8 @@ use crate::spectral::slice2d::SliceOut;
 use crate::store::Fvs;
 use crate::synth::Field;
 use crate::{interrupt, Result, C32};
-use composite::{Compositor, SliceFields, OPAQUE};
+use composite::{Compositor, SliceFields};
+use coverage::Coverage;
 use film::Planes;
 use rayon::prelude::*;
 use slice::{placement, SliceSource};
@@ -35,6 +37,9 @@ pub struct Appearance {
     pub iso_rgb: [f32; 3],
 }
 
+/// The warp's reconstruction kernel (its support decides which intermediate pixels matter).
+const WARP_KERNEL: Kernel = Kernel::Cubic4ef;
+
 /// What a render did, for `fv-bench` and `-v` output.
 #[derive(Clone, Debug, Default, serde::Serialize)]
 pub struct RenderReport {
@@ -43,11 +48,20 @@ pub struct RenderReport {
     pub seconds_warp: f64,
     pub slices_composited: usize,
     pub slices_skipped: usize,
+    /// Slice rows evaluated, and the rows the composited slices span (the rest were finished).
+    pub rows_evaluated: usize,
+    pub rows_spanned: usize,
     pub stopped_early: bool,
 }
 
 /// Renders a `.fvs` file with the plan's resampler.
-pub fn render_file(fvs: &Fvs, plan: &RenderPlan, look: &Appearance, scratch: &Path, quiet: bool) -> Result<(Planes, RenderReport)> {
+pub fn render_file(
+    fvs: &Fvs,
+    plan: &RenderPlan,
+    look: &Appearance,
+    scratch: &Path,
+    quiet: bool,
+) -> Result<(Planes, RenderReport)> {
     let h = fvs.header();
     let mut report = RenderReport::default();
     let pb = crate::util::progress(0, "K stage", quiet);
@@ -95,10 +109,17 @@ pub fn render_file(fvs: &Fvs, plan: &RenderPlan, look: &Appearance, scratch: &Pa
 }
 
 /// Renders an exact function (the `--analytic` ground truth) at the plan's sample positions.
-pub fn render_field(field: &dyn Field, plan: &RenderPlan, look: &Appearance, value_range: [f64; 2], quiet: bool) -> Result<(Planes, RenderReport)> {
+pub fn render_field(
+    field: &dyn Field,
+    plan: &RenderPlan,
+    look: &Appearance,
+    value_range: [f64; 2],
+    quiet: bool,
+) -> Result<(Planes, RenderReport)> {
     let mut report = RenderReport::default();
     let data_range = value_range[1] - value_range[0];
-    let lut = look.tf.lut((value_range[0] - 0.5 * data_range) as f32, (value_range[1] + 0.5 * data_range) as f32, 4096)?;
+    let lut =
+        look.tf.lut((value_range[0] - 0.5 * data_range) as f32, (value_range[1] + 0.5 * data_range) as f32, 4096)?;
     let comp = Compositor::new(plan, lut, look.shading, 0.0, data_range, look.iso_rgb);
     let src = slice::AnalyticSource { field, plan, mean: 0.0 };
     let inter = slice_stage(plan, &src, &comp, &|_| false, &mut report, quiet)?;
@@ -110,6 +131,45 @@ pub fn render_field(field: &dyn Field, plan: &RenderPlan, look: &Appearance, val
 
 fn empty_out() -> SliceOut {
     SliceOut { d: Vec::new(), d_fast: Vec::new(), d_slow: Vec::new(), e: Vec::new() }
+}
+
+/// A slice to compute: its placement (columns narrowed to the unfinished ones), the rows to evaluate
+/// and which of them are needed.
+struct Job {
+    p: slice::Placement,
+    rows: std::ops::Range<usize>,
+    mask: Vec<bool>,
+}
+
+/// Narrows slice m to the rows and columns that still have an unfinished pixel; None if none.
+fn job_for(plan: &RenderPlan, cov: &Coverage, m: usize) -> Option<Job> {
+    let mut p = placement(plan, m);
+    if p.cols.is_empty() || p.rows.is_empty() {
+        return None;
+    }
+    let (o0, o1) = (p.off[0], p.off[1]);
+    let u0 = (p.cols.start as i64 + o0) as usize;
+    let u1 = (p.cols.end as i64 + o0) as usize;
+    let mut mask = Vec::with_capacity(p.rows.len());
+    let (mut c0, mut c1) = (usize::MAX, 0usize);
+    for ms in p.rows.clone() {
+        let v = (ms as i64 + o1) as usize;
+        match cov.window(v, u0, u1) {
+            Some(r) => {
+                c0 = c0.min(r.start);
+                c1 = c1.max(r.end);
+                mask.push(true);
+            }
+            None => mask.push(false),
+        }
+    }
+    let first = mask.iter().position(|&x| x)?;
+    let last = mask.iter().rposition(|&x| x).unwrap_or(first);
+    let rows = p.rows.start + first..p.rows.start + last + 1;
+    mask.truncate(last + 1);
+    mask.drain(..first);
+    p.cols = (c0 as i64 - o0) as usize..(c1 as i64 - o0) as usize;
+    Some(Job { p, rows, mask })
 }
 
 /// Composites every used slice front to back into a new intermediate image.
@@ -124,7 +184,7 @@ fn slice_stage(
     let t = Instant::now();
     let (w, h) = (plan.inter_w, plan.inter_h);
     let mut inter = comp.new_image(w, h);
-    let mut row_done = vec![false; h];
+    let mut cov = Coverage::new(w, h, plan.intermediate_from_image, plan.width, plan.height, WARP_KERNEL.support());
     let order: Vec<usize> = if plan.front_to_back_increasing_k {
         (plan.slice_first..plan.slice_end).collect()
     } else {
@@ -132,71 +192,53 @@ fn slice_stage(
     };
     let pb = crate::util::progress(order.len() as u64, "slices", quiet);
     let batch = plan.memory.batch.max(1);
-    for chunk in order.chunks(batch) {
+    // Output buffers reused across batches, one per slice in flight.
+    let mut outs: Vec<SliceOut> = (0..batch).map(|_| empty_out()).collect();
+    for (ci, chunk) in order.chunks(batch).enumerate() {
         interrupt::check()?;
+        if cov.finished() {
+            // Early termination (at fixed batch boundaries, so independent of the thread count).
+            report.stopped_early = true;
+            report.slices_skipped += order.len() - ci * batch;
+            break;
+        }
         let mut jobs = Vec::with_capacity(chunk.len());
         for &m in chunk {
-            if skip(m) {
-                report.slices_skipped += 1;
-                continue;
-            }
-            let p = placement(plan, m);
-            // Narrow the rows to those whose intermediate row still has a pixel to fill.
-            let done = |ms: usize| row_done[(ms as i64 + p.off[1]) as usize];
-            let mut r0 = p.rows.start;
-            let mut r1 = p.rows.end;
-            while r0 < r1 && done(r0) {
-                r0 += 1;
-            }
-            while r1 > r0 && done(r1 - 1) {
-                r1 -= 1;
-            }
-            if r0 < r1 && !p.cols.is_empty() {
-                jobs.push((p, r0..r1));
-            } else {
-                report.slices_skipped += 1;
+            match if skip(m) { None } else { job_for(plan, &cov, m) } {
+                Some(j) => jobs.push(j),
+                None => report.slices_skipped += 1,
             }
         }
-        let outs: Vec<Result<SliceOut>> = jobs
+        let results: Vec<Result<()>> = jobs
             .par_iter()
+            .zip(outs.par_iter_mut())
             .map_init(
                 || src.scratch(),
-                |s: &mut Vec<C32>, (p, rows)| {
-                    let mut o = empty_out();
-                    src.fields(p, rows.clone(), &mut o, s)?;
-                    Ok(o)
-                },
+                |s: &mut Vec<C32>, (j, o)| src.fields(&j.p, j.rows.clone(), Some(&j.mask), o, s),
             )
             .collect();
-        for ((p, rows), o) in jobs.iter().zip(outs) {
-            let o = o?;
+        for ((j, o), r) in jobs.iter().zip(&outs).zip(results) {
+            r?;
             let f = SliceFields {
                 d: &o.d,
                 gi: &o.d_fast,
                 gj: &o.d_slow,
                 gk: &o.e,
                 stride: plan.m_i,
-                row0: rows.start,
-                rows: rows.len(),
-                off: p.off,
-                cols: p.cols.clone(),
-                k: p.k,
+                row0: j.rows.start,
+                rows: j.rows.len(),
+                off: j.p.off,
+                cols: j.p.cols.clone(),
+                k: j.p.k,
             };
-            comp.composite(&mut inter, w, &f);
+            comp.composite(&mut inter, &mut cov.done, w, &f);
+            let v0 = (j.rows.start as i64 + j.p.off[1]) as usize;
+            cov.shrink(v0..v0 + j.rows.len());
             report.slices_composited += 1;
+            report.rows_evaluated += j.mask.iter().filter(|&&x| x).count();
+            report.rows_spanned += j.p.rows.len();
         }
         pb.inc(chunk.len() as u64);
-        // Early termination: rows whose every pixel is opaque need no more slices.
-        let nch = comp.nch;
-        inter.par_chunks(w * nch).zip(row_done.par_iter_mut()).for_each(|(row, done)| {
-            if !*done {
-                *done = row.chunks_exact(nch).all(|px| px[3] >= OPAQUE);
-            }
-        });
-        if row_done.iter().all(|&d| d) {
-            report.stopped_early = true;
-            break;
-        }
     }
     pb.finish_and_clear();
     report.seconds_slices = t.elapsed().as_secs_f64();
@@ -231,11 +273,17 @@ fn finish(plan: &RenderPlan, comp: &Compositor, inter: Vec<f32>) -> Planes {
         }
         if plan.aov_depth {
             let z = px[comp.ch_depth];
-            ch[o][p] = if plan.iso.is_some() { z } else if a > 0.0 { z / a } else { 0.0 };
+            ch[o][p] = if plan.iso.is_some() {
+                z
+            } else if a > 0.0 {
+                z / a
+            } else {
+                0.0
+            };
         }
     }
     let src = Planes { w, h, names, ch };
-    let mut img = warp::warp(&src, plan.intermediate_from_image, plan.width, plan.height, Kernel::Cubic4ef);
+    let mut img = warp::warp(&src, plan.intermediate_from_image, plan.width, plan.height, WARP_KERNEL);
     if plan.aov_normal {
         // The filter shortens normals near edges; renormalise where something was hit.
         let n0 = 4;

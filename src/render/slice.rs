@@ -58,7 +58,16 @@ pub fn placement(plan: &RenderPlan, m: usize) -> Placement {
 pub trait SliceSource: Sync {
     /// Per-thread scratch, allocated once.
     fn scratch(&self) -> Vec<C32>;
-    fn fields(&self, p: &Placement, rows: Range<usize>, out: &mut SliceOut, scratch: &mut Vec<C32>) -> Result<()>;
+    /// `mask` (one entry per row of `rows`): only rows marked true are needed; the others may be left
+    /// unspecified.
+    fn fields(
+        &self,
+        p: &Placement,
+        rows: Range<usize>,
+        mask: Option<&[bool]>,
+        out: &mut SliceOut,
+        scratch: &mut Vec<C32>,
+    ) -> Result<()>;
 }
 
 pub struct FourierSource<'a> {
@@ -82,12 +91,19 @@ impl SliceSource for FourierSource<'_> {
     fn scratch(&self) -> Vec<C32> {
         vec![C32::new(0.0, 0.0); self.plan.scratch_len()]
     }
-    fn fields(&self, p: &Placement, rows: Range<usize>, out: &mut SliceOut, scratch: &mut Vec<C32>) -> Result<()> {
+    fn fields(
+        &self,
+        p: &Placement,
+        rows: Range<usize>,
+        mask: Option<&[bool]>,
+        out: &mut SliceOut,
+        scratch: &mut Vec<C32>,
+    ) -> Result<()> {
         let mut buf = Vec::new();
         let spec = self.store.slice(p.m, &mut buf)?;
         let n = self.store.slice_elems();
         let (d, e) = if self.gradient { (&spec[..n], Some(&spec[n..2 * n])) } else { (&spec[..n], None) };
-        self.plan.execute(d, e, p.a[0], p.a[1], rows, self.scale, out, scratch)
+        self.plan.execute_masked(d, e, p.a[0], p.a[1], rows, mask, self.scale, out, scratch)
     }
 }
 
@@ -103,7 +119,14 @@ impl SliceSource for AnalyticSource<'_> {
     fn scratch(&self) -> Vec<C32> {
         Vec::new()
     }
-    fn fields(&self, p: &Placement, rows: Range<usize>, out: &mut SliceOut, _scratch: &mut Vec<C32>) -> Result<()> {
+    fn fields(
+        &self,
+        p: &Placement,
+        rows: Range<usize>,
+        mask: Option<&[bool]>,
+        out: &mut SliceOut,
+        _scratch: &mut Vec<C32>,
+    ) -> Result<()> {
         let rp = self.plan;
         let g = &rp.geom;
         let w = rp.m_i;
@@ -121,6 +144,9 @@ impl SliceSource for AnalyticSource<'_> {
         let perm = rp.perm;
         let kk = p.k - g.border[perm[2]] as f64;
         for (r, ms) in rows.clone().enumerate() {
+            if !mask.map_or(true, |m| m[r]) {
+                continue;
+            }
             let j = (ms as f64 - p.a[1]) / rp.zeta[1] - g.border[perm[1]] as f64;
             for mf in p.cols.clone() {
                 let i = (mf as f64 - p.a[0]) / rp.zeta[0] - g.border[perm[0]] as f64;

@@ -28,7 +28,13 @@ pub struct SpatialSource<'a> {
 }
 
 impl<'a> SpatialSource<'a> {
-    pub fn new(fvs: &Fvs, plan: &'a RenderPlan, kernel: Kernel, scratch: &std::path::Path, pb: &indicatif::ProgressBar) -> Result<Self> {
+    pub fn new(
+        fvs: &Fvs,
+        plan: &'a RenderPlan,
+        kernel: Kernel,
+        scratch: &std::path::Path,
+        pb: &indicatif::ProgressBar,
+    ) -> Result<Self> {
         // The identity K "resampling": every stored slice, density only.
         let mut native = plan.clone();
         native.k_pad = plan.n_k;
@@ -82,7 +88,14 @@ impl SliceSource for SpatialSource<'_> {
         vec![C32::new(0.0, 0.0); self.native.scratch_len()]
     }
 
-    fn fields(&self, p: &Placement, rows: Range<usize>, out: &mut SliceOut, scratch: &mut Vec<C32>) -> Result<()> {
+    fn fields(
+        &self,
+        p: &Placement,
+        rows: Range<usize>,
+        mask: Option<&[bool]>,
+        out: &mut SliceOut,
+        scratch: &mut Vec<C32>,
+    ) -> Result<()> {
         let rp = self.plan;
         let (ni, nj) = (rp.n_i, rp.n_j);
         let s2 = 2 * self.kernel.support();
@@ -129,6 +142,9 @@ impl SliceSource for SpatialSource<'_> {
         let mut wj = vec![0.0f32; s2];
         let mut dwj = vec![0.0f32; s2];
         for (r, ms) in rows.enumerate() {
+            if !mask.map_or(true, |m| m[r]) {
+                continue;
+            }
             let j = (ms as f64 - p.a[1]) / rp.zeta[1];
             let j0 = self.kernel.weights(j, &mut wj, Some(&mut dwj));
             for t in 0..s2 {

@@ -103,24 +103,18 @@ impl SlicePlan {
     /// Builds the maps and FFT plans. Errors on zero or too large (> [`MAX_AXIS_LEN`]) lengths and
     /// when no field is requested.
     pub fn new(spec: SliceSpec, fields: SliceFields) -> Result<Self> {
-        for (name, v) in [
-            ("n_fast", spec.n_fast),
-            ("n_slow", spec.n_slow),
-            ("m_fast", spec.m_fast),
-            ("m_slow", spec.m_slow),
-        ] {
+        for (name, v) in
+            [("n_fast", spec.n_fast), ("n_slow", spec.n_slow), ("m_fast", spec.m_fast), ("m_slow", spec.m_slow)]
+        {
             if v == 0 || v > MAX_AXIS_LEN {
                 return Err(bad(format!("{name} = {v} must be in 1..={MAX_AXIS_LEN}")));
             }
         }
         let mut order = [Field::D; 4];
         let mut n_fields = 0;
-        for (on, f) in [
-            (fields.d, Field::D),
-            (fields.d_fast, Field::DFast),
-            (fields.d_slow, Field::DSlow),
-            (fields.e, Field::E),
-        ] {
+        for (on, f) in
+            [(fields.d, Field::D), (fields.d_fast, Field::DFast), (fields.d_slow, Field::DSlow), (fields.e, Field::E)]
+        {
             if on {
                 order[n_fields] = f;
                 n_fields += 1;
@@ -135,10 +129,7 @@ impl SlicePlan {
         let map_slow = axis_map_full(spec.n_slow, spec.m_slow);
         debug_assert_eq!(map_fast.len(), cf);
         let mut hit = vec![false; spec.m_slow];
-        let slow_first: Vec<bool> = map_slow
-            .iter()
-            .map(|e| !std::mem::replace(&mut hit[e.dst], true))
-            .collect();
+        let slow_first: Vec<bool> = map_slow.iter().map(|e| !std::mem::replace(&mut hit[e.dst], true)).collect();
         let mut slow_gaps = Vec::new();
         let mut i = 0;
         while i < hit.len() {
@@ -146,10 +137,7 @@ impl SlicePlan {
                 i += 1;
                 continue;
             }
-            let j = hit[i..]
-                .iter()
-                .position(|&h| h)
-                .map_or(hit.len(), |p| i + p);
+            let j = hit[i..].iter().position(|&h| h).map_or(hit.len(), |p| i + p);
             slow_gaps.push(i..j);
             i = j;
         }
@@ -160,26 +148,16 @@ impl SlicePlan {
         if let Some(p) = &ifft_fast {
             fft_scratch = fft_scratch.max(p.get_inplace_scratch_len());
         }
-        let c2r_fast =
-            (n_fields % 2 == 1).then(|| RealFftPlanner::<f32>::new().plan_fft_inverse(spec.m_fast));
+        let c2r_fast = (n_fields % 2 == 1).then(|| RealFftPlanner::<f32>::new().plan_fft_inverse(spec.m_fast));
         if let Some(p) = &c2r_fast {
             fft_scratch = fft_scratch.max(p.get_scratch_len());
         }
-        let col_len = cf
-            .checked_mul(spec.m_slow)
-            .ok_or_else(|| bad("slice size overflows"))?;
+        let col_len = cf.checked_mul(spec.m_slow).ok_or_else(|| bad("slice size overflows"))?;
         let row_len = ROW_BLOCK * spec.m_fast.max(spec.m_fast / 2 + 1);
-        let scratch_len = [
-            2 * map_fast.len(),
-            2 * map_slow.len(),
-            col_len,
-            col_len,
-            row_len,
-            fft_scratch,
-        ]
-        .iter()
-        .try_fold(0usize, |a, &b| a.checked_add(b))
-        .ok_or_else(|| bad("slice scratch size overflows"))?;
+        let scratch_len = [2 * map_fast.len(), 2 * map_slow.len(), col_len, col_len, row_len, fft_scratch]
+            .iter()
+            .try_fold(0usize, |a, &b| a.checked_add(b))
+            .ok_or_else(|| bad("slice scratch size overflows"))?;
         Ok(SlicePlan {
             spec,
             fields,
@@ -239,22 +217,39 @@ impl SlicePlan {
         out: &mut SliceOut,
         scratch: &mut [C32],
     ) -> Result<()> {
+        self.execute_masked(d_spec, e_spec, shift_fast, shift_slow, rows, None, scale, out, scratch)
+    }
+
+    /// As [`execute`](Self::execute), but computes only the rows r of `rows` with
+    /// `mask[r − rows.start]` true (`mask.len() == rows.len()`); the other output rows keep whatever
+    /// the output vectors held (zeros where they grew). Every computed row is bit-identical to the
+    /// same row of an unmasked call.
+    #[allow(clippy::too_many_arguments)]
+    pub fn execute_masked(
+        &self,
+        d_spec: &[C32],
+        e_spec: Option<&[C32]>,
+        shift_fast: f64,
+        shift_slow: f64,
+        rows: Range<usize>,
+        mask: Option<&[bool]>,
+        scale: f32,
+        out: &mut SliceOut,
+        scratch: &mut [C32],
+    ) -> Result<()> {
+        if let Some(mk) = mask {
+            if mk.len() != rows.len() {
+                return Err(bad(format!("row mask has {} entries for {} rows", mk.len(), rows.len())));
+            }
+        }
         let sp = self.spec;
         let spec_len = self.spec_len();
         if d_spec.len() != spec_len {
-            return Err(bad(format!(
-                "d spectrum has {} values, expected {spec_len}",
-                d_spec.len()
-            )));
+            return Err(bad(format!("d spectrum has {} values, expected {spec_len}", d_spec.len())));
         }
         let e_spec = match (self.fields.e, e_spec) {
             (true, Some(e)) if e.len() == spec_len => Some(e),
-            (true, Some(e)) => {
-                return Err(bad(format!(
-                    "e spectrum has {} values, expected {spec_len}",
-                    e.len()
-                )))
-            }
+            (true, Some(e)) => return Err(bad(format!("e spectrum has {} values, expected {spec_len}", e.len()))),
             (true, None) => return Err(bad("field e requested but no e spectrum given")),
             (false, _) => None,
         };
@@ -262,37 +257,23 @@ impl SlicePlan {
             return Err(bad(format!("rows {rows:?} outside 0..{}", sp.m_slow)));
         }
         if scratch.len() < self.scratch_len {
-            return Err(bad(format!(
-                "scratch has {} values, needs {}",
-                scratch.len(),
-                self.scratch_len
-            )));
+            return Err(bad(format!("scratch has {} values, needs {}", scratch.len(), self.scratch_len)));
         }
         if !(shift_fast.is_finite() && shift_slow.is_finite()) {
             return Err(bad("non-finite shift"));
         }
         let n_rows = rows.len();
         // n_rows ≤ m_slow ≤ MAX_AXIS_LEN, so this cannot overflow on 64-bit, but stay checked
-        let out_len = n_rows
-            .checked_mul(sp.m_fast)
-            .ok_or_else(|| bad("output size overflows"))?;
-        let SliceOut {
-            d,
-            d_fast,
-            d_slow,
-            e,
-        } = out;
+        let out_len = n_rows.checked_mul(sp.m_fast).ok_or_else(|| bad("output size overflows"))?;
+        let SliceOut { d, d_fast, d_slow, e } = out;
         let mut outs: [&mut Vec<f32>; 4] = [d, d_fast, d_slow, e];
-        let wanted = [
-            self.fields.d,
-            self.fields.d_fast,
-            self.fields.d_slow,
-            self.fields.e,
-        ];
+        let wanted = [self.fields.d, self.fields.d_fast, self.fields.d_slow, self.fields.e];
         for (o, &w) in outs.iter_mut().zip(&wanted) {
-            o.clear();
+            // every unmasked element is written below: keep old contents instead of zeroing
             if w {
                 o.resize(out_len, 0.0);
+            } else {
+                o.clear();
             }
         }
 
@@ -348,10 +329,10 @@ impl SlicePlan {
                 let (lo, hi) = outs.split_at_mut(fb as usize);
                 let oa = &mut lo[fa as usize][..];
                 let ob = &mut hi[0][..];
-                self.rows_packed(ta, tb, rows.clone(), scale, oa, ob, row, fft_scratch);
+                self.rows_packed(ta, tb, rows.clone(), mask, scale, oa, ob, row, fft_scratch);
             } else {
                 let oa = &mut outs[fa as usize][..];
-                self.rows_single(ta, rows.clone(), scale, oa, row, fft_scratch)?;
+                self.rows_single(ta, rows.clone(), mask, scale, oa, row, fft_scratch)?;
             }
         }
         Ok(())
@@ -391,6 +372,7 @@ impl SlicePlan {
         ta: &[C32],
         tb: &[C32],
         rows: Range<usize>,
+        mask: Option<&[bool]>,
         scale: f32,
         oa: &mut [f32],
         ob: &mut [f32],
@@ -398,13 +380,24 @@ impl SlicePlan {
         fft_scratch: &mut [C32],
     ) {
         let (mf, ms, cf) = (self.spec.m_fast, self.spec.m_slow, self.cf);
-        let plan = self
-            .ifft_fast
-            .as_ref()
-            .expect("packed path planned when ≥ 2 fields");
+        let plan = self.ifft_fast.as_ref().expect("packed path planned when ≥ 2 fields");
         let r_base = rows.start;
-        for r0 in rows.clone().step_by(ROW_BLOCK) {
-            let nb = (r0 + ROW_BLOCK).min(rows.end) - r0;
+        let mut sel = [0usize; ROW_BLOCK];
+        let mut r = rows.start;
+        while r < rows.end {
+            // the next ≤ ROW_BLOCK wanted rows
+            let mut nb = 0;
+            while r < rows.end && nb < ROW_BLOCK {
+                if mask.map_or(true, |m| m[r - r_base]) {
+                    sel[nb] = r;
+                    nb += 1;
+                }
+                r += 1;
+            }
+            if nb == 0 {
+                continue;
+            }
+            let sel = &sel[..nb];
             let z = &mut zbuf[..nb * mf];
             // only the gap between the positive and the mirrored negative columns needs zeros
             for zr in z.chunks_exact_mut(mf) {
@@ -412,34 +405,40 @@ impl SlicePlan {
                 zr[cf.min(mf)..hi.min(mf)].fill(C32::new(0.0, 0.0));
             }
             for c in 0..cf {
-                let ca = &ta[c * ms + r0..c * ms + r0 + nb];
-                let cb = &tb[c * ms + r0..c * ms + r0 + nb];
-                for (i, (&a, &b)) in ca.iter().zip(cb).enumerate() {
-                    let zr = &mut z[i * mf..(i + 1) * mf];
-                    if c == 0 || 2 * c == mf {
-                        // DC and target Nyquist: only Re is meaningful (fold rule; c2r semantics)
-                        zr[c] = C32::new(a.re, b.re);
-                    } else {
-                        zr[c] = C32::new(a.re - b.im, a.im + b.re);
-                        zr[mf - c] = C32::new(a.re + b.im, b.re - a.im);
+                let ca = &ta[c * ms..(c + 1) * ms];
+                let cb = &tb[c * ms..(c + 1) * ms];
+                if c == 0 || 2 * c == mf {
+                    // DC and target Nyquist: only Re is meaningful (fold rule; c2r semantics)
+                    for (i, &rr) in sel.iter().enumerate() {
+                        z[i * mf + c] = C32::new(ca[rr].re, cb[rr].re);
+                    }
+                } else {
+                    for (i, &rr) in sel.iter().enumerate() {
+                        let (a, b) = (ca[rr], cb[rr]);
+                        z[i * mf + c] = C32::new(a.re - b.im, a.im + b.re);
+                        z[i * mf + mf - c] = C32::new(a.re + b.im, b.re - a.im);
                     }
                 }
             }
             plan.process_with_scratch(z, fft_scratch);
-            let o0 = (r0 - r_base) * mf;
-            let (ra, rb) = (&mut oa[o0..o0 + nb * mf], &mut ob[o0..o0 + nb * mf]);
-            for ((x, y), v) in ra.iter_mut().zip(rb.iter_mut()).zip(z.iter()) {
-                *x = v.re * scale;
-                *y = v.im * scale;
+            for (i, &rr) in sel.iter().enumerate() {
+                let o0 = (rr - r_base) * mf;
+                let (ra, rb) = (&mut oa[o0..o0 + mf], &mut ob[o0..o0 + mf]);
+                for ((x, y), v) in ra.iter_mut().zip(rb.iter_mut()).zip(&z[i * mf..(i + 1) * mf]) {
+                    *x = v.re * scale;
+                    *y = v.im * scale;
+                }
             }
         }
     }
 
     /// One field per c2r along fast.
+    #[allow(clippy::too_many_arguments)]
     fn rows_single(
         &self,
         t: &[C32],
         rows: Range<usize>,
+        mask: Option<&[bool]>,
         scale: f32,
         o: &mut [f32],
         hbuf: &mut [C32],
@@ -447,32 +446,42 @@ impl SlicePlan {
     ) -> Result<()> {
         let (mf, ms, cf) = (self.spec.m_fast, self.spec.m_slow, self.cf);
         let mh = mf / 2 + 1;
-        let plan = self
-            .c2r_fast
-            .as_ref()
-            .expect("c2r planned for an odd number of fields");
+        let plan = self.c2r_fast.as_ref().expect("c2r planned for an odd number of fields");
         let r_base = rows.start;
-        for r0 in rows.clone().step_by(ROW_BLOCK) {
-            let nb = (r0 + ROW_BLOCK).min(rows.end) - r0;
+        let mut sel = [0usize; ROW_BLOCK];
+        let mut r = rows.start;
+        while r < rows.end {
+            let mut nb = 0;
+            while r < rows.end && nb < ROW_BLOCK {
+                if mask.map_or(true, |m| m[r - r_base]) {
+                    sel[nb] = r;
+                    nb += 1;
+                }
+                r += 1;
+            }
+            if nb == 0 {
+                continue;
+            }
+            let sel = &sel[..nb];
             let h = &mut hbuf[..nb * mh];
             for hr in h.chunks_exact_mut(mh) {
                 hr[cf..].fill(C32::new(0.0, 0.0));
             }
             for c in 0..cf {
-                for (i, &v) in t[c * ms + r0..c * ms + r0 + nb].iter().enumerate() {
-                    h[i * mh + c] = v;
+                let col = &t[c * ms..(c + 1) * ms];
+                for (i, &rr) in sel.iter().enumerate() {
+                    h[i * mh + c] = col[rr];
                 }
             }
-            for (i, hr) in h.chunks_exact_mut(mh).enumerate() {
+            for (hr, &rr) in h.chunks_exact_mut(mh).zip(sel) {
                 // c2r requires these exactly real (it is also the "keep Re" of the fold rule)
                 hr[0].im = 0.0;
                 if mf % 2 == 0 {
                     hr[mh - 1].im = 0.0;
                 }
-                let o0 = (r0 - r_base + i) * mf;
+                let o0 = (rr - r_base) * mf;
                 let orow = &mut o[o0..o0 + mf];
-                plan.process_with_scratch(hr, orow, fft_scratch)
-                    .map_err(|e| bad(format!("c2r failed: {e}")))?;
+                plan.process_with_scratch(hr, orow, fft_scratch).map_err(|e| bad(format!("c2r failed: {e}")))?;
                 for v in orow.iter_mut() {
                     *v *= scale;
                 }
@@ -514,9 +523,7 @@ mod tests {
     fn separable(full: &[C64], nf: usize, ns: usize, wf: &[Vec<C64>], ws: &[Vec<C64>]) -> Vec<C64> {
         let mut out = Vec::with_capacity(ws.len() * wf.len());
         for wr in ws {
-            let tmp: Vec<C64> = (0..nf)
-                .map(|f| (0..ns).map(|s| wr[s] * full[f + nf * s]).sum())
-                .collect();
+            let tmp: Vec<C64> = (0..nf).map(|f| (0..ns).map(|s| wr[s] * full[f + nf * s]).sum()).collect();
             for wm in wf {
                 out.push(wm.iter().zip(&tmp).map(|(a, b)| a * b).sum());
             }
@@ -525,25 +532,12 @@ mod tests {
     }
 
     /// Exact truth for m ≥ n: weights of the symmetric interpolant at t = (m − a)·n/M.
-    fn interp_w(
-        n: usize,
-        m_len: usize,
-        a: f64,
-        deriv: bool,
-        idx: impl Iterator<Item = usize>,
-    ) -> Vec<Vec<C64>> {
-        idx.map(|m| naive::interp_weights(n, (m as f64 - a) * n as f64 / m_len as f64, deriv))
-            .collect()
+    fn interp_w(n: usize, m_len: usize, a: f64, deriv: bool, idx: impl Iterator<Item = usize>) -> Vec<Vec<C64>> {
+        idx.map(|m| naive::interp_weights(n, (m as f64 - a) * n as f64 / m_len as f64, deriv)).collect()
     }
 
     /// The full-spectrum rule (any m): weights of idft_M(R_{N→M}[shift·deriv]) per output index, ×1/N.
-    fn rule_w(
-        n: usize,
-        m_len: usize,
-        a: f64,
-        deriv: bool,
-        idx: impl Iterator<Item = usize>,
-    ) -> Vec<Vec<C64>> {
+    fn rule_w(n: usize, m_len: usize, a: f64, deriv: bool, idx: impl Iterator<Item = usize>) -> Vec<Vec<C64>> {
         let map = crate::spectral::axis_map_full(n, m_len);
         idx.map(|m| {
             let mut w = vec![C64::new(0.0, 0.0); n];
@@ -579,36 +573,12 @@ mod tests {
     ) {
         let (full_d, half_d) = random_slice(nf, ns, seed);
         let (full_e, half_e) = random_slice(nf, ns, seed ^ 0x5eed);
-        let plan = SlicePlan::new(
-            SliceSpec {
-                n_fast: nf,
-                n_slow: ns,
-                m_fast: mf,
-                m_slow: ms,
-            },
-            fields,
-        )
-        .unwrap();
+        let plan = SlicePlan::new(SliceSpec { n_fast: nf, n_slow: ns, m_fast: mf, m_slow: ms }, fields).unwrap();
         // dirty scratch and dirty outputs: nothing may rely on zeroed buffers
         let mut scratch = vec![C32::new(f32::NAN, 1e30); plan.scratch_len()];
-        let mut out = SliceOut {
-            d: vec![7.0; 3],
-            d_fast: vec![f32::NAN; 100],
-            d_slow: vec![],
-            e: vec![1.0],
-        };
+        let mut out = SliceOut { d: vec![7.0; 3], d_fast: vec![f32::NAN; 100], d_slow: vec![], e: vec![1.0] };
         let scale = 1.0 / (nf * ns) as f32;
-        plan.execute(
-            &half_d,
-            Some(&half_e),
-            af,
-            a_s,
-            rows.clone(),
-            scale,
-            &mut out,
-            &mut scratch,
-        )
-        .unwrap();
+        plan.execute(&half_d, Some(&half_e), af, a_s, rows.clone(), scale, &mut out, &mut scratch).unwrap();
         let data_max = 1.0f64;
         #[allow(clippy::type_complexity)]
         let cases: [(bool, &Vec<f32>, &[C64], bool, bool); 4] = [
@@ -623,13 +593,8 @@ mod tests {
                 continue;
             }
             assert_eq!(got.len(), rows.len() * mf);
-            let mut refs = vec![separable(
-                full,
-                nf,
-                ns,
-                &rule_w(nf, mf, af, dfa, 0..mf),
-                &rule_w(ns, ms, a_s, dsl, rows.clone()),
-            )];
+            let mut refs =
+                vec![separable(full, nf, ns, &rule_w(nf, mf, af, dfa, 0..mf), &rule_w(ns, ms, a_s, dsl, rows.clone()))];
             if mf >= nf && ms >= ns {
                 refs.push(separable(
                     full,
@@ -644,11 +609,7 @@ mod tests {
                 let im_max = rf.iter().fold(0.0f64, |a, z| a.max(z.im.abs()));
                 let denom = max_abs(&re).max(data_max);
                 assert!(im_max < 1e-9 * denom, "reference not real");
-                let err = got
-                    .iter()
-                    .zip(&re)
-                    .fold(0.0f64, |a, (&g, &r)| a.max((g as f64 - r).abs()))
-                    / denom;
+                let err = got.iter().zip(&re).fold(0.0f64, |a, (&g, &r)| a.max((g as f64 - r).abs())) / denom;
                 assert!(
                     err < 1e-5,
                     "field {fi} nf={nf} ns={ns} mf={mf} ms={ms} a=({af},{a_s}) rows={rows:?}: err {err:.2e}"
@@ -669,36 +630,11 @@ mod tests {
     #[test]
     fn matches_interpolant_and_rule_on_many_sizes() {
         let field_sets = [
-            SliceFields {
-                d: true,
-                d_fast: true,
-                d_slow: true,
-                e: true,
-            },
-            SliceFields {
-                d: true,
-                d_fast: false,
-                d_slow: false,
-                e: false,
-            },
-            SliceFields {
-                d: false,
-                d_fast: true,
-                d_slow: true,
-                e: true,
-            },
-            SliceFields {
-                d: true,
-                d_fast: false,
-                d_slow: false,
-                e: true,
-            },
-            SliceFields {
-                d: false,
-                d_fast: false,
-                d_slow: true,
-                e: false,
-            },
+            SliceFields { d: true, d_fast: true, d_slow: true, e: true },
+            SliceFields { d: true, d_fast: false, d_slow: false, e: false },
+            SliceFields { d: false, d_fast: true, d_slow: true, e: true },
+            SliceFields { d: true, d_fast: false, d_slow: false, e: true },
+            SliceFields { d: false, d_fast: false, d_slow: true, e: false },
         ];
         let shifts = [0.0, 0.37, -0.81, 1.0, 2.6, -3.45];
         let mut r = rng(42);
@@ -724,12 +660,7 @@ mod tests {
 
     #[test]
     fn exhaustive_small_sizes_all_fields() {
-        let all = SliceFields {
-            d: true,
-            d_fast: true,
-            d_slow: true,
-            e: true,
-        };
+        let all = SliceFields { d: true, d_fast: true, d_slow: true, e: true };
         let mut seed = 1000;
         for nf in 1..=6 {
             for ns in 1..=6 {
@@ -747,58 +678,26 @@ mod tests {
     fn known_values() {
         // N = 2, x = [1, 0] along fast, shifted by half a stored sample at M = N: [½, ½] (NUMERICS §4)
         let plan = SlicePlan::new(
-            SliceSpec {
-                n_fast: 2,
-                n_slow: 1,
-                m_fast: 2,
-                m_slow: 1,
-            },
-            SliceFields {
-                d: true,
-                ..Default::default()
-            },
+            SliceSpec { n_fast: 2, n_slow: 1, m_fast: 2, m_slow: 1 },
+            SliceFields { d: true, ..Default::default() },
         )
         .unwrap();
         let spec = [C32::new(1.0, 0.0), C32::new(1.0, 0.0)]; // DFT of [1, 0]
         let mut s = vec![C32::new(0.0, 0.0); plan.scratch_len()];
         let mut out = SliceOut::default();
-        plan.execute(&spec, None, 0.5, 0.0, 0..1, 0.5, &mut out, &mut s)
-            .unwrap();
-        assert!(
-            (out.d[0] - 0.5).abs() < 1e-7 && (out.d[1] - 0.5).abs() < 1e-7,
-            "{:?}",
-            out.d
-        );
+        plan.execute(&spec, None, 0.5, 0.0, 0..1, 0.5, &mut out, &mut s).unwrap();
+        assert!((out.d[0] - 0.5).abs() < 1e-7 && (out.d[1] - 0.5).abs() < 1e-7, "{:?}", out.d);
         // (−1)^n along slow (N = 6) shifted by ¼ sample: amplitude cos(π/4)
         let ns = 6;
         let plan = SlicePlan::new(
-            SliceSpec {
-                n_fast: 1,
-                n_slow: ns,
-                m_fast: 1,
-                m_slow: ns,
-            },
-            SliceFields {
-                d: true,
-                d_slow: true,
-                ..Default::default()
-            },
+            SliceSpec { n_fast: 1, n_slow: ns, m_fast: 1, m_slow: ns },
+            SliceFields { d: true, d_slow: true, ..Default::default() },
         )
         .unwrap();
         let mut spec = vec![C32::new(0.0, 0.0); ns];
         spec[ns / 2] = C32::new(ns as f32, 0.0);
         let mut s = vec![C32::new(0.0, 0.0); plan.scratch_len()];
-        plan.execute(
-            &spec,
-            None,
-            0.0,
-            0.25,
-            0..ns,
-            1.0 / ns as f32,
-            &mut out,
-            &mut s,
-        )
-        .unwrap();
+        plan.execute(&spec, None, 0.0, 0.25, 0..ns, 1.0 / ns as f32, &mut out, &mut s).unwrap();
         for (i, &v) in out.d.iter().enumerate() {
             let want = if i % 2 == 0 { 1.0 } else { -1.0 } * std::f32::consts::FRAC_1_SQRT_2;
             assert!((v - want).abs() < 1e-6, "{i}: {v}");
@@ -818,32 +717,14 @@ mod tests {
             let (_, half) = random_slice(nf, ns, 5);
             let e: Vec<C32> = half.iter().map(|v| v * 2.0).collect();
             for fields in [
-                SliceFields {
-                    d: true,
-                    e: true,
-                    ..Default::default()
-                },
-                SliceFields {
-                    d: true,
-                    d_fast: true,
-                    d_slow: false,
-                    e: true,
-                },
+                SliceFields { d: true, e: true, ..Default::default() },
+                SliceFields { d: true, d_fast: true, d_slow: false, e: true },
             ] {
-                let plan = SlicePlan::new(
-                    SliceSpec {
-                        n_fast: nf,
-                        n_slow: ns,
-                        m_fast: mf,
-                        m_slow: ms,
-                    },
-                    fields,
-                )
-                .unwrap();
+                let plan =
+                    SlicePlan::new(SliceSpec { n_fast: nf, n_slow: ns, m_fast: mf, m_slow: ms }, fields).unwrap();
                 let mut s = vec![C32::new(0.0, 0.0); plan.scratch_len()];
                 let mut out = SliceOut::default();
-                plan.execute(&half, Some(&e), 0.7, -1.3, 0..ms, 0.1, &mut out, &mut s)
-                    .unwrap();
+                plan.execute(&half, Some(&e), 0.7, -1.3, 0..ms, 0.1, &mut out, &mut s).unwrap();
                 let m = out.d.iter().fold(0.0f32, |a, &b| a.max(b.abs()));
                 for (a, b) in out.d.iter().zip(&out.e) {
                     assert!((2.0 * a - b).abs() <= 1e-5 * m.max(1e-3), "{a} {b}");
@@ -854,41 +735,16 @@ mod tests {
 
     #[test]
     fn reuse_and_row_subsets_agree_with_full() {
-        let all = SliceFields {
-            d: true,
-            d_fast: true,
-            d_slow: true,
-            e: true,
-        };
+        let all = SliceFields { d: true, d_fast: true, d_slow: true, e: true };
         let (nf, ns, mf, ms) = (7, 8, 20, 17);
         let (_, half) = random_slice(nf, ns, 9);
-        let plan = SlicePlan::new(
-            SliceSpec {
-                n_fast: nf,
-                n_slow: ns,
-                m_fast: mf,
-                m_slow: ms,
-            },
-            all,
-        )
-        .unwrap();
+        let plan = SlicePlan::new(SliceSpec { n_fast: nf, n_slow: ns, m_fast: mf, m_slow: ms }, all).unwrap();
         let mut s = vec![C32::new(0.0, 0.0); plan.scratch_len()];
         let mut full = SliceOut::default();
-        plan.execute(&half, Some(&half), 0.2, 0.9, 0..ms, 1.0, &mut full, &mut s)
-            .unwrap();
+        plan.execute(&half, Some(&half), 0.2, 0.9, 0..ms, 1.0, &mut full, &mut s).unwrap();
         let mut part = SliceOut::default();
         for rows in [3..9, 0..1, 16..17, 5..5] {
-            plan.execute(
-                &half,
-                Some(&half),
-                0.2,
-                0.9,
-                rows.clone(),
-                1.0,
-                &mut part,
-                &mut s,
-            )
-            .unwrap();
+            plan.execute(&half, Some(&half), 0.2, 0.9, rows.clone(), 1.0, &mut part, &mut s).unwrap();
             assert_eq!(part.d.len(), rows.len() * mf);
             let range = rows.start * mf..rows.end * mf;
             // identical arithmetic per row: bitwise equal
@@ -899,105 +755,74 @@ mod tests {
         }
     }
 
+    /// Masked rows are skipped, the others bitwise equal to the unmasked call, for packed and c2r paths.
+    #[test]
+    fn masked_rows_equal_unmasked() {
+        let (nf, ns, mf, ms) = (9, 8, 21, 19);
+        let (_, half) = random_slice(nf, ns, 11);
+        for fields in [
+            SliceFields { d: true, d_fast: true, d_slow: true, e: true },
+            SliceFields { d: true, d_fast: true, d_slow: true, e: false },
+            SliceFields { d: true, ..Default::default() },
+        ] {
+            let plan = SlicePlan::new(SliceSpec { n_fast: nf, n_slow: ns, m_fast: mf, m_slow: ms }, fields).unwrap();
+            let mut s = vec![C32::new(0.0, 0.0); plan.scratch_len()];
+            let mut full = SliceOut::default();
+            plan.execute(&half, Some(&half), 0.4, -0.6, 2..ms, 1.0, &mut full, &mut s).unwrap();
+            let n = ms - 2;
+            let mask: Vec<bool> = (0..n).map(|r| r % 3 != 1 && r != 12).collect();
+            let sentinel = 12345.0f32;
+            let mut part = SliceOut {
+                d: vec![sentinel; n * mf],
+                d_fast: vec![sentinel; n * mf],
+                d_slow: vec![sentinel; n * mf],
+                e: vec![sentinel; n * mf],
+            };
+            plan.execute_masked(&half, Some(&half), 0.4, -0.6, 2..ms, Some(&mask), 1.0, &mut part, &mut s).unwrap();
+            for (got, want) in
+                [(&part.d, &full.d), (&part.d_fast, &full.d_fast), (&part.d_slow, &full.d_slow), (&part.e, &full.e)]
+            {
+                assert_eq!(got.len(), want.len());
+                if want.is_empty() {
+                    continue;
+                }
+                for (r, &on) in mask.iter().enumerate() {
+                    let (g, w) = (&got[r * mf..(r + 1) * mf], &want[r * mf..(r + 1) * mf]);
+                    if on {
+                        assert_eq!(g, w, "row {r}");
+                    } else {
+                        assert!(g.iter().all(|&v| v == sentinel), "row {r} was computed");
+                    }
+                }
+            }
+            assert!(plan
+                .execute_masked(&half, Some(&half), 0.0, 0.0, 2..ms, Some(&mask[1..]), 1.0, &mut part, &mut s)
+                .is_err());
+        }
+    }
+
     #[test]
     fn bad_inputs_are_errors() {
-        let f = SliceFields {
-            d: true,
-            e: true,
-            ..Default::default()
-        };
-        let sp = SliceSpec {
-            n_fast: 4,
-            n_slow: 3,
-            m_fast: 8,
-            m_slow: 6,
-        };
+        let f = SliceFields { d: true, e: true, ..Default::default() };
+        let sp = SliceSpec { n_fast: 4, n_slow: 3, m_fast: 8, m_slow: 6 };
         assert!(SlicePlan::new(SliceSpec { n_fast: 0, ..sp }, f).is_err());
         assert!(SlicePlan::new(SliceSpec { m_slow: 0, ..sp }, f).is_err());
-        assert!(SlicePlan::new(
-            SliceSpec {
-                m_fast: MAX_AXIS_LEN + 1,
-                ..sp
-            },
-            f
-        )
-        .is_err());
+        assert!(SlicePlan::new(SliceSpec { m_fast: MAX_AXIS_LEN + 1, ..sp }, f).is_err());
         assert!(SlicePlan::new(sp, SliceFields::default()).is_err());
         let plan = SlicePlan::new(sp, f).unwrap();
         let spec = vec![C32::new(0.0, 0.0); plan.spec_len()];
         let mut s = vec![C32::new(0.0, 0.0); plan.scratch_len()];
         let mut out = SliceOut::default();
-        assert!(plan
-            .execute(
-                &spec[1..],
-                Some(&spec),
-                0.0,
-                0.0,
-                0..6,
-                1.0,
-                &mut out,
-                &mut s
-            )
-            .is_err());
-        assert!(plan
-            .execute(&spec, None, 0.0, 0.0, 0..6, 1.0, &mut out, &mut s)
-            .is_err());
-        assert!(plan
-            .execute(
-                &spec,
-                Some(&spec[1..]),
-                0.0,
-                0.0,
-                0..6,
-                1.0,
-                &mut out,
-                &mut s
-            )
-            .is_err());
-        assert!(plan
-            .execute(&spec, Some(&spec), 0.0, 0.0, 0..7, 1.0, &mut out, &mut s)
-            .is_err());
+        assert!(plan.execute(&spec[1..], Some(&spec), 0.0, 0.0, 0..6, 1.0, &mut out, &mut s).is_err());
+        assert!(plan.execute(&spec, None, 0.0, 0.0, 0..6, 1.0, &mut out, &mut s).is_err());
+        assert!(plan.execute(&spec, Some(&spec[1..]), 0.0, 0.0, 0..6, 1.0, &mut out, &mut s).is_err());
+        assert!(plan.execute(&spec, Some(&spec), 0.0, 0.0, 0..7, 1.0, &mut out, &mut s).is_err());
         #[allow(clippy::reversed_empty_ranges)]
         let backwards = 4..2;
-        assert!(plan
-            .execute(
-                &spec,
-                Some(&spec),
-                0.0,
-                0.0,
-                backwards,
-                1.0,
-                &mut out,
-                &mut s
-            )
-            .is_err());
-        assert!(plan
-            .execute(
-                &spec,
-                Some(&spec),
-                f64::NAN,
-                0.0,
-                0..6,
-                1.0,
-                &mut out,
-                &mut s
-            )
-            .is_err());
+        assert!(plan.execute(&spec, Some(&spec), 0.0, 0.0, backwards, 1.0, &mut out, &mut s).is_err());
+        assert!(plan.execute(&spec, Some(&spec), f64::NAN, 0.0, 0..6, 1.0, &mut out, &mut s).is_err());
         let l = s.len();
-        assert!(plan
-            .execute(
-                &spec,
-                Some(&spec),
-                0.0,
-                0.0,
-                0..6,
-                1.0,
-                &mut out,
-                &mut s[..l - 1]
-            )
-            .is_err());
-        assert!(plan
-            .execute(&spec, Some(&spec), 0.0, 0.0, 0..6, 1.0, &mut out, &mut s)
-            .is_ok());
+        assert!(plan.execute(&spec, Some(&spec), 0.0, 0.0, 0..6, 1.0, &mut out, &mut s[..l - 1]).is_err());
+        assert!(plan.execute(&spec, Some(&spec), 0.0, 0.0, 0..6, 1.0, &mut out, &mut s).is_ok());
     }
 }

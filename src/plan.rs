@@ -64,6 +64,54 @@ pub const MAX_SLICES: usize = 1 << 20;
 /// Largest padded slice side (I′, J′).
 pub const MAX_SLICE_SIDE: usize = 1 << 16;
 
+/// Relative cost per point (per n·log₂n) of a complex FFT of smooth length n with rustfft on this
+/// kind of machine (AVX), from measurements of every smooth length 16..1200 (docs/BENCHMARKS.md):
+/// lengths whose factors 5 and 7 outnumber their factors 2 (450 = 2·3²·5², 490, 500) run 2–3× slower
+/// than neighbours such as 448 = 2⁶·7 or 432 = 2⁴·3³; odd lengths about 1.6×.
+pub fn fft_cost_factor(n: usize) -> f64 {
+    let mut m = n;
+    let mut e = [0u32; 4];
+    for (i, p) in [2usize, 3, 5, 7].into_iter().enumerate() {
+        while m > 1 && m % p == 0 {
+            m /= p;
+            e[i] += 1;
+        }
+    }
+    if n.is_power_of_two() {
+        1.0
+    } else if e[0] == 0 {
+        1.9
+    } else if e[2] + e[3] > e[0] {
+        2.8
+    } else {
+        1.3
+    }
+}
+
+/// The padded slice length for a target of `t` output pixels over `n` stored samples: the smooth
+/// length in [max(⌈0.98·t⌉, n if t ≥ n), 1.25·t] with the least estimated slice-stage cost per row
+/// (the fast-axis FFTs, ~2 transform points per pixel, plus ~5 FFT-point equivalents of gathering
+/// and compositing per pixel). Never below the stored size when magnifying (that would drop data
+/// frequencies); the exact zoom ζ = m/n is compensated in the warp.
+pub fn fast_slice_len(t: usize, n: usize) -> usize {
+    let t = t.max(1);
+    let lo = ((0.98 * t as f64).ceil() as usize).max(if t >= n { n } else { 1 }).max(1);
+    let hi = (1.25 * t as f64).ceil() as usize;
+    let cost = |m: usize| {
+        let lg = (m.max(2) as f64).log2();
+        m as f64 * (2.0 * 0.1 * fft_cost_factor(m) * lg + 5.0 * 0.1 * 9.0)
+    };
+    let mut best = next_smooth(lo);
+    let mut m = best;
+    while m <= hi {
+        if cost(m) < cost(best) {
+            best = m;
+        }
+        m = next_smooth(m + 1);
+    }
+    best
+}
+
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct MemoryPlan {
     /// J-rows of the K stage processed per band.
@@ -170,7 +218,7 @@ impl RenderPlan {
                             opts.view.zoom
                         )));
                     }
-                    Ok(next_smooth(t as usize))
+                    Ok(fast_slice_len(t as usize, n))
                 };
                 (target(n_i, perm[0])?, target(n_j, perm[1])?)
             }
@@ -219,7 +267,14 @@ impl RenderPlan {
             need_gradient,
             threads: opts.threads,
             mem: opts.mem,
-            memory: MemoryPlan { k_band: 0, slices_in_ram: false, slice_store_bytes: 0, batch: 1, phases: vec![], peak: 0 },
+            memory: MemoryPlan {
+                k_band: 0,
+                slices_in_ram: false,
+                slice_store_bytes: 0,
+                batch: 1,
+                phases: vec![],
+                peak: 0,
+            },
             bytes_read: 0,
         };
         plan.memory = plan.plan_memory()?;
@@ -331,7 +386,14 @@ impl RenderPlan {
         }
         let phases = vec![k_phase(band, in_ram), slice_phase(in_ram), warp];
         let peak = phases.iter().map(|p| p.total()).max().unwrap_or(0);
-        Ok(MemoryPlan { k_band: band, slices_in_ram: in_ram, slice_store_bytes: store, batch: batch as usize, phases, peak })
+        Ok(MemoryPlan {
+            k_band: band,
+            slices_in_ram: in_ram,
+            slice_store_bytes: store,
+            batch: batch as usize,
+            phases,
+            peak,
+        })
     }
 
     /// Human-readable plan for `--print-plan`.
@@ -364,7 +426,16 @@ impl RenderPlan {
         let _ = writeln!(
             s,
             "slices: {}×{} stored → {}×{} padded (zoom {:.6}, {:.6}); intermediate {}×{}; image {}×{}",
-            self.n_i, self.n_j, self.m_i, self.m_j, self.zeta[0], self.zeta[1], self.inter_w, self.inter_h, self.width, self.height
+            self.n_i,
+            self.n_j,
+            self.m_i,
+            self.m_j,
+            self.zeta[0],
+            self.zeta[1],
+            self.inter_w,
+            self.inter_h,
+            self.width,
+            self.height
         );
         let _ = writeln!(
             s,
@@ -380,7 +451,38 @@ impl RenderPlan {
                 let _ = writeln!(s, "    {:>10}  {}", crate::util::format_bytes(i.bytes), i.what);
             }
         }
-        let _ = writeln!(s, "peak (planned): {} of --mem {}", crate::util::format_bytes(self.memory.peak), crate::util::format_bytes(self.mem));
+        let _ = writeln!(
+            s,
+            "peak (planned): {} of --mem {}",
+            crate::util::format_bytes(self.memory.peak),
+            crate::util::format_bytes(self.mem)
+        );
         s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::spectral::is_smooth;
+
+    #[test]
+    fn fast_slice_len_stays_in_its_window() {
+        for n in [1usize, 2, 3, 5, 41, 45, 84, 512] {
+            for t in [1usize, 2, 7, n / 2 + 1, n, n + 1, 3 * n, 10 * n, 450] {
+                let m = fast_slice_len(t, n);
+                assert!(is_smooth(m), "{m}");
+                assert!(
+                    m as f64 >= 0.98 * t as f64 - 1e-9
+                        && m as f64 <= (1.25 * t as f64).ceil().max(next_smooth(t) as f64)
+                );
+                if t >= n {
+                    assert!(m >= n, "t {t} n {n}: {m} drops stored frequencies");
+                }
+            }
+        }
+        // the standard scene's 450 (= 2·3²·5², a slow FFT) becomes 448 (= 2⁶·7)
+        assert_eq!(fast_slice_len(450, 45), 448);
+        assert_eq!(fast_slice_len(512, 512), 512);
     }
 }

@@ -369,6 +369,7 @@ impl RenderPlan {
             }
             p.add(format!("{batch} slices in flight"), slice_stage);
             p.add("intermediate image", inter);
+            p.add("coverage mask (finished pixels)", bytes(&[self.inter_w as u64, self.inter_h as u64]));
             p
         };
         let mut warp = Phase::new("warp and output");

@@ -39,8 +39,38 @@ fn read_z_rows(fvs: &Fvs, rows: &[usize], buf: &mut Vec<C32>) -> Result<()> {
     Ok(())
 }
 
+/// One K pencil: the resampling rule `map` (N_K → K′) into `dens` and, when `der` is given, with the
+/// derivative factors `dfac` into `der`, each followed by the inverse FFT of length K′ (`ifft`).
+pub fn pencil_transform(
+    map: &[MapEntry],
+    dfac: &[C32],
+    pencil: &[C32],
+    dens: &mut [C32],
+    der: Option<&mut [C32]>,
+    ifft: &dyn Fft<f32>,
+    scratch: &mut [C32],
+) {
+    dens.fill(ZERO);
+    for e in map {
+        dens[e.dst] += pencil[e.src] * e.w;
+    }
+    if let Some(der) = der {
+        der.fill(ZERO);
+        for (e, f) in map.iter().zip(dfac) {
+            der[e.dst] += pencil[e.src] * *f * e.w;
+        }
+        ifft.process_with_scratch(der, scratch);
+    }
+    ifft.process_with_scratch(dens, scratch);
+}
+
 /// Runs the K stage into a new slice store.
-pub fn run(fvs: &Fvs, plan: &RenderPlan, scratch: &std::path::Path, progress: &indicatif::ProgressBar) -> Result<SliceStore> {
+pub fn run(
+    fvs: &Fvs,
+    plan: &RenderPlan,
+    scratch: &std::path::Path,
+    progress: &indicatif::ProgressBar,
+) -> Result<SliceStore> {
     let h = fvs.header();
     let (nx, ny, nz) = (h.dims[0], h.dims[1], h.dims[2]);
     let hx = nx / 2 + 1;
@@ -127,18 +157,7 @@ pub fn run(fvs: &Fvs, plan: &RenderPlan, scratch: &std::path::Path, progress: &i
                             }
                         }
                     }
-                    dens.iter_mut().for_each(|v| *v = ZERO);
-                    for e in &map {
-                        dens[e.dst] += pencil[e.src] * e.w;
-                    }
-                    if nvol == 2 {
-                        der.iter_mut().for_each(|v| *v = ZERO);
-                        for (e, f) in map.iter().zip(&dfac) {
-                            der[e.dst] += pencil[e.src] * *f * e.w;
-                        }
-                        ifft.process_with_scratch(der, scratch);
-                    }
-                    ifft.process_with_scratch(dens, scratch);
+                    pencil_transform(&map, &dfac, pencil, dens, (nvol == 2).then_some(&mut der[..]), &*ifft, scratch);
                     for m in first..end {
                         orow[(m - first) * h_i + i] = dens[m];
                         if nvol == 2 {

@@ -1,0 +1,278 @@
+//! Render scenes of the benchmark: an exact field sampled in memory and prepared into a temporary
+//! `.fvs` (as fv-prep does), rendered with any resampler (`render_file`) or exactly
+//! (`render_field`), and the error measures: image RMS and the angular error of the normal AOV
+//! against the analytic gradient at the render's own hit point (from the depth AOV).
+
+use fv::factor::StoredGeom;
+use fv::plan::{RenderOptions, RenderPlan, Resampler, ZoomIn};
+use fv::prep::{PrepOptions, PrepPlan};
+use fv::render::{self, film::Planes, shade::Shading, tf::TfPoint, tf::TransferFunction, Appearance, RenderReport};
+use fv::spectral::Window;
+use fv::store::Fvs;
+use fv::synth::Field;
+use fv::view::ViewSpec;
+use fv::volume::{Dtype, PlaneReader, VolumeMeta};
+use glam::DVec3;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+pub const RESAMPLERS: [&str; 5] = ["fourier", "linear", "catmull-rom", "bspline", "cubic-4ef"];
+
+pub struct MemVolume {
+    pub meta: VolumeMeta,
+    pub data: Vec<f32>,
+}
+
+impl PlaneReader for MemVolume {
+    fn meta(&self) -> &VolumeMeta {
+        &self.meta
+    }
+    fn read_plane(&mut self, z: usize, out: &mut [f32]) -> fv::Result<()> {
+        let n = self.meta.dims[0] * self.meta.dims[1];
+        out.copy_from_slice(&self.data[z * n..(z + 1) * n]);
+        Ok(())
+    }
+}
+
+/// Samples a field at its integer voxels (f32, as fv-synth writes it).
+pub fn sample(field: &dyn Field) -> MemVolume {
+    let d = field.dims();
+    let mut data = Vec::with_capacity(d[0] * d[1] * d[2]);
+    for k in 0..d[2] {
+        for j in 0..d[1] {
+            for i in 0..d[0] {
+                data.push(field.value([i as f64, j as f64, k as f64]) as f32);
+            }
+        }
+    }
+    MemVolume {
+        meta: VolumeMeta { dims: d, spacing: field.spacing(), dtype: Dtype::F32, source: PathBuf::from("memory") },
+        data,
+    }
+}
+
+/// A prepared volume.
+pub struct Prepared {
+    pub fvs: Fvs,
+    pub geom: StoredGeom,
+    pub range: [f64; 2],
+    pub prep_seconds: f64,
+}
+
+pub fn prepare(vol: &mut MemVolume, border: usize, window: Window, path: &Path) -> Result<Prepared, String> {
+    let opts = PrepOptions { border, window, mem: 1 << 30, ..Default::default() };
+    let plan = PrepPlan::new(&vol.meta, &opts).map_err(|e| e.to_string())?;
+    let t = Instant::now();
+    fv::prep::run(vol, &plan, path, true).map_err(|e| e.to_string())?;
+    let prep_seconds = t.elapsed().as_secs_f64();
+    let fvs = Fvs::open(path).map_err(|e| e.to_string())?;
+    let h = fvs.header();
+    let geom = StoredGeom { dims_orig: h.dims_orig, border: h.border, dims: h.dims, spacing: h.spacing };
+    let range = [h.value_min, h.value_max];
+    Ok(Prepared { fvs, geom, range, prep_seconds })
+}
+
+pub fn prepare_field(
+    field: &dyn Field,
+    border: usize,
+    window: Window,
+    dir: &Path,
+    name: &str,
+) -> Result<Prepared, String> {
+    let mut vol = sample(field);
+    prepare(&mut vol, border, window, &dir.join(format!("{name}-b{border}-{window:?}.fvs")))
+}
+
+/// Iso-surface look (white surface, shaded) or a DVR look (grey ramp with a low opacity).
+pub fn look(range: [f64; 2], iso: bool) -> Result<Appearance, String> {
+    let tf = if iso {
+        TransferFunction::preset("grey", range[0], range[1]).map_err(|e| e.to_string())?
+    } else {
+        let pt = |value: f64, a: f32| TfPoint { value, rgba: [1.0, 1.0, 1.0, a] };
+        let span = (range[1] - range[0]).max(1e-12);
+        TransferFunction::new(
+            vec![
+                pt(range[0], 0.0),
+                pt(range[0] + 0.3 * span, 0.0),
+                pt(range[0] + 0.7 * span, 0.08),
+                pt(range[1], 0.15),
+            ],
+            1.0,
+            Path::new("fv-bench dvr"),
+        )
+        .map_err(|e| e.to_string())?
+    };
+    Ok(Appearance { tf, shading: Some(Shading::default()), background: [0.0; 3], iso_rgb: [1.0; 3] })
+}
+
+#[derive(Clone, Debug)]
+pub struct View {
+    pub dir: [f64; 3],
+    pub zoom: f64,
+    pub step: f64,
+    pub iso: Option<f64>,
+    pub zoom_in: ZoomIn,
+    pub threads: usize,
+    pub size: Option<[usize; 2]>,
+}
+
+impl View {
+    pub fn options(&self, resampler: Resampler) -> RenderOptions {
+        RenderOptions {
+            view: ViewSpec { dir: self.dir, up: None, center: None, zoom: self.zoom, size: self.size },
+            step: self.step,
+            iso: self.iso,
+            shading: true,
+            aov_normal: true,
+            aov_depth: true,
+            resampler,
+            zoom_in: self.zoom_in,
+            mem: 4 << 30,
+            threads: self.threads,
+        }
+    }
+}
+
+pub struct Rendered {
+    pub img: Planes,
+    pub report: RenderReport,
+    pub plan: RenderPlan,
+    pub seconds: f64,
+}
+
+fn resampler(name: &str) -> Result<Resampler, String> {
+    Resampler::from_name(name).ok_or_else(|| format!("unknown resampler {name}"))
+}
+
+fn pool(threads: usize) -> Result<rayon::ThreadPool, String> {
+    rayon::ThreadPoolBuilder::new().num_threads(threads).build().map_err(|e| e.to_string())
+}
+
+/// Renders a prepared file with resampler `name`, `runs` times; the reported time is the median.
+pub fn render_fvs(
+    p: &Prepared,
+    v: &View,
+    name: &str,
+    look: &Appearance,
+    scratch: &Path,
+    runs: usize,
+) -> Result<(Rendered, Vec<f64>), String> {
+    let plan = RenderPlan::new(&p.geom, &v.options(resampler(name)?)).map_err(|e| e.to_string())?;
+    let pool = pool(v.threads)?;
+    let mut times = Vec::new();
+    let mut last = None;
+    for _ in 0..runs.max(1) {
+        let t = Instant::now();
+        let (img, report) =
+            pool.install(|| render::render_file(&p.fvs, &plan, look, scratch, true)).map_err(|e| e.to_string())?;
+        times.push(t.elapsed().as_secs_f64());
+        last = Some((img, report));
+    }
+    let (img, report) = last.expect("at least one run");
+    let seconds = median(&times);
+    Ok((Rendered { img, report, plan, seconds }, times))
+}
+
+/// Renders the exact field at the sample positions of a file prepared with `border`.
+pub fn render_exact(
+    field: &dyn Field,
+    border: usize,
+    v: &View,
+    look: &Appearance,
+    range: [f64; 2],
+) -> Result<Rendered, String> {
+    let geom = StoredGeom::like_prep(field.dims(), field.spacing(), border);
+    let plan = RenderPlan::new(&geom, &v.options(Resampler::Fourier)).map_err(|e| e.to_string())?;
+    let pool = pool(v.threads)?;
+    let t = Instant::now();
+    let (img, report) =
+        pool.install(|| render::render_field(field, &plan, look, range, true)).map_err(|e| e.to_string())?;
+    Ok(Rendered { img, report, plan, seconds: t.elapsed().as_secs_f64() })
+}
+
+pub fn median(v: &[f64]) -> f64 {
+    let mut s: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+    if s.is_empty() {
+        return f64::NAN;
+    }
+    s.sort_by(f64::total_cmp);
+    let n = s.len();
+    if n % 2 == 1 {
+        s[n / 2]
+    } else {
+        0.5 * (s[n / 2 - 1] + s[n / 2])
+    }
+}
+
+/// RMS over the RGBA channels (premultiplied, linear) of two images of the same size.
+pub fn rms_rgba(a: &Planes, b: &Planes) -> f64 {
+    if a.w != b.w || a.h != b.h {
+        return f64::NAN;
+    }
+    let mut s = 0.0;
+    for c in 0..4 {
+        for (x, y) in a.ch[c].iter().zip(&b.ch[c]) {
+            let d = (*x - *y) as f64;
+            s += d * d;
+        }
+    }
+    (s / (4 * a.w * a.h) as f64).sqrt()
+}
+
+/// True if every channel of every pixel is finite.
+pub fn all_finite(a: &Planes) -> bool {
+    a.ch.iter().all(|c| c.iter().all(|v| v.is_finite()))
+}
+
+/// Angular error statistics of the normal AOV against the analytic gradient at the hit point
+/// (image pixel centre on the image plane + depth along the view direction), over pixels with
+/// alpha ≥ 0.99 and a non-zero normal. Returns (per-pixel degrees or NaN for no hit, stats).
+pub struct AngleStats {
+    pub deg: Vec<f64>,
+    pub w: usize,
+    pub h: usize,
+    pub mean: f64,
+    pub p95: f64,
+    pub max: f64,
+    pub hits: usize,
+}
+
+pub fn angle_errors(r: &Rendered, field: &dyn Field) -> Result<AngleStats, String> {
+    let img = &r.img;
+    let ch = |n: &str| img.index(n).ok_or_else(|| format!("render has no channel {n}"));
+    let (a, nx, ny, nz, z) = (ch("A")?, ch("N.X")?, ch("N.Y")?, ch("N.Z")?, ch("Z")?);
+    let cam = &r.plan.cam;
+    let sp = field.spacing();
+    let mut deg = vec![f64::NAN; img.w * img.h];
+    let mut vals = Vec::new();
+    for y in 0..img.h {
+        for x in 0..img.w {
+            let p = y * img.w + x;
+            let n = DVec3::new(img.ch[nx][p] as f64, img.ch[ny][p] as f64, img.ch[nz][p] as f64);
+            if img.ch[a][p] < 0.99 || n.length() < 0.5 {
+                continue;
+            }
+            let world = cam.plane_point(x as f64 + 0.5, y as f64 + 0.5) + cam.d * img.ch[z][p] as f64;
+            let idx = [world.x / sp[0], world.y / sp[1], world.z / sp[2]];
+            let g = field.gradient(idx);
+            let gw = DVec3::new(g[0] / sp[0], g[1] / sp[1], g[2] / sp[2]);
+            if gw.length() == 0.0 || !gw.is_finite() {
+                continue;
+            }
+            let c = (n.normalize().dot(gw.normalize())).clamp(-1.0, 1.0);
+            let d = c.acos().to_degrees();
+            deg[p] = d;
+            vals.push(d);
+        }
+    }
+    let hits = vals.len();
+    let mean = if hits > 0 { vals.iter().sum::<f64>() / hits as f64 } else { f64::NAN };
+    vals.sort_by(f64::total_cmp);
+    let q = |f: f64| if hits > 0 { vals[((hits - 1) as f64 * f).round() as usize] } else { f64::NAN };
+    Ok(AngleStats { w: img.w, h: img.h, mean, p95: q(0.95), max: q(1.0), hits, deg })
+}
+
+/// The grey image of the thesis's Fig. 6.12: 255 = 20° (clamped), no hit = 0.
+pub fn angle_image(s: &AngleStats) -> Vec<u8> {
+    s.deg.iter().map(|&d| if d.is_nan() { 0 } else { (d / 20.0 * 255.0).round().clamp(0.0, 255.0) as u8 }).collect()
+}

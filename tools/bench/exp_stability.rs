@@ -81,7 +81,7 @@ fn wrap_leakage(a: f64) -> Result<Value, String> {
     // copy of the last column in): its whole energy is an upper bound.
     let placed_leak = if fr > 0.0 { wrapped(&sub, 1) / total } else { 0.0 };
     Ok(json!({"shift": a, "full_ramp_energy_in_wrapped_columns": ramp_leak, "wrapped_columns": cut,
-              "integer_placement_plus_fractional_ramp_energy_in_column_0": placed_leak}))
+              "fractional_ramp_energy_in_column_0_upper_bound": placed_leak}))
 }
 
 /// [`render_pair_inner`], with a panic of the library turned into an error naming the case (so one

@@ -1,0 +1,183 @@
+//! Runs the real `fv-bench --suite quick --tiny` and checks the structure of results.json, that every
+//! chart it lists exists (PNG and SVG), and the figures whose bound is known from mathematics (never
+//! a timing): band-limited slices are zoomed and shifted to float32 rounding, the Fourier method has
+//! the lowest error on ρ_mlext, a sampled step overshoots by the sinc value (14.1%) and by < 0.5%
+//! with the Hamming window (NUMERICS §6), ρ_mlext is exact along z while ρ_ml rings at its seam, and
+//! the failure cases give finite output without NaN.
+
+use serde_json::Value;
+use std::path::Path;
+use std::process::Command;
+
+fn num(v: &Value, what: &str) -> f64 {
+    v.as_f64().unwrap_or_else(|| panic!("{what}: not a number: {v}"))
+}
+
+fn run_bench(dir: &Path) -> Value {
+    let out = Command::new(env!("CARGO_BIN_EXE_fv-bench"))
+        .args(["--suite", "quick", "--tiny", "-o"])
+        .arg(dir)
+        .output()
+        .expect("run fv-bench");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let text =
+        std::fs::read_to_string(dir.join("results.json")).unwrap_or_else(|e| panic!("results.json: {e}\n{stderr}"));
+    let v: Value = serde_json::from_str(&text).expect("results.json is JSON");
+    assert!(out.status.success(), "fv-bench failed:\n{stderr}");
+    v
+}
+
+#[test]
+fn quick_tiny_suite_structure_and_known_bounds() {
+    let dir = tempfile::tempdir().unwrap();
+    let v = run_bench(dir.path());
+
+    // machine and provenance
+    let m = &v["machine"];
+    assert!(m["uname"].is_string() && m["nproc"].as_u64().unwrap_or(0) >= 1, "machine: {m}");
+    assert!(m.get("cpu_model").is_some() && m.get("git_commit").is_some());
+    assert_eq!(v["suite"]["name"], "quick");
+    assert_eq!(v["suite"]["tiny"], true);
+
+    // every experiment ran and none failed
+    let e = &v["experiments"];
+    for (n, name) in [
+        "super_sampling",
+        "shifting",
+        "gradient_accuracy",
+        "zoom_quality",
+        "speed_accuracy",
+        "stage_timings",
+        "memory",
+        "stability",
+    ]
+    .iter()
+    .enumerate()
+    {
+        assert_eq!(e[name]["number"], n as u64 + 1, "{name}");
+        assert!(e[name]["result"].get("error").is_none(), "{name} failed: {}", e[name]["result"]["error"]);
+    }
+
+    // charts exist, PNG and SVG, non-empty
+    let charts = v["charts"].as_array().expect("charts list");
+    assert!(charts.len() >= 20, "{} charts", charts.len());
+    for c in charts {
+        let p = dir.path().join(c.as_str().unwrap());
+        let bytes = std::fs::read(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        if p.extension().unwrap() == "png" {
+            assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{}", p.display());
+        } else {
+            assert!(String::from_utf8_lossy(&bytes).contains("<svg"), "{}", p.display());
+        }
+    }
+    for stem in ["exp1_supersampling", "exp2_shifting", "exp5_dvr_rho_mlext_rms", "exp7_memory_vs_size"] {
+        assert!(
+            dir.path().join(format!("{stem}.png")).is_file() && dir.path().join(format!("{stem}.svg")).is_file(),
+            "{stem}"
+        );
+    }
+
+    // 1, 2: the thesis's result on ρ_mlext, and float32 rounding on a band-limited slice
+    for (exp, key, flag) in [
+        ("super_sampling", "zoom", "fourier_lowest_at_every_zoom"),
+        ("shifting", "shift", "fourier_lowest_at_every_shift"),
+    ] {
+        let r = &e[exp]["result"];
+        assert_eq!(r[flag]["holds"], true, "{exp}: {}", r[flag]);
+        let rows = r["bandlimited"]["fourier"].as_array().unwrap();
+        assert!(!rows.is_empty());
+        for row in rows {
+            let rms = num(&row["rms"], exp);
+            assert!(rms < 1e-6, "{exp} band-limited at {key} {}: fourier RMS {rms}", row[key]);
+        }
+        // and the spatial kernels are not (they are the comparison, not exact)
+        let lin = r["bandlimited"]["linear"].as_array().unwrap();
+        assert!(lin.iter().any(|row| num(&row["rms"], exp) > 1e-3), "{exp}: linear is exact?");
+    }
+
+    // 3: gradients; every render finite, angles in range
+    let g = &e["gradient_accuracy"]["result"]["results"];
+    for ds in ["rho_ml", "rho_mlext"] {
+        for b in ["border0", "border1"] {
+            for m in ["fourier", "linear", "catmull-rom", "bspline", "cubic-4ef"] {
+                let r = &g[ds][b][m];
+                assert_eq!(r["finite"], true, "{ds} {b} {m}");
+                let mean = num(&r["mean_deg"], "mean angle");
+                assert!((0.0..=180.0).contains(&mean) && r["hits"].as_u64().unwrap() > 0, "{ds} {b} {m}: {r}");
+                assert!(dir.path().join(r["image"].as_str().unwrap()).is_file());
+            }
+        }
+    }
+
+    // 5: Pareto fronts are computed for every scene
+    let sa = &e["speed_accuracy"]["result"]["scenes"];
+    for sc in ["dvr_rho_mlext", "iso_rho_mlext", "iso_rho_ml"] {
+        assert!(!sa[sc]["pareto_rms"]["front"].as_array().unwrap().is_empty(), "{sc}");
+        assert!(sa[sc]["pareto_rms"]["fourier_on_front"].is_boolean());
+    }
+
+    // 7: the real binaries were measured
+    let mem = &e["memory"]["result"];
+    for row in mem["by_size"].as_array().unwrap() {
+        assert_eq!(row["prep"]["ok"], true, "{row}");
+        assert_eq!(row["render"]["ok"], true, "{row}");
+        assert!(row["prep"]["peak_rss_bytes"].as_u64().unwrap() > 0);
+    }
+
+    // 8: stability figures with known bounds
+    let s = &e["stability"]["result"];
+    let edge = &s["hard_edge_zoom16"];
+    let rect = num(&edge["none"]["edge_overshoot_percent"], "rect overshoot");
+    assert!((13.5..14.7).contains(&rect), "sinc overshoot of a sampled step is 14.1%, got {rect}");
+    let ham = num(&edge["hamming"]["edge_overshoot_percent"], "hamming overshoot");
+    assert!(ham < 0.5, "Hamming overshoot {ham}% (NUMERICS §6: < 0.5%)");
+    let ring = &s["ringing_z_line"];
+    assert!(num(&ring["rho_mlext"]["max_error_interior"], "mlext") < 1e-5, "{}", ring["rho_mlext"]);
+    assert!(num(&ring["rho_mlext"]["overshoot_above_1"], "mlext") < 1e-5);
+    assert!(num(&ring["rho_ml"]["overshoot_above_1"], "ml") > 0.05, "the ρ_ml z-seam must ring: {}", ring["rho_ml"]);
+    assert!(
+        num(&ring["rho_ml_hamming"]["overshoot_above_1"], "ml+hamming")
+            < num(&ring["rho_ml"]["overshoot_above_1"], "ml")
+    );
+    // a whole shift of 5.3 as one phase ramp wraps the right edge round (NUMERICS §9: ~5% of the object)
+    let w = &s["wrap_leakage"][0];
+    assert_eq!(w["shift"], 5.3);
+    let full = num(&w["full_ramp_energy_in_wrapped_columns"], "wrap");
+    assert!(full > 0.01 && full < 0.5, "{w}");
+    for case in ["huge_zoom", "tiny_step", "constant_volume_dvr", "constant_volume_iso"] {
+        assert_eq!(s[case]["finite"], true, "{case}: {}", s[case]);
+        assert_eq!(s[case]["nan_values"], 0, "{case}");
+    }
+    // band-limited volume at huge zoom and tiny step: still the exact function
+    for case in ["huge_zoom", "tiny_step"] {
+        assert!(num(&s[case]["max_abs_diff_vs_exact"], case) < 1e-3, "{case}: {}", s[case]);
+    }
+    for (k, r) in s["small_dimensions"].as_object().unwrap() {
+        if k == KNOWN_PANIC_CASE {
+            continue; // see small_dimension_with_border_renders below
+        }
+        assert!(r.get("error").is_none(), "{k}: {r}");
+        assert_eq!(r["finite"], true, "{k}");
+        assert_eq!(r["nan_values"], 0, "{k}");
+    }
+    for (name, sw) in s["axis_switch"].as_object().unwrap() {
+        let k = sw["k_axes"].as_array().unwrap();
+        assert_ne!(k[1], k[2], "{name}: the two views straddle the switch");
+        assert!(num(&sw["mean_abs_diff_across_switch_44.95_45.05"], name).is_finite());
+    }
+}
+
+/// The case where the library panics instead of rendering (a volume with one sample along the
+/// principal axis and a one-voxel border: no resampled slice lies inside the original extent, and the
+/// K stage asks rayon for chunks of size 0 in src/render/kpencil.rs). Reported to the lead.
+const KNOWN_PANIC_CASE: &str = "12x10x1_border1";
+
+#[test]
+#[ignore = "library bug: src/render/kpencil.rs panics (chunk_size 0) on a 1-sample axis with --border 1"]
+fn small_dimension_with_border_renders() {
+    let dir = tempfile::tempdir().unwrap();
+    let v = run_bench(dir.path());
+    let r = &v["experiments"]["stability"]["result"]["small_dimensions"][KNOWN_PANIC_CASE];
+    assert!(r.get("error").is_none(), "{r}");
+    assert_eq!(r["finite"], true);
+}

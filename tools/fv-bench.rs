@@ -21,6 +21,8 @@ mod exp_stability;
 mod scene;
 #[path = "bench/slice.rs"]
 mod slice;
+#[path = "bench/summary.rs"]
+mod summary;
 
 use clap::Parser;
 use serde_json::{json, Value};
@@ -89,9 +91,9 @@ impl Suite {
             zooms: (2..=10).collect(),
             shifts: (0..=10).map(|i| i as f64 / 10.0).collect(),
             grad_zoom: if full { 10.0 } else { 4.0 },
-            grad_step: if full { 0.05 } else { 0.25 },
+            grad_step: if full { 0.1 } else { 0.25 },
             sa_steps: if full { vec![1.0, 0.5, 0.25, 0.1] } else { vec![1.0, 0.5, 0.25] },
-            sa_zoom: if full { 6.0 } else { 3.0 },
+            sa_zoom: if full { 4.0 } else { 3.0 },
             sa_ref_step: if full { 0.05 } else { 0.1 },
             std_zoom: if full { 10.0 } else { 4.0 },
             std_step: if full { 0.1 } else { 0.25 },
@@ -221,6 +223,8 @@ fn run(cli: Cli) -> Result<bool, String> {
     let path = cli.output.join("results.json");
     let text = serde_json::to_string_pretty(&doc).map_err(|e| e.to_string())?;
     fv::util::write_atomic(&path, text.as_bytes()).map_err(|e| e.to_string())?;
+    let md = cli.output.join("summary.md");
+    fv::util::write_atomic(&md, summary::markdown(&doc).as_bytes()).map_err(|e| e.to_string())?;
     eprintln!("fv-bench: wrote {} and {} chart files", path.display(), ctx.charts.len());
     Ok(ok)
 }

@@ -17,6 +17,8 @@ use std::time::Instant;
 const ISO_DIR: [f64; 3] = [-1.0, -1.0, -1.0];
 /// The thesis's standard view vector (1,1,1) (§6.2.3), as the camera's looking direction from above.
 const STD_DIR: [f64; 3] = [-1.0, -1.0, -1.0];
+/// The DVR scene of the speed–accuracy chart: nearly down the z axis.
+const DVR_DIR: [f64; 3] = [-0.3, -0.2, -1.0];
 
 fn datasets() -> Vec<(&'static str, Box<dyn Field>)> {
     vec![("rho_ml", Box::new(MarschnerLobb)), ("rho_mlext", Box::new(MarschnerLobbExt))]
@@ -36,23 +38,27 @@ pub fn gradients(ctx: &mut Ctx, s: &Suite) -> Result<Value, String> {
             let p = scene::prepare_field(field.as_ref(), border, Window::None, &scratch, ds)?;
             let look = scene::look(p.range, true)?;
             let mut rows = serde_json::Map::new();
+            let exact = scene::render_exact(field.as_ref(), border, &v, &look, p.range)?;
+            let tol = field.spacing()[0];
+            {
+                // The exact render's own normals against the gradient at the reconstructed hit point:
+                // what the hit search (linear root between samples) and the warp filter of N and Z add
+                // on their own.
+                let st = scene::angle_errors(&exact, field.as_ref())?;
+                rows.insert("analytic".into(), json!({"vs_gradient_at_hit": {"mean_deg": st.mean, "p95_deg": st.p95, "max_deg": st.max, "hits": st.hits, "iso_residual_median": st.iso_residual}, "seconds": exact.seconds}));
+            }
             for name in RESAMPLERS {
                 let (r, _) = scene::render_fvs(&p, &v, name, &look, &scratch, 1)?;
-                let st = scene::angle_errors(&r, field.as_ref())?;
+                let st = scene::angle_errors_vs(&r, &exact, tol)?;
+                let hit = scene::angle_errors(&r, field.as_ref())?;
                 let png = format!("exp3_{ds}_border{border}_{name}.png");
                 chart::write_grey(&ctx.out.join(&png), st.w, st.h, &scene::angle_image(&st))?;
                 rows.insert(
                     name.into(),
-                    json!({"mean_deg": st.mean, "p95_deg": st.p95, "max_deg": st.max, "hits": st.hits,
+                    json!({"mean_deg": st.mean, "p95_deg": st.p95, "max_deg": st.max, "hits": st.hits, "depth_diff_median": st.iso_residual,
+                           "vs_gradient_at_hit": {"mean_deg": hit.mean, "p95_deg": hit.p95, "max_deg": hit.max, "hits": hit.hits, "iso_residual_median": hit.iso_residual},
                            "seconds": r.seconds, "finite": scene::all_finite(&r.img), "image": png}),
                 );
-            }
-            if border == 0 {
-                // The exact render's own normals: what the hit search, the AOV filtering and the warp
-                // add on their own (a floor no resampler can go below).
-                let r = scene::render_exact(field.as_ref(), border, &v, &look, p.range)?;
-                let st = scene::angle_errors(&r, field.as_ref())?;
-                rows.insert("analytic".into(), json!({"mean_deg": st.mean, "p95_deg": st.p95, "max_deg": st.max, "hits": st.hits, "seconds": r.seconds}));
             }
             let best = RESAMPLERS
                 .iter()
@@ -96,7 +102,7 @@ pub fn gradients(ctx: &mut Ctx, s: &Suite) -> Result<Value, String> {
     )?;
     ctx.add_charts(files);
     Ok(json!({
-        "protocol": format!("iso 0.5, view dir {ISO_DIR:?}, zoom {}, step {}; normal AOV vs the analytic gradient at the hit point (pixel + depth AOV); pixels with alpha >= 0.99; grey images 255 = 20 degrees", s.grad_zoom, s.grad_step),
+        "protocol": format!("iso 0.5, view dir {ISO_DIR:?}, zoom {}, step {}; normal AOV vs the exact render's normal (analytic gradient at the same ray samples, same warp) where both hit the same surface (alpha >= 0.99, depths within one voxel); vs_gradient_at_hit: vs the analytic gradient at the hit point reconstructed from pixel + depth AOV; grey images 255 = 20 degrees", s.grad_zoom, s.grad_step),
         "results": out,
     }))
 }
@@ -113,7 +119,7 @@ pub fn zoom_quality(ctx: &mut Ctx, s: &Suite) -> Result<Value, String> {
         for (zi, label) in [(ZoomIn::Slices, "slices"), (ZoomIn::Warp, "warp")] {
             let v = View { zoom_in: zi, ..vs.clone() };
             let (r, times) = scene::render_fvs(&p, &v, name, &look, &scratch, s.runs)?;
-            let st = scene::angle_errors(&r, &field)?;
+            let st = scene::angle_errors_vs(&r, &exact, field.spacing()[0])?;
             let png = format!("exp4_{name}_zoom_in_{label}.png");
             fv::render::write_output(&ctx.out.join(&png), &r.img, &look, false).map_err(|e| e.to_string())?;
             rows.insert(
@@ -214,7 +220,7 @@ pub fn speed_accuracy(ctx: &mut Ctx, s: &Suite) -> Result<Value, String> {
         out.insert(sc.name.into(), result);
     }
     Ok(json!({
-        "protocol": format!("view {STD_DIR:?}, zoom {}, steps {:?}, each resampler with the zoom on the slices and in the warp; time = median of {} runs (all cores); error against the exact render at step {}", s.sa_zoom, s.sa_steps, s.runs, s.sa_ref_step),
+        "protocol": format!("iso scenes: view {STD_DIR:?}, whole picture; DVR scene: view {DVR_DIR:?}, central half of the slice (square image of 0.5*41*zoom pixels); zoom {}, steps {:?}, each resampler with the zoom on the slices and in the warp; time = median of {} runs (all cores); error against the exact render at step {}", s.sa_zoom, s.sa_steps, s.runs, s.sa_ref_step),
         "scenes": out,
     }))
 }

@@ -235,6 +235,8 @@ pub struct AngleStats {
     pub p95: f64,
     pub max: f64,
     pub hits: usize,
+    /// Median |f(hit) − iso| over the hits: how well the reconstructed hit point lies on the surface.
+    pub iso_residual: f64,
 }
 
 pub fn angle_errors(r: &Rendered, field: &dyn Field) -> Result<AngleStats, String> {
@@ -245,6 +247,8 @@ pub fn angle_errors(r: &Rendered, field: &dyn Field) -> Result<AngleStats, Strin
     let sp = field.spacing();
     let mut deg = vec![f64::NAN; img.w * img.h];
     let mut vals = Vec::new();
+    let mut resid = Vec::new();
+    let iso = r.plan.iso.unwrap_or(f64::NAN);
     for y in 0..img.h {
         for x in 0..img.w {
             let p = y * img.w + x;
@@ -254,6 +258,7 @@ pub fn angle_errors(r: &Rendered, field: &dyn Field) -> Result<AngleStats, Strin
             }
             let world = cam.plane_point(x as f64 + 0.5, y as f64 + 0.5) + cam.d * img.ch[z][p] as f64;
             let idx = [world.x / sp[0], world.y / sp[1], world.z / sp[2]];
+            resid.push((field.value(idx) - iso).abs());
             let g = field.gradient(idx);
             let gw = DVec3::new(g[0] / sp[0], g[1] / sp[1], g[2] / sp[2]);
             if gw.length() == 0.0 || !gw.is_finite() {
@@ -269,10 +274,50 @@ pub fn angle_errors(r: &Rendered, field: &dyn Field) -> Result<AngleStats, Strin
     let mean = if hits > 0 { vals.iter().sum::<f64>() / hits as f64 } else { f64::NAN };
     vals.sort_by(f64::total_cmp);
     let q = |f: f64| if hits > 0 { vals[((hits - 1) as f64 * f).round() as usize] } else { f64::NAN };
-    Ok(AngleStats { w: img.w, h: img.h, mean, p95: q(0.95), max: q(1.0), hits, deg })
+    let iso_residual = super::scene::median(&resid);
+    Ok(AngleStats { w: img.w, h: img.h, mean, p95: q(0.95), max: q(1.0), hits, deg, iso_residual })
 }
 
 /// The grey image of the thesis's Fig. 6.12: 255 = 20° (clamped), no hit = 0.
 pub fn angle_image(s: &AngleStats) -> Vec<u8> {
     s.deg.iter().map(|&d| if d.is_nan() { 0 } else { (d / 20.0 * 255.0).round().clamp(0.0, 255.0) as u8 }).collect()
+}
+
+/// Angular error of the normal AOV against the exact render's normal at the same pixel: the exact
+/// render samples the analytic gradient at the same ray positions (the thesis's "synthetic gradient
+/// calculated parallel to the rendering", §6.2.4), and both pass the same warp. Pixels count where
+/// both hit (alpha ≥ 0.99) the same surface (depths within one voxel spacing `tol`).
+pub fn angle_errors_vs(r: &Rendered, exact: &Rendered, tol: f64) -> Result<AngleStats, String> {
+    let (a, b) = (&r.img, &exact.img);
+    if a.w != b.w || a.h != b.h {
+        return Err(format!("image sizes differ: {}x{} vs {}x{}", a.w, a.h, b.w, b.h));
+    }
+    let ch = |p: &Planes, n: &str| p.index(n).ok_or_else(|| format!("render has no channel {n}"));
+    let ia = [ch(a, "A")?, ch(a, "N.X")?, ch(a, "N.Y")?, ch(a, "N.Z")?, ch(a, "Z")?];
+    let ib = [ch(b, "A")?, ch(b, "N.X")?, ch(b, "N.Y")?, ch(b, "N.Z")?, ch(b, "Z")?];
+    let n_of = |p: &Planes, i: &[usize; 5], q: usize| {
+        DVec3::new(p.ch[i[1]][q] as f64, p.ch[i[2]][q] as f64, p.ch[i[3]][q] as f64)
+    };
+    let mut deg = vec![f64::NAN; a.w * a.h];
+    let mut vals = Vec::new();
+    let mut resid = Vec::new();
+    for q in 0..a.w * a.h {
+        let (na, nb) = (n_of(a, &ia, q), n_of(b, &ib, q));
+        if a.ch[ia[0]][q] < 0.99 || b.ch[ib[0]][q] < 0.99 || na.length() < 0.5 || nb.length() < 0.5 {
+            continue;
+        }
+        let dz = (a.ch[ia[4]][q] - b.ch[ib[4]][q]).abs() as f64;
+        if dz > tol {
+            continue;
+        }
+        resid.push(dz);
+        let d = na.normalize().dot(nb.normalize()).clamp(-1.0, 1.0).acos().to_degrees();
+        deg[q] = d;
+        vals.push(d);
+    }
+    let hits = vals.len();
+    let mean = if hits > 0 { vals.iter().sum::<f64>() / hits as f64 } else { f64::NAN };
+    vals.sort_by(f64::total_cmp);
+    let qf = |f: f64| if hits > 0 { vals[((hits - 1) as f64 * f).round() as usize] } else { f64::NAN };
+    Ok(AngleStats { w: a.w, h: a.h, mean, p95: qf(0.95), max: qf(1.0), hits, deg, iso_residual: median(&resid) })
 }

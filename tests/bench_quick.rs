@@ -172,12 +172,57 @@ fn quick_tiny_suite_structure_and_known_bounds() {
 /// K stage asks rayon for chunks of size 0 in src/render/kpencil.rs). Reported to the lead.
 const KNOWN_PANIC_CASE: &str = "12x10x1_border1";
 
+/// Reproduction with the library alone: a 12×10×1 band-limited volume prepared with a one-voxel
+/// border and rendered looking nearly along z.
 #[test]
-#[ignore = "library bug: src/render/kpencil.rs panics (chunk_size 0) on a 1-sample axis with --border 1"]
+#[ignore = "library bug: src/render/kpencil.rs:102 panics (chunk_size 0) on a 1-sample axis with --border 1"]
 fn small_dimension_with_border_renders() {
+    use fv::plan::{RenderOptions, RenderPlan, Resampler, ZoomIn};
+    use fv::synth::Field;
+    let field = fv::synth::Bandlimited::new([12, 10, 1], 4);
+    let d = field.dims();
+    let data: Vec<f32> =
+        (0..d[0] * d[1]).map(|p| field.value([(p % d[0]) as f64, (p / d[0]) as f64, 0.0]) as f32).collect();
+    struct Mem(fv::volume::VolumeMeta, Vec<f32>);
+    impl fv::volume::PlaneReader for Mem {
+        fn meta(&self) -> &fv::volume::VolumeMeta {
+            &self.0
+        }
+        fn read_plane(&mut self, _z: usize, out: &mut [f32]) -> fv::Result<()> {
+            out.copy_from_slice(&self.1);
+            Ok(())
+        }
+    }
+    let meta =
+        fv::volume::VolumeMeta { dims: d, spacing: [1.0; 3], dtype: fv::volume::Dtype::F32, source: "memory".into() };
+    let mut vol = Mem(meta, data);
     let dir = tempfile::tempdir().unwrap();
-    let v = run_bench(dir.path());
-    let r = &v["experiments"]["stability"]["result"]["small_dimensions"][KNOWN_PANIC_CASE];
-    assert!(r.get("error").is_none(), "{r}");
-    assert_eq!(r["finite"], true);
+    let path = dir.path().join("v.fvs");
+    let plan = fv::prep::PrepPlan::new(&vol.0, &fv::prep::PrepOptions { border: 1, ..Default::default() }).unwrap();
+    fv::prep::run(&mut vol, &plan, &path, true).unwrap();
+    let fvs = fv::store::Fvs::open(&path).unwrap();
+    let h = fvs.header();
+    let geom = fv::factor::StoredGeom { dims_orig: h.dims_orig, border: h.border, dims: h.dims, spacing: h.spacing };
+    let opts = RenderOptions {
+        view: fv::view::ViewSpec { dir: [0.4, -0.3, 1.0], up: None, center: None, zoom: 2.0, size: Some([40, 40]) },
+        step: 0.5,
+        iso: None,
+        shading: true,
+        aov_normal: true,
+        aov_depth: true,
+        resampler: Resampler::Fourier,
+        zoom_in: ZoomIn::Slices,
+        mem: 1 << 30,
+        threads: 0,
+    };
+    let rp = RenderPlan::new(&geom, &opts).unwrap();
+    let look = fv::render::Appearance {
+        tf: fv::render::tf::TransferFunction::preset("grey", h.value_min, h.value_max).unwrap(),
+        shading: None,
+        background: [0.0; 3],
+        iso_rgb: [1.0; 3],
+    };
+    let (img, _) =
+        fv::render::render_file(&fvs, &rp, &look, dir.path(), true).expect("renders (or a typed error), never panics");
+    assert!(img.ch.iter().all(|c| c.iter().all(|v| v.is_finite())));
 }

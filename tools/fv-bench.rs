@@ -64,7 +64,7 @@ pub struct Suite {
     pub zooms: Vec<usize>,
     /// Exp. 2 shifts (samples, both axes).
     pub shifts: Vec<f64>,
-    /// Exp. 3/4 zoom and step of the iso renders.
+    /// Exp. 3 zoom and step of the iso renders (exp. 4 uses zoom 10 in the full suite).
     pub grad_zoom: f64,
     pub grad_step: f64,
     /// Exp. 5: steps and the output zoom of the speed–accuracy scenes; the reference step.
@@ -90,10 +90,10 @@ impl Suite {
             runs: runs.unwrap_or(3).max(1),
             zooms: (2..=10).collect(),
             shifts: (0..=10).map(|i| i as f64 / 10.0).collect(),
-            grad_zoom: if full { 10.0 } else { 4.0 },
-            grad_step: if full { 0.1 } else { 0.25 },
+            grad_zoom: if full { 8.0 } else { 4.0 },
+            grad_step: if full { 0.2 } else { 0.25 },
             sa_steps: if full { vec![1.0, 0.5, 0.25, 0.1] } else { vec![1.0, 0.5, 0.25] },
-            sa_zoom: if full { 4.0 } else { 3.0 },
+            sa_zoom: 3.0,
             sa_ref_step: if full { 0.05 } else { 0.1 },
             std_zoom: if full { 10.0 } else { 4.0 },
             std_step: if full { 0.1 } else { 0.25 },

@@ -112,7 +112,8 @@ pub fn zoom_quality(ctx: &mut Ctx, s: &Suite) -> Result<Value, String> {
     let scratch = ctx.scratch.path().to_path_buf();
     let p = scene::prepare_field(&field, 0, Window::None, &scratch, "rho_mlext")?;
     let look = scene::look(p.range, true)?;
-    let vs = iso_view(s.grad_zoom, s.grad_step);
+    // The thesis's zoom 10 (Fig. 6.13) in the full suite, at a coarser step than exp. 3 to bound the time.
+    let vs = if s.name == "full" && !s.tiny { iso_view(10.0, 0.5) } else { iso_view(s.grad_zoom, s.grad_step) };
     let exact = scene::render_exact(&field, 0, &vs, &look, p.range)?;
     let mut rows = serde_json::Map::new();
     for name in ["fourier", "cubic-4ef", "linear"] {
@@ -132,7 +133,7 @@ pub fn zoom_quality(ctx: &mut Ctx, s: &Suite) -> Result<Value, String> {
     let png = "exp4_analytic.png".to_string();
     fv::render::write_output(&ctx.out.join(&png), &exact.img, &look, false).map_err(|e| e.to_string())?;
     Ok(json!({
-        "protocol": format!("rho_mlext iso 0.5, view {ISO_DIR:?}, zoom {} step {}; zoom done on the slices (zero padding / kernel) or in the warp (4EF filter of the unzoomed intermediate image); RMS of RGBA against the exact render", s.grad_zoom, s.grad_step),
+        "protocol": format!("rho_mlext iso 0.5, view {ISO_DIR:?}, zoom {} step {}; zoom done on the slices (zero padding / kernel) or in the warp (4EF filter of the unzoomed intermediate image); RMS of RGBA against the exact render", vs.zoom, vs.step),
         "results": rows,
         "analytic_image": png,
     }))
@@ -241,20 +242,20 @@ fn fft2_throughput(n_i: usize, m_i: usize, m_j: usize, count: usize, threads: us
     let c2r = realfft::RealFftPlanner::<f32>::new().plan_fft_inverse(m_i);
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().map_err(|e| e.to_string())?;
     let z = fv::C32::new(0.0, 0.0);
+    let per = count.div_ceil(threads.max(1));
     let t = Instant::now();
+    // One worker per thread with its buffers allocated once; the input is refilled before every
+    // transform (as the pipeline fills its padded spectrum) so the values stay finite.
     pool.install(|| {
-        (0..count).into_par_iter().for_each_init(
-            || {
-                (
-                    vec![fv::C32::new(1.0, 0.5); cols * m_j],
-                    vec![z; m_i / 2 + 1],
-                    vec![0f32; m_i],
-                    vec![z; ifft.get_inplace_scratch_len().max(c2r.get_scratch_len())],
-                )
-            },
-            |(colbuf, row, real, scr), _| {
+        (0..threads.max(1)).into_par_iter().for_each(|_| {
+            let mut colbuf = vec![z; cols * m_j];
+            let mut row = vec![z; m_i / 2 + 1];
+            let mut real = vec![0f32; m_i];
+            let mut scr = vec![z; ifft.get_inplace_scratch_len().max(c2r.get_scratch_len())];
+            for _ in 0..per {
+                colbuf.fill(fv::C32::new(1.0, 0.5));
                 for c in colbuf.chunks_exact_mut(m_j) {
-                    ifft.process_with_scratch(c, scr);
+                    ifft.process_with_scratch(c, &mut scr);
                 }
                 for j in 0..m_j {
                     row.fill(z);
@@ -266,11 +267,12 @@ fn fft2_throughput(n_i: usize, m_i: usize, m_j: usize, count: usize, threads: us
                         let l = row.len() - 1;
                         row[l].im = 0.0;
                     }
-                    let _ = c2r.process_with_scratch(row, real, scr);
+                    let _ = c2r.process_with_scratch(&mut row, &mut real, &mut scr);
                 }
-            },
-        )
+            }
+        })
     });
+    let count = per * threads.max(1);
     let secs = t.elapsed().as_secs_f64();
     Ok(count as f64 * slice_fft_flops(n_i, m_i, m_j) / secs / 1e9)
 }
@@ -280,13 +282,19 @@ fn fft1_throughput(n: usize, count: usize, threads: usize) -> Result<f64, String
     use rayon::prelude::*;
     let ifft = rustfft::FftPlanner::<f32>::new().plan_fft_inverse(n);
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().map_err(|e| e.to_string())?;
+    let per = count.div_ceil(threads.max(1));
     let t = Instant::now();
     pool.install(|| {
-        (0..count).into_par_iter().for_each_init(
-            || (vec![fv::C32::new(1.0, 0.25); n], vec![fv::C32::new(0.0, 0.0); ifft.get_inplace_scratch_len()]),
-            |(b, scr), _| ifft.process_with_scratch(b, scr),
-        )
+        (0..threads.max(1)).into_par_iter().for_each(|_| {
+            let mut b = vec![fv::C32::new(0.0, 0.0); n];
+            let mut scr = vec![fv::C32::new(0.0, 0.0); ifft.get_inplace_scratch_len()];
+            for _ in 0..per {
+                b.fill(fv::C32::new(1.0, 0.25));
+                ifft.process_with_scratch(&mut b, &mut scr);
+            }
+        })
     });
+    let count = per * threads.max(1);
     let secs = t.elapsed().as_secs_f64();
     Ok(count as f64 * 5.0 * n as f64 * (n as f64).log2() / secs / 1e9)
 }
@@ -317,7 +325,10 @@ pub fn stage_timings(ctx: &mut Ctx, s: &Suite) -> Result<Value, String> {
         let mut rows = serde_json::Map::new();
         let methods: Vec<&str> = if threads == 1 { vec!["fourier"] } else { RESAMPLERS.to_vec() };
         for name in methods {
-            let (r, times) = scene::render_fvs(&p, &v, name, &look, &scratch, s.runs)?;
+            // the median of s.runs for the Fourier method on all cores; one run for the slower
+            // spatial baselines and the single-thread run (bounds the full suite's time)
+            let runs = if name == "fourier" && threads == 0 { s.runs } else { 1 };
+            let (r, times) = scene::render_fvs(&p, &v, name, &look, &scratch, runs)?;
             let pl = &r.plan;
             let slices = r.report.slices_composited;
             let k_flops = 2.0 * pl.h_i as f64 * pl.n_j as f64 * 5.0 * pl.k_pad as f64 * (pl.k_pad as f64).log2();

@@ -48,6 +48,9 @@ struct Cli {
     /// Run only these experiments (comma separated numbers 1..8; default all).
     #[arg(long, value_name = "1,2,...")]
     only: Option<String>,
+    /// Only rewrite DIR/summary.md from an existing DIR/results.json (no experiment is run).
+    #[arg(long)]
+    summarize: bool,
     /// Timed repetitions per configuration (median is reported; at least 3 outside --tiny).
     #[arg(long)]
     runs: Option<usize>,
@@ -164,6 +167,14 @@ fn machine() -> Value {
 fn run(cli: Cli) -> Result<bool, String> {
     fv::interrupt::install();
     std::fs::create_dir_all(&cli.output).map_err(|e| format!("{}: {e}", cli.output.display()))?;
+    if cli.summarize {
+        let path = cli.output.join("results.json");
+        let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let doc: Value = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+        let md = cli.output.join("summary.md");
+        fv::util::write_atomic(&md, summary::markdown(&doc).as_bytes()).map_err(|e| e.to_string())?;
+        return Ok(true);
+    }
     let suite = Suite::new(&cli.suite, cli.tiny, cli.huge, cli.runs);
     let only: Option<Vec<usize>> = match &cli.only {
         None => None,

@@ -7,6 +7,7 @@ use std::fmt::Write;
 fn f(v: &Value) -> String {
     match v.as_f64() {
         Some(x) if x == 0.0 => "0".into(),
+        Some(x) if x.fract() == 0.0 && x.abs() < 1e9 => format!("{x:.0}"),
         Some(x) if x.abs() < 1e-3 || x.abs() >= 1e4 => format!("{x:.2e}"),
         Some(x) => format!("{x:.4}"),
         None => match v {

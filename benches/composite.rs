@@ -32,7 +32,7 @@ fn bench(c: &mut Criterion) {
         let plan = RenderPlan::new(&geom, &opts).unwrap();
         let tf = TransferFunction::preset("grey", 0.0, 1.0).unwrap();
         let lut = tf.lut(-0.5, 1.5, 4096).unwrap();
-        let comp = Compositor::new(&plan, lut, Some(Shading::default()), 0.0, 1.0, [1.0; 3]);
+        let comp = Compositor::new(&plan, lut, Some(Shading::default()), 0.0, 1.0, [1.0; 3], 1.0);
         let (w, h) = (plan.inter_w, plan.inter_h);
         let img0 = comp.new_image(w, h);
         let cov0 = Coverage::new(w, h, plan.intermediate_from_image, plan.width, plan.height, 3);

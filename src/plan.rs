@@ -197,7 +197,13 @@ impl RenderPlan {
                 opts.step
             )));
         }
-        let k_pad = next_smooth(k_target as usize);
+        let k_pad = if geom.dims_orig[k_axis] == 1 {
+            // A one-sample axis is a slab of zero thickness at k = b: make K′ a multiple of N_K so
+            // that a resampled slice lies exactly on it (N_K is smooth, so the product is too).
+            n_k * next_smooth((k_target / n_k as f64).round().max(1.0) as usize)
+        } else {
+            next_smooth(k_target as usize)
+        };
         let step_world = world_per_k * n_k as f64 / k_pad as f64;
         // Slices inside the original extent [b, b + K_orig − 1] (positions m·N_K/K′).
         let b_k = geom.border[k_axis] as f64;

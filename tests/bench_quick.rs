@@ -153,9 +153,6 @@ fn quick_tiny_suite_structure_and_known_bounds() {
         assert!(num(&s[case]["max_abs_diff_vs_exact"], case) < 1e-3, "{case}: {}", s[case]);
     }
     for (k, r) in s["small_dimensions"].as_object().unwrap() {
-        if k == KNOWN_PANIC_CASE {
-            continue; // see small_dimension_with_border_renders below
-        }
         assert!(r.get("error").is_none(), "{k}: {r}");
         assert_eq!(r["finite"], true, "{k}");
         assert_eq!(r["nan_values"], 0, "{k}");
@@ -167,15 +164,10 @@ fn quick_tiny_suite_structure_and_known_bounds() {
     }
 }
 
-/// The case where the library panics instead of rendering (a volume with one sample along the
-/// principal axis and a one-voxel border: no resampled slice lies inside the original extent, and the
-/// K stage asks rayon for chunks of size 0 in src/render/kpencil.rs). Reported to the lead.
-const KNOWN_PANIC_CASE: &str = "12x10x1_border1";
-
-/// Reproduction with the library alone: a 12×10×1 band-limited volume prepared with a one-voxel
-/// border and rendered looking nearly along z.
+/// Regression: a 12×10×1 band-limited volume prepared with a one-voxel border and rendered looking
+/// nearly along z once panicked in the K stage (no resampled slice inside the one-sample extent).
+/// The plan now puts a slice exactly on a one-sample axis, and an empty slice range renders empty.
 #[test]
-#[ignore = "library bug: src/render/kpencil.rs:102 panics (chunk_size 0) on a 1-sample axis with --border 1"]
 fn small_dimension_with_border_renders() {
     use fv::plan::{RenderOptions, RenderPlan, Resampler, ZoomIn};
     use fv::synth::Field;
@@ -225,4 +217,6 @@ fn small_dimension_with_border_renders() {
     let (img, _) =
         fv::render::render_file(&fvs, &rp, &look, dir.path(), true).expect("renders (or a typed error), never panics");
     assert!(img.ch.iter().all(|c| c.iter().all(|v| v.is_finite())));
+    assert_eq!(rp.slice_count(), 1, "one resampled slice lies exactly on the one-sample axis");
+    assert!(img.ch[3].iter().sum::<f32>() > 0.0, "the one-sample slab is drawn");
 }

@@ -8,7 +8,7 @@ mod common;
 use fv::factor::StoredGeom;
 use fv::plan::{RenderOptions, RenderPlan, Resampler, ZoomIn};
 use fv::render::{self, film::Planes, shade::Shading, tf::TransferFunction, Appearance};
-use fv::synth::{Bandlimited, Field};
+use fv::synth::Bandlimited;
 use fv::view::ViewSpec;
 
 fn opts(dir: [f64; 3], zoom: f64, step: f64) -> RenderOptions {

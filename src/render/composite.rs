@@ -70,7 +70,10 @@ impl Compositor {
         mean: f64,
         data_range: f64,
         iso_rgb: [f32; 3],
+        unit_step: f64,
     ) -> Compositor {
+        // The TF's opacities are per `unit_step` voxels of the smallest spacing (docs/TF.md).
+        let step_ratio = plan.step_ratio / unit_step;
         let g = &plan.geom;
         let mut nch = 4;
         let ch_iso = nch;
@@ -98,13 +101,13 @@ impl Compositor {
         let grad_floor = ((1e-6 * data_range + 10.0 * f32::EPSILON as f64 * (mean.abs() + data_range)) as f32) / smin;
         Compositor {
             // Opacity per unit step → per true step, once per table entry instead of per sample.
-            lut: lut.corrected(plan.step_ratio as f32),
+            lut: lut.corrected(step_ratio as f32),
             shading,
             mean: mean as f32,
             perm: plan.perm,
             inv_spacing: std::array::from_fn(|a| (1.0 / g.spacing[a]) as f32),
             view_dir: Vec3::new(plan.cam.d.x as f32, plan.cam.d.y as f32, plan.cam.d.z as f32),
-            step_ratio: plan.step_ratio as f32,
+            step_ratio: step_ratio as f32,
             iso: plan.iso.map(|v| v as f32),
             iso_rgb,
             need_gradient: plan.need_gradient,

@@ -78,6 +78,10 @@ pub fn run(
     let k_pad = plan.k_pad;
     let (first, end) = (plan.slice_first, plan.slice_end);
     let used = end - first;
+    if used == 0 {
+        // No resampled slice lies inside the volume: nothing to stream, an empty picture.
+        return SliceStore::new(plan.k_volumes(), plan.h_i * plan.n_j, first, 0, true, scratch);
+    }
     let h_i = plan.h_i;
     let n_j = plan.n_j;
     let nvol = plan.k_volumes();

@@ -68,7 +68,7 @@ pub fn render_file(
     let t0 = Instant::now();
     let data_range = h.value_max - h.value_min;
     let lut = look.tf.lut((h.value_min - 0.5 * data_range) as f32, (h.value_max + 0.5 * data_range) as f32, 4096)?;
-    let comp = Compositor::new(plan, lut, look.shading, h.mean, data_range, look.iso_rgb);
+    let comp = Compositor::new(plan, lut, look.shading, h.mean, data_range, look.iso_rgb, look.tf.unit_step());
     // Skip slices whose neighbourhood the transfer function maps to zero opacity (DVR only: an iso
     // crossing needs both bracketing samples). The margin covers sinc ringing (≤ 14% of a jump).
     let summary = fvs.summary();
@@ -120,7 +120,7 @@ pub fn render_field(
     let data_range = value_range[1] - value_range[0];
     let lut =
         look.tf.lut((value_range[0] - 0.5 * data_range) as f32, (value_range[1] + 0.5 * data_range) as f32, 4096)?;
-    let comp = Compositor::new(plan, lut, look.shading, 0.0, data_range, look.iso_rgb);
+    let comp = Compositor::new(plan, lut, look.shading, 0.0, data_range, look.iso_rgb, look.tf.unit_step());
     let src = slice::AnalyticSource { field, plan, mean: 0.0 };
     let inter = slice_stage(plan, &src, &comp, &|_| false, &mut report, quiet)?;
     let t = Instant::now();

@@ -24,7 +24,10 @@ pub struct Phase {
 
 impl Phase {
     pub fn new(name: &str) -> Phase {
-        Phase { name: name.to_string(), items: vec![Item { what: "base (code, threads, allocator)".into(), bytes: BASE_BYTES }] }
+        Phase {
+            name: name.to_string(),
+            items: vec![Item { what: "base (code, threads, allocator)".into(), bytes: BASE_BYTES }],
+        }
     }
     pub fn add(&mut self, what: impl Into<String>, bytes: u64) -> &mut Self {
         self.items.push(Item { what: what.into(), bytes });

@@ -26,13 +26,7 @@ pub enum Error {
     Usage(String),
     /// The memory budget is too small for a stage.
     #[error("--mem {have_h} is too small: {stage} needs at least {need_h} ({need} bytes); use --mem {need_h} or more")]
-    Budget {
-        stage: String,
-        need: u64,
-        have: u64,
-        need_h: String,
-        have_h: String,
-    },
+    Budget { stage: String, need: u64, have: u64, need_h: String, have_h: String },
     /// SIGINT/SIGTERM arrived; outputs were not written and scratch files are removed.
     #[error("interrupted")]
     Interrupted,
@@ -40,22 +34,13 @@ pub enum Error {
 
 impl Error {
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        Error::Io {
-            path: path.into(),
-            source,
-        }
+        Error::Io { path: path.into(), source }
     }
     pub fn invalid(path: impl Into<PathBuf>, what: impl Into<String>) -> Self {
-        Error::Invalid {
-            path: path.into(),
-            what: what.into(),
-        }
+        Error::Invalid { path: path.into(), what: what.into() }
     }
     pub fn unsupported(path: impl Into<PathBuf>, what: impl Into<String>) -> Self {
-        Error::Unsupported {
-            path: path.into(),
-            what: what.into(),
-        }
+        Error::Unsupported { path: path.into(), what: what.into() }
     }
     pub fn usage(what: impl Into<String>) -> Self {
         Error::Usage(what.into())

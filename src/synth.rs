@@ -50,11 +50,7 @@ pub fn marschner_lobb_gradient(p: [f64; 3]) -> [f64; 3] {
         * (2.0 * PI * ML_FM * (PI * r / 2.0).cos()).sin()
         * (PI / 2.0)
         * sinc(r / 2.0);
-    [
-        x * c,
-        y * c,
-        -PI * (PI * z / 2.0).cos() / (4.0 * (1.0 + ML_ALPHA)),
-    ]
+    [x * c, y * c, -PI * (PI * z / 2.0).cos() / (4.0 * (1.0 + ML_ALPHA))]
 }
 
 /// A scalar field sampled on a voxel grid. `idx` is the fractional voxel index (voxel centres at
@@ -73,11 +69,7 @@ pub trait Field: Sync {
 /// Samples `field` at the integer voxels of plane `z` into `out` (length dims[0]·dims[1]), as f32.
 pub fn sample_plane(field: &dyn Field, z: usize, out: &mut [f32]) {
     let [nx, ny, _] = field.dims();
-    assert_eq!(
-        out.len(),
-        nx * ny,
-        "sample_plane: buffer does not hold one plane"
-    );
+    assert_eq!(out.len(), nx * ny, "sample_plane: buffer does not hold one plane");
     if nx == 0 {
         return;
     }
@@ -97,11 +89,7 @@ impl MarschnerLobb {
     /// World position of fractional index `idx`. Written as (i − 20)/20 so grid points are exact
     /// quotients.
     pub fn world(idx: [f64; 3]) -> [f64; 3] {
-        [
-            (idx[0] - 20.0) / 20.0,
-            (idx[1] - 20.0) / 20.0,
-            (idx[2] - 20.0) / 20.0,
-        ]
+        [(idx[0] - 20.0) / 20.0, (idx[1] - 20.0) / 20.0, (idx[2] - 20.0) / 20.0]
     }
 }
 
@@ -132,11 +120,7 @@ pub struct MarschnerLobbExt;
 impl MarschnerLobbExt {
     pub const DIMS: [usize; 3] = [41, 41, 80];
     pub fn world(idx: [f64; 3]) -> [f64; 3] {
-        [
-            (idx[0] - 20.0) / 20.0,
-            (idx[1] - 20.0) / 20.0,
-            (idx[2] - 59.0) / 20.0,
-        ]
+        [(idx[0] - 20.0) / 20.0, (idx[1] - 20.0) / 20.0, (idx[2] - 59.0) / 20.0]
     }
 }
 
@@ -188,18 +172,11 @@ impl Bandlimited {
     pub fn new(dims: [usize; 3], seed: u64) -> Bandlimited {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let n_terms = rng.gen_range(6..=12);
-        let kmax: Vec<i64> = dims
-            .iter()
-            .map(|&n| (n.saturating_sub(1) / 2) as i64)
-            .collect();
+        let kmax: Vec<i64> = dims.iter().map(|&n| (n.saturating_sub(1) / 2) as i64).collect();
         let mut terms = Vec::with_capacity(n_terms);
         for _ in 0..n_terms {
             let k = [0, 1, 2].map(|a| rng.gen_range(-kmax[a]..=kmax[a]));
-            terms.push(Sinusoid {
-                amplitude: rng.gen_range(0.3..1.0),
-                k,
-                phase: rng.gen_range(0.0..2.0 * PI),
-            });
+            terms.push(Sinusoid { amplitude: rng.gen_range(0.3..1.0), k, phase: rng.gen_range(0.0..2.0 * PI) });
         }
         let sum: f64 = terms.iter().map(|t| t.amplitude).sum();
         for t in &mut terms {
@@ -212,15 +189,7 @@ impl Bandlimited {
     pub fn from_terms(dims: [usize; 3], terms: Vec<Sinusoid>) -> Bandlimited {
         let omega = terms
             .iter()
-            .map(|t| {
-                [0, 1, 2].map(|a| {
-                    if dims[a] == 0 {
-                        0.0
-                    } else {
-                        2.0 * PI * t.k[a] as f64 / dims[a] as f64
-                    }
-                })
-            })
+            .map(|t| [0, 1, 2].map(|a| if dims[a] == 0 { 0.0 } else { 2.0 * PI * t.k[a] as f64 / dims[a] as f64 }))
             .collect();
         Bandlimited { dims, terms, omega }
     }
@@ -273,13 +242,7 @@ const LONG: f64 = 1.0e3;
 
 impl Blob {
     fn ellipsoid(c: [f64; 3], semi: [f64; 3], phi_deg: f64, value: f64) -> Blob {
-        Blob {
-            c,
-            semi,
-            phi: phi_deg.to_radians(),
-            clip: None,
-            value,
-        }
+        Blob { c, semi, phi: phi_deg.to_radians(), clip: None, value }
     }
 
     /// Partial-volume coverage of the voxel centred at `p` (normalised units; `h` = voxel size per
@@ -298,7 +261,8 @@ impl Blob {
         let r = [c * d[0] + s * d[1], -s * d[0] + c * d[1], d[2]];
         let q: f64 = (0..3).map(|a| (r[a] / self.semi[a]).powi(2)).sum();
         // ∂q/∂r_a = 2 r_a / s_a²; back to p by the rotation's transpose; to voxels by h.
-        let g = [2.0 * r[0] / self.semi[0].powi(2), 2.0 * r[1] / self.semi[1].powi(2), 2.0 * r[2] / self.semi[2].powi(2)];
+        let g =
+            [2.0 * r[0] / self.semi[0].powi(2), 2.0 * r[1] / self.semi[1].powi(2), 2.0 * r[2] / self.semi[2].powi(2)];
         let gp = [c * g[0] - s * g[1], s * g[0] + c * g[1], g[2]];
         let gv = ((gp[0] * h[0]).powi(2) + (gp[1] * h[1]).powi(2) + (gp[2] * h[2]).powi(2)).sqrt();
         let dist = if gv > 0.0 { (q - 1.0) / gv } else { f64::NEG_INFINITY };
@@ -311,10 +275,7 @@ impl Blob {
         let semi = self.semi.map(|a| a + grow);
         let (s, c) = self.phi.sin_cos();
         let (py, pz) = (y - self.c[1], z - self.c[2]);
-        let (i1, i2) = (
-            1.0 / (semi[0] * semi[0]),
-            1.0 / (semi[1] * semi[1]),
-        );
+        let (i1, i2) = (1.0 / (semi[0] * semi[0]), 1.0 / (semi[1] * semi[1]));
         // q1 = c t + s py, q2 = −s t + c py, t = x − cx.
         let a = c * c * i1 + s * s * i2;
         let b = 2.0 * py * s * c * (i1 - i2);
@@ -324,10 +285,7 @@ impl Blob {
             return None;
         }
         let r = disc.sqrt();
-        let (mut lo, mut hi) = (
-            self.c[0] + (-b - r) / (2.0 * a),
-            self.c[0] + (-b + r) / (2.0 * a),
-        );
+        let (mut lo, mut hi) = (self.c[0] + (-b - r) / (2.0 * a), self.c[0] + (-b + r) / (2.0 * a));
         if let Some((axis, l, h)) = self.clip {
             match axis {
                 0 => {
@@ -375,36 +333,11 @@ impl Phantom {
             Blob::ellipsoid([0.22, 0.0, -0.25], [0.31, 0.11, 0.22], 72.0, -40.0),
             // Soft-tissue features and small lesions (positions jittered by the seed).
             Blob::ellipsoid([0.0, 0.35, -0.25], [0.21, 0.25, 0.35], 0.0, 30.0),
-            Blob::ellipsoid(
-                [jit(0.02), 0.1 + jit(0.02), -0.25],
-                [0.046, 0.046, 0.046],
-                0.0,
-                40.0,
-            ),
-            Blob::ellipsoid(
-                [-0.08 + jit(0.01), -0.65, -0.25],
-                [0.046, 0.023, 0.02],
-                0.0,
-                60.0,
-            ),
-            Blob::ellipsoid(
-                [0.06 + jit(0.01), -0.65, -0.25],
-                [0.046, 0.023, 0.02],
-                90.0,
-                60.0,
-            ),
-            Blob::ellipsoid(
-                [0.06, -0.105, 0.625 + jit(0.02)],
-                [0.056, 0.04, 0.1],
-                90.0,
-                50.0,
-            ),
-            Blob::ellipsoid(
-                [0.0, 0.1, 0.625 + jit(0.02)],
-                [0.056, 0.056, 0.1],
-                0.0,
-                -50.0,
-            ),
+            Blob::ellipsoid([jit(0.02), 0.1 + jit(0.02), -0.25], [0.046, 0.046, 0.046], 0.0, 40.0),
+            Blob::ellipsoid([-0.08 + jit(0.01), -0.65, -0.25], [0.046, 0.023, 0.02], 0.0, 60.0),
+            Blob::ellipsoid([0.06 + jit(0.01), -0.65, -0.25], [0.046, 0.023, 0.02], 90.0, 60.0),
+            Blob::ellipsoid([0.06, -0.105, 0.625 + jit(0.02)], [0.056, 0.04, 0.1], 90.0, 50.0),
+            Blob::ellipsoid([0.0, 0.1, 0.625 + jit(0.02)], [0.056, 0.056, 0.1], 0.0, -50.0),
         ];
         let (rx, ry) = (0.3 + jit(0.03), -0.3 + jit(0.03));
         // A vertical wire (rod along z), a horizontal one tilted in the xy plane, a thin plate
@@ -438,11 +371,7 @@ impl Phantom {
             clip: Some((0, -0.45 - thin(0.004), -0.45 + thin(0.004))),
             value: 1000.0,
         });
-        Phantom {
-            dims,
-            seed,
-            blobs: b,
-        }
+        Phantom { dims, seed, blobs: b }
     }
 
     pub fn dims(&self) -> [usize; 3] {
@@ -465,11 +394,7 @@ impl Phantom {
 
     fn finish(&self, base: f64, i: usize, j: usize, k: usize) -> f32 {
         // Noise only inside the head, so air stays exactly 0.
-        let v = if base > 0.0 {
-            base + self.noise(i, j, k)
-        } else {
-            base
-        };
+        let v = if base > 0.0 { base + self.noise(i, j, k) } else { base };
         v.round().clamp(0.0, 65535.0) as f32
     }
 
@@ -495,11 +420,7 @@ impl Phantom {
     /// Panics if `out` does not hold one plane or `z` is out of range.
     pub fn plane(&self, z: usize, out: &mut [f32]) {
         let [nx, ny, nz] = self.dims;
-        assert!(
-            z < nz && out.len() == nx * ny,
-            "Phantom::plane: bad plane {z} or buffer length {}",
-            out.len()
-        );
+        assert!(z < nz && out.len() == nx * ny, "Phantom::plane: bad plane {z} or buffer length {}", out.len());
         if nx == 0 {
             return;
         }
@@ -626,10 +547,7 @@ mod tests {
                 }
             }
         }
-        assert!(
-            (mn - 5.0e-5).abs() < 5e-7 && (mx - 1.0).abs() < 1e-12,
-            "{mn} {mx}"
-        );
+        assert!((mn - 5.0e-5).abs() < 5e-7 && (mx - 1.0).abs() < 1e-12, "{mn} {mx}");
         assert_eq!(MarschnerLobb::world([0.0, 20.0, 40.0]), [-1.0, 0.0, 1.0]);
     }
 
@@ -641,20 +559,11 @@ mod tests {
         assert_eq!((g0[0], g0[1]), (0.0, 0.0));
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         for _ in 0..200 {
-            let idx = [
-                rng.gen_range(0.0..40.0),
-                rng.gen_range(0.0..40.0),
-                rng.gen_range(0.0..40.0),
-            ];
+            let idx = [rng.gen_range(0.0..40.0), rng.gen_range(0.0..40.0), rng.gen_range(0.0..40.0)];
             let g = ml.gradient(idx);
             let d = central_diff(&ml, idx, 1e-4);
             for a in 0..3 {
-                assert!(
-                    (g[a] - d[a]).abs() < 1e-6,
-                    "{idx:?} axis {a}: {} vs {}",
-                    g[a],
-                    d[a]
-                );
+                assert!((g[a] - d[a]).abs() < 1e-6, "{idx:?} axis {a}: {} vs {}", g[a], d[a]);
             }
         }
         // Near r = 0 the sinc form agrees with the plain quotient.
@@ -710,16 +619,10 @@ mod tests {
             }
             // 1D DFT along x for fixed (j, k).
             for (j, k) in [(0usize, 0usize), (1, 2)] {
-                let xs: Vec<f64> = (0..n)
-                    .map(|i| f.value([i as f64, j as f64, k as f64]))
-                    .collect();
+                let xs: Vec<f64> = (0..n).map(|i| f.value([i as f64, j as f64, k as f64])).collect();
                 let mean: f64 = xs.iter().sum::<f64>() / n as f64;
                 for b in 0..n {
-                    let kk = if 2 * b < n {
-                        b as i64
-                    } else {
-                        b as i64 - n as i64
-                    };
+                    let kk = if 2 * b < n { b as i64 } else { b as i64 - n as i64 };
                     if 2 * kk.unsigned_abs() >= n as u64 {
                         let (mut re, mut im) = (0.0, 0.0);
                         for (i, &x) in xs.iter().enumerate() {
@@ -752,11 +655,7 @@ mod tests {
         assert_ne!(f.terms(), Bandlimited::new([16, 9, 12], 8).terms());
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         for _ in 0..100 {
-            let idx = [
-                rng.gen_range(-5.0..20.0),
-                rng.gen_range(0.0..9.0),
-                rng.gen_range(0.0..12.0),
-            ];
+            let idx = [rng.gen_range(-5.0..20.0), rng.gen_range(0.0..9.0), rng.gen_range(0.0..12.0)];
             let v = f.value(idx);
             assert!((0.05 - 1e-12..=0.95 + 1e-12).contains(&v));
             let (g, d) = (f.gradient(idx), central_diff(&f, idx, 1e-5));
@@ -765,14 +664,7 @@ mod tests {
             }
         }
         // Explicit terms: 0.5 + 0.25 cos(2π·1·x/4) at x = 1 is 0.5, its derivative −0.25·2π/4.
-        let e = Bandlimited::from_terms(
-            [4, 1, 1],
-            vec![Sinusoid {
-                amplitude: 0.25,
-                k: [1, 0, 0],
-                phase: 0.0,
-            }],
-        );
+        let e = Bandlimited::from_terms([4, 1, 1], vec![Sinusoid { amplitude: 0.25, k: [1, 0, 0], phase: 0.0 }]);
         assert!((e.value([0.0, 0.0, 0.0]) - 0.75).abs() < 1e-15);
         assert!((e.value([1.0, 0.0, 0.0]) - 0.5).abs() < 1e-15);
         assert!((e.gradient([1.0, 0.0, 0.0])[0] + 0.25 * 2.0 * PI / 4.0).abs() < 1e-15);
@@ -787,11 +679,7 @@ mod tests {
                 ph.plane(z, &mut plane);
                 for j in 0..dims[1] {
                     for i in 0..dims[0] {
-                        assert_eq!(
-                            plane[j * dims[0] + i],
-                            ph.value([i, j, z]),
-                            "{dims:?} {i} {j} {z}"
-                        );
+                        assert_eq!(plane[j * dims[0] + i], ph.value([i, j, z]), "{dims:?} {i} {j} {z}");
                     }
                 }
             }
@@ -804,9 +692,7 @@ mod tests {
         assert!((990.0..1090.0).contains(&c), "centre {c}");
         assert_eq!(plane[0], 0.0, "air corner");
         assert!(plane.iter().any(|&v| v >= 1980.0), "bone shell");
-        assert!(plane
-            .iter()
-            .all(|&v| v == v.round() && (0.0..=65535.0).contains(&v)));
+        assert!(plane.iter().all(|&v| v == v.round() && (0.0..=65535.0).contains(&v)));
         // Deterministic, and the seed matters.
         let mut again = vec![0f32; 64 * 64];
         Phantom::new(dims, 1).plane(32, &mut again);

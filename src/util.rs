@@ -16,15 +16,12 @@ pub fn parse_size(s: &str) -> Result<u64> {
         Some('t') => (&stripped[..stripped.len() - 1], 1u64 << 40),
         _ => (stripped, 1u64),
     };
-    let v: f64 = num.trim().parse().map_err(|_| {
-        Error::usage(format!(
-            "invalid size '{s}': expected e.g. 512M, 2G or a byte count"
-        ))
-    })?;
+    let v: f64 = num
+        .trim()
+        .parse()
+        .map_err(|_| Error::usage(format!("invalid size '{s}': expected e.g. 512M, 2G or a byte count")))?;
     if !v.is_finite() || v <= 0.0 || v * mult as f64 > 1.0e18 {
-        return Err(Error::usage(format!(
-            "invalid size '{s}': must be positive and below 1 EB"
-        )));
+        return Err(Error::usage(format!("invalid size '{s}': must be positive and below 1 EB")));
     }
     Ok((v * mult as f64) as u64)
 }
@@ -78,19 +75,13 @@ impl AtomicFile {
         if target.is_dir() {
             return Err(Error::invalid(target, "output path is a directory"));
         }
-        let name = target
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default();
+        let name = target.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         let tmp = tempfile::Builder::new()
             .prefix(&format!(".{name}."))
             .suffix(".part")
             .tempfile_in(&dir)
             .map_err(|e| Error::io(&dir, e))?;
-        Ok(AtomicFile {
-            target: target.to_path_buf(),
-            tmp: Some(tmp),
-        })
+        Ok(AtomicFile { target: target.to_path_buf(), tmp: Some(tmp) })
     }
 
     pub fn file(&self) -> &std::fs::File {
@@ -114,17 +105,10 @@ impl AtomicFile {
         let tmp = self.tmp.take().expect("committed twice");
         // tempfile creates 0600; an output is an ordinary file (0666 less the umask, like `>`).
         set_default_permissions(tmp.as_file(), &self.target)?;
-        tmp.as_file()
-            .sync_all()
-            .map_err(|e| Error::io(&self.target, e))?;
-        tmp.persist(&self.target)
-            .map_err(|e| Error::io(&self.target, e.error))?;
+        tmp.as_file().sync_all().map_err(|e| Error::io(&self.target, e))?;
+        tmp.persist(&self.target).map_err(|e| Error::io(&self.target, e.error))?;
         if let Some(dir) = self.target.parent() {
-            let dir = if dir.as_os_str().is_empty() {
-                Path::new(".")
-            } else {
-                dir
-            };
+            let dir = if dir.as_os_str().is_empty() { Path::new(".") } else { dir };
             if let Ok(d) = std::fs::File::open(dir) {
                 let _ = d.sync_all();
             }
@@ -150,8 +134,7 @@ fn set_default_permissions(f: &std::fs::File, target: &Path) -> Result<()> {
         libc::umask(m);
         m
     };
-    f.set_permissions(std::fs::Permissions::from_mode(0o666 & !(mask as u32)))
-        .map_err(|e| Error::io(target, e))
+    f.set_permissions(std::fs::Permissions::from_mode(0o666 & !(mask as u32))).map_err(|e| Error::io(target, e))
 }
 
 /// Writes `bytes` atomically to `target`.
@@ -169,11 +152,9 @@ pub fn progress(len: u64, msg: &str, quiet: bool) -> indicatif::ProgressBar {
     }
     let pb = indicatif::ProgressBar::new(len);
     pb.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{msg:>12} [{bar:40}] {pos}/{len} {elapsed_precise} eta {eta}",
-        )
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
-        .progress_chars("=> "),
+        indicatif::ProgressStyle::with_template("{msg:>12} [{bar:40}] {pos}/{len} {elapsed_precise} eta {eta}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+            .progress_chars("=> "),
     );
     pb.set_message(msg.to_string());
     pb

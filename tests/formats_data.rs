@@ -32,33 +32,17 @@ struct Expected {
 fn expected(set: &str) -> Expected {
     let p = data_dir().join(set).join("expected.json");
     let j: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
-    let v3 = |k: &str| -> Vec<f64> {
-        j[k].as_array()
-            .unwrap()
-            .iter()
-            .map(|x| x.as_f64().unwrap())
-            .collect()
-    };
+    let v3 = |k: &str| -> Vec<f64> { j[k].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect() };
     let d = v3("dims");
     let s = v3("spacing");
-    assert_eq!(
-        j["byte_order_of_sha256"]
-            .as_str()
-            .unwrap_or("little-endian"),
-        "little-endian"
-    );
+    assert_eq!(j["byte_order_of_sha256"].as_str().unwrap_or("little-endian"), "little-endian");
     Expected {
         dims: [d[0] as usize, d[1] as usize, d[2] as usize],
         spacing: [s[0], s[1], s[2]],
         tol: j["spacing_tolerance_relative"].as_f64().unwrap(),
         dtype: j["dtype"].as_str().unwrap().to_string(),
         sha: j["voxels_sha256"].as_str().unwrap().to_string(),
-        slices: j["slice_sha256"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|x| x.as_str().unwrap().to_string())
-            .collect(),
+        slices: j["slice_sha256"].as_array().unwrap().iter().map(|x| x.as_str().unwrap().to_string()).collect(),
     }
 }
 
@@ -91,13 +75,7 @@ fn check(set: &str, r: &mut dyn PlaneReader) {
     assert_eq!(m.dims, e.dims, "{}: dims", m.source.display());
     for a in 0..3 {
         let rel = (m.spacing[a] - e.spacing[a]).abs() / e.spacing[a];
-        assert!(
-            rel <= e.tol,
-            "{}: spacing {:?} vs {:?}",
-            m.source.display(),
-            m.spacing,
-            e.spacing
-        );
+        assert!(rel <= e.tol, "{}: spacing {:?} vs {:?}", m.source.display(), m.spacing, e.spacing);
     }
     let mut plane = vec![0f32; m.dims[0] * m.dims[1]];
     let mut bytes = Vec::new();
@@ -111,24 +89,13 @@ fn check(set: &str, r: &mut dyn PlaneReader) {
             bad.push(z);
         }
     }
-    assert!(
-        bad.is_empty(),
-        "{}: slices with wrong content: {bad:?}",
-        m.source.display()
-    );
-    assert_eq!(
-        hex(&all.finalize()),
-        e.sha,
-        "{}: voxels_sha256",
-        m.source.display()
-    );
+    assert!(bad.is_empty(), "{}: slices with wrong content: {bad:?}", m.source.display());
+    assert_eq!(hex(&all.finalize()), e.sha, "{}: voxels_sha256", m.source.display());
 }
 
 fn open(path: &Path, format: Format) -> formats::Opened {
     assert_eq!(formats::detect(path), Some(format), "{}", path.display());
-    formats::open_other_with(path, &FormatOptions::default())
-        .expect("recognised")
-        .unwrap()
+    formats::open_other_with(path, &FormatOptions::default()).expect("recognised").unwrap()
 }
 
 #[test]
@@ -137,10 +104,7 @@ fn ct_nifti_gz() {
     let mut o = open(&p, Format::Nifti);
     // sform diag(-sx, -sy, sz) in RAS is the LPS identity.
     assert_eq!(o.orientation.source, OrientationSource::NiftiSform);
-    assert_eq!(
-        o.orientation.axes,
-        [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
-    );
+    assert_eq!(o.orientation.axes, [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]);
     assert_eq!(o.orientation.origin, [0.0, 0.0, 0.0]);
     check("ct-head", o.reader.as_mut());
 }
@@ -150,10 +114,7 @@ fn ct_dicom_series() {
     let p = data_dir().join("ct-head/dicom");
     let mut o = open(&p, Format::Dicom);
     assert_eq!(o.orientation.source, OrientationSource::Dicom);
-    assert_eq!(
-        o.orientation.axes,
-        [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
-    );
+    assert_eq!(o.orientation.axes, [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]);
     assert_eq!(o.orientation.origin, [0.0, 0.0, 0.0]);
     check("ct-head", o.reader.as_mut());
     let s = fv::volume::dicom::list_series(&p).unwrap();
@@ -168,10 +129,7 @@ fn ct_dicom_series() {
 fn ct_dicom_renamed_files() {
     let src = data_dir().join("ct-head/dicom");
     let tmp = tempfile::tempdir().unwrap();
-    let mut names: Vec<_> = std::fs::read_dir(&src)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .collect();
+    let mut names: Vec<_> = std::fs::read_dir(&src).unwrap().map(|e| e.unwrap().path()).collect();
     names.sort();
     for (i, f) in names.iter().enumerate() {
         // Interleave so that name order is neither z order nor its reverse.
@@ -214,10 +172,7 @@ fn mri_nifti_gz() {
     let p = data_dir().join("mri-colin27/ch2better.nii.gz");
     let mut o = open(&p, Format::Nifti);
     // sform diag(0.5) RAS, origin (-75, -107, -69.5): in LPS x and y flip.
-    assert_eq!(
-        o.orientation.axes,
-        [[-1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]]
-    );
+    assert_eq!(o.orientation.axes, [[-1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]]);
     assert_eq!(o.orientation.origin, [75.0, 107.0, -69.5]);
     check("mri-colin27", o.reader.as_mut());
 }

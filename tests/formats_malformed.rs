@@ -18,11 +18,7 @@ fn data_dir() -> PathBuf {
         return PathBuf::from(d);
     }
     let d = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data");
-    assert!(
-        d.join("ct-head/expected.json").is_file(),
-        "shared data not found at {}",
-        d.display()
-    );
+    assert!(d.join("ct-head/expected.json").is_file(), "shared data not found at {}", d.display());
     d
 }
 
@@ -38,24 +34,14 @@ fn ct_files_by_k() -> Vec<PathBuf> {
         .as_array()
         .unwrap()
         .iter()
-        .map(|f| {
-            (
-                f["k"].as_u64().unwrap(),
-                f["file"].as_str().unwrap().to_string(),
-            )
-        })
+        .map(|f| (f["k"].as_u64().unwrap(), f["file"].as_str().unwrap().to_string()))
         .collect();
     v.sort();
-    v.into_iter()
-        .map(|(_, f)| data_dir().join("ct-head/dicom").join(f))
-        .collect()
+    v.into_iter().map(|(_, f)| data_dir().join("ct-head/dicom").join(f)).collect()
 }
 
 fn ct_slice_sha(k: usize) -> String {
-    ct_expected()["slice_sha256"][k]
-        .as_str()
-        .unwrap()
-        .to_string()
+    ct_expected()["slice_sha256"][k].as_str().unwrap().to_string()
 }
 
 fn i16_sha(plane: &[f32]) -> String {
@@ -64,10 +50,7 @@ fn i16_sha(plane: &[f32]) -> String {
         assert_eq!(v, v.round());
         b.extend_from_slice(&(v as i16).to_le_bytes());
     }
-    Sha256::digest(&b)
-        .iter()
-        .map(|x| format!("{x:02x}"))
-        .collect()
+    Sha256::digest(&b).iter().map(|x| format!("{x:02x}")).collect()
 }
 
 /// Copies the CT series into a tempdir, skipping slice indices in `skip`.
@@ -109,10 +92,7 @@ fn read_all(r: &mut dyn PlaneReader) -> fv::Result<()> {
 
 fn assert_msg(e: &Error, path_part: &str, words: &[&str]) {
     let s = e.to_string();
-    assert!(
-        s.contains(path_part),
-        "error {s:?} does not name {path_part:?}"
-    );
+    assert!(s.contains(path_part), "error {s:?} does not name {path_part:?}");
     for w in words {
         assert!(s.contains(w), "error {s:?} does not say {w:?}");
     }
@@ -127,22 +107,14 @@ fn dicom_missing_slice_is_a_gap() {
     assert!(matches!(e, Error::Invalid { .. }));
     let before = files[49].file_name().unwrap().to_string_lossy().to_string();
     let after = files[51].file_name().unwrap().to_string_lossy().to_string();
-    assert_msg(
-        &e,
-        &tmp.path().display().to_string(),
-        &["gap", "1 missing", &before, &after],
-    );
+    assert_msg(&e, &tmp.path().display().to_string(), &["gap", "1 missing", &before, &after]);
 }
 
 #[test]
 fn dicom_uneven_spacing() {
     let (tmp, files) = copy_series(&[]);
     edit_dicom(&files[30], |o| {
-        o.put(DataElement::new(
-            tags::IMAGE_POSITION_PATIENT,
-            VR::DS,
-            PrimitiveValue::from("0\\0\\45.9"),
-        ));
+        o.put(DataElement::new(tags::IMAGE_POSITION_PATIENT, VR::DS, PrimitiveValue::from("0\\0\\45.9")));
     });
     let e = open_err(tmp.path());
     assert_msg(&e, "", &["uneven slice spacing"]);
@@ -152,11 +124,7 @@ fn dicom_uneven_spacing() {
 fn dicom_duplicate_position() {
     let (tmp, files) = copy_series(&[]);
     edit_dicom(&files[30], |o| {
-        o.put(DataElement::new(
-            tags::IMAGE_POSITION_PATIENT,
-            VR::DS,
-            PrimitiveValue::from("0\\0\\43.5"),
-        ));
+        o.put(DataElement::new(tags::IMAGE_POSITION_PATIENT, VR::DS, PrimitiveValue::from("0\\0\\43.5")));
     });
     let e = open_err(tmp.path());
     assert_msg(&e, "", &["same position"]);
@@ -166,11 +134,7 @@ fn dicom_duplicate_position() {
 fn dicom_inconsistent_sizes() {
     let (tmp, files) = copy_series(&[]);
     edit_dicom(&files[7], |o| {
-        o.put(DataElement::new(
-            tags::ROWS,
-            VR::US,
-            PrimitiveValue::from(128u16),
-        ));
+        o.put(DataElement::new(tags::ROWS, VR::US, PrimitiveValue::from(128u16)));
     });
     let e = open_err(tmp.path());
     let name = files[7].file_name().unwrap().to_string_lossy().to_string();
@@ -183,61 +147,29 @@ fn dicom_several_series_listed_and_chosen() {
     let other = "1.2.826.0.1.3680043.8.498.1";
     for f in &files[100..] {
         edit_dicom(f, |o| {
-            o.put(DataElement::new(
-                tags::SERIES_INSTANCE_UID,
-                VR::UI,
-                PrimitiveValue::from(other),
-            ));
+            o.put(DataElement::new(tags::SERIES_INSTANCE_UID, VR::UI, PrimitiveValue::from(other)));
         });
     }
-    let main_uid = ct_expected()["files"]["dicom/"]["series_instance_uid"]
-        .as_str()
-        .unwrap()
-        .to_string();
+    let main_uid = ct_expected()["files"]["dicom/"]["series_instance_uid"].as_str().unwrap().to_string();
     let e = open_err(tmp.path());
-    assert_msg(
-        &e,
-        "",
-        &[
-            "2 DICOM series",
-            other,
-            &main_uid,
-            "8 file(s)",
-            "100 file(s)",
-        ],
-    );
+    assert_msg(&e, "", &["2 DICOM series", other, &main_uid, "8 file(s)", "100 file(s)"]);
     let list = fv::volume::dicom::list_series(tmp.path()).unwrap();
     assert_eq!(list.len(), 2);
-    let opts = FormatOptions {
-        dicom_series: Some(main_uid),
-        ..Default::default()
-    };
-    let mut o = formats::open_other_with(tmp.path(), &opts)
-        .unwrap()
-        .unwrap();
+    let opts = FormatOptions { dicom_series: Some(main_uid), ..Default::default() };
+    let mut o = formats::open_other_with(tmp.path(), &opts).unwrap().unwrap();
     assert_eq!(o.reader.meta().dims, [256, 256, 100]);
     let mut p = vec![0f32; 256 * 256];
     for k in [0usize, 57, 99] {
         o.reader.read_plane(k, &mut p).unwrap();
         assert_eq!(i16_sha(&p), ct_slice_sha(k), "plane {k}");
     }
-    let opts = FormatOptions {
-        dicom_series: Some(other.into()),
-        ..Default::default()
-    };
-    let mut o = formats::open_other_with(tmp.path(), &opts)
-        .unwrap()
-        .unwrap();
+    let opts = FormatOptions { dicom_series: Some(other.into()), ..Default::default() };
+    let mut o = formats::open_other_with(tmp.path(), &opts).unwrap().unwrap();
     assert_eq!(o.reader.meta().dims, [256, 256, 8]);
     o.reader.read_plane(0, &mut p).unwrap();
     assert_eq!(i16_sha(&p), ct_slice_sha(100));
-    let opts = FormatOptions {
-        dicom_series: Some("9.9.9".into()),
-        ..Default::default()
-    };
-    assert!(formats::open_other_with(tmp.path(), &opts)
-        .unwrap()
-        .is_err());
+    let opts = FormatOptions { dicom_series: Some("9.9.9".into()), ..Default::default() };
+    assert!(formats::open_other_with(tmp.path(), &opts).unwrap().is_err());
 }
 
 /// Patches the transfer syntax UID in the file meta group (same dataset bytes).
@@ -251,10 +183,7 @@ fn patch_transfer_syntax(path: &Path, new: &str) {
         v.push(0);
     }
     let grow = v.len() as i64 - old.len() as i64;
-    assert_eq!(
-        u16::from_le_bytes([b[at - 2], b[at - 1]]) as usize,
-        old.len()
-    );
+    assert_eq!(u16::from_le_bytes([b[at - 2], b[at - 1]]) as usize, old.len());
     b[at - 2..at].copy_from_slice(&(v.len() as u16).to_le_bytes());
     b.splice(at..at + old.len(), v);
     // (0002,0000) group length right after "DICM".
@@ -276,46 +205,21 @@ fn dicom_unsupported_transfer_syntax() {
     // An undecodable file of another series does not stop the chosen one.
     let (tmp, files) = copy_series(&[]);
     edit_dicom(&files[107], |o| {
-        o.put(DataElement::new(
-            tags::SERIES_INSTANCE_UID,
-            VR::UI,
-            PrimitiveValue::from("1.2.3"),
-        ));
+        o.put(DataElement::new(tags::SERIES_INSTANCE_UID, VR::UI, PrimitiveValue::from("1.2.3")));
     });
     patch_transfer_syntax(&files[107], "1.2.840.10008.1.2.4.80");
-    let main_uid = ct_expected()["files"]["dicom/"]["series_instance_uid"]
-        .as_str()
-        .unwrap()
-        .to_string();
-    let opts = FormatOptions {
-        dicom_series: Some(main_uid),
-        ..Default::default()
-    };
-    let o = formats::open_other_with(tmp.path(), &opts)
-        .unwrap()
-        .unwrap();
+    let main_uid = ct_expected()["files"]["dicom/"]["series_instance_uid"].as_str().unwrap().to_string();
+    let opts = FormatOptions { dicom_series: Some(main_uid), ..Default::default() };
+    let o = formats::open_other_with(tmp.path(), &opts).unwrap().unwrap();
     assert_eq!(o.reader.meta().dims, [256, 256, 107]);
-    let opts = FormatOptions {
-        dicom_series: Some("1.2.3".into()),
-        ..Default::default()
-    };
-    let e = formats::open_other_with(tmp.path(), &opts)
-        .unwrap()
-        .unwrap_err();
-    assert_msg(
-        &e,
-        &files[107].file_name().unwrap().to_string_lossy(),
-        &["JPEG-LS"],
-    );
+    let opts = FormatOptions { dicom_series: Some("1.2.3".into()), ..Default::default() };
+    let e = formats::open_other_with(tmp.path(), &opts).unwrap().unwrap_err();
+    assert_msg(&e, &files[107].file_name().unwrap().to_string_lossy(), &["JPEG-LS"]);
     // An unknown UID.
     let (tmp, files) = copy_series(&[]);
     patch_transfer_syntax(&files[3], "1.2.3.4.5.6");
     let e = open_err(tmp.path());
-    assert_msg(
-        &e,
-        &files[3].file_name().unwrap().to_string_lossy(),
-        &["1.2.3.4.5.6", "unknown"],
-    );
+    assert_msg(&e, &files[3].file_name().unwrap().to_string_lossy(), &["1.2.3.4.5.6", "unknown"]);
 }
 
 #[test]
@@ -343,48 +247,17 @@ fn dicom_rescale_and_signed_pixels() {
     let mut originals = Vec::new();
     for f in &keep {
         let obj = dicom_object::open_file(f).unwrap();
-        let px = obj
-            .element(tags::PIXEL_DATA)
-            .unwrap()
-            .to_multi_int::<u16>()
-            .unwrap();
+        let px = obj.element(tags::PIXEL_DATA).unwrap().to_multi_int::<u16>().unwrap();
         originals.push(px.clone());
         edit_dicom(f, |o| {
             // value = stored·2 − 3  ⇒ stored = (HU + 3) / 2, use HU = 2·s − 3 for s = px − 1024 (signed).
-            let s: Vec<u16> = px
-                .iter()
-                .map(|&v| (v as i32 - 1024) as i16 as u16)
-                .collect();
-            o.put(DataElement::new(
-                tags::PIXEL_DATA,
-                VR::OW,
-                PrimitiveValue::U16(s.into()),
-            ));
-            o.put(DataElement::new(
-                tags::PIXEL_REPRESENTATION,
-                VR::US,
-                PrimitiveValue::from(1u16),
-            ));
-            o.put(DataElement::new(
-                tags::BITS_STORED,
-                VR::US,
-                PrimitiveValue::from(16u16),
-            ));
-            o.put(DataElement::new(
-                tags::HIGH_BIT,
-                VR::US,
-                PrimitiveValue::from(15u16),
-            ));
-            o.put(DataElement::new(
-                tags::RESCALE_SLOPE,
-                VR::DS,
-                PrimitiveValue::from("2"),
-            ));
-            o.put(DataElement::new(
-                tags::RESCALE_INTERCEPT,
-                VR::DS,
-                PrimitiveValue::from("-3"),
-            ));
+            let s: Vec<u16> = px.iter().map(|&v| (v as i32 - 1024) as i16 as u16).collect();
+            o.put(DataElement::new(tags::PIXEL_DATA, VR::OW, PrimitiveValue::U16(s.into())));
+            o.put(DataElement::new(tags::PIXEL_REPRESENTATION, VR::US, PrimitiveValue::from(1u16)));
+            o.put(DataElement::new(tags::BITS_STORED, VR::US, PrimitiveValue::from(16u16)));
+            o.put(DataElement::new(tags::HIGH_BIT, VR::US, PrimitiveValue::from(15u16)));
+            o.put(DataElement::new(tags::RESCALE_SLOPE, VR::DS, PrimitiveValue::from("2")));
+            o.put(DataElement::new(tags::RESCALE_INTERCEPT, VR::DS, PrimitiveValue::from("-3")));
         });
     }
     let mut r = formats::open_other(tmp.path()).unwrap().unwrap();
@@ -408,26 +281,13 @@ fn dicom_multiframe() {
     let mut pixels: Vec<u16> = Vec::new();
     for &k in &order {
         let o = dicom_object::open_file(&files[k]).unwrap();
-        pixels.extend(
-            o.element(tags::PIXEL_DATA)
-                .unwrap()
-                .to_multi_int::<u16>()
-                .unwrap(),
-        );
+        pixels.extend(o.element(tags::PIXEL_DATA).unwrap().to_multi_int::<u16>().unwrap());
     }
     let tmp = tempfile::tempdir().unwrap();
     for trailing in [false, true] {
         let mut obj = dicom_object::open_file(&files[0]).unwrap();
-        obj.put(DataElement::new(
-            tags::SOP_CLASS_UID,
-            VR::UI,
-            PrimitiveValue::from("1.2.840.10008.5.1.4.1.1.2.1"),
-        ));
-        obj.put(DataElement::new(
-            tags::NUMBER_OF_FRAMES,
-            VR::IS,
-            PrimitiveValue::from("5"),
-        ));
+        obj.put(DataElement::new(tags::SOP_CLASS_UID, VR::UI, PrimitiveValue::from("1.2.840.10008.5.1.4.1.1.2.1")));
+        obj.put(DataElement::new(tags::NUMBER_OF_FRAMES, VR::IS, PrimitiveValue::from("5")));
         obj.remove_element(tags::IMAGE_POSITION_PATIENT);
         let per: Vec<InMemDicomObject> = order
             .iter()
@@ -444,39 +304,21 @@ fn dicom_multiframe() {
                 )])
             })
             .collect();
-        obj.put(DataElement::new(
-            tags::PER_FRAME_FUNCTIONAL_GROUPS_SEQUENCE,
-            VR::SQ,
-            DataSetSequence::from(per),
-        ));
-        obj.put(DataElement::new(
-            tags::PIXEL_DATA,
-            VR::OW,
-            PrimitiveValue::U16(pixels.clone().into()),
-        ));
+        obj.put(DataElement::new(tags::PER_FRAME_FUNCTIONAL_GROUPS_SEQUENCE, VR::SQ, DataSetSequence::from(per)));
+        obj.put(DataElement::new(tags::PIXEL_DATA, VR::OW, PrimitiveValue::U16(pixels.clone().into())));
         if trailing {
-            obj.put(DataElement::new(
-                dicom_core::Tag(0xFFFC, 0xFFFC),
-                VR::OB,
-                PrimitiveValue::U8(vec![0u8; 8].into()),
-            ));
+            obj.put(DataElement::new(dicom_core::Tag(0xFFFC, 0xFFFC), VR::OB, PrimitiveValue::U8(vec![0u8; 8].into())));
         }
         let p = tmp.path().join(format!("multi{trailing}.dcm"));
         obj.write_to_file(&p).unwrap();
         assert_eq!(formats::detect(&p), Some(Format::Dicom));
-        let mut o = formats::open_other_with(&p, &FormatOptions::default())
-            .unwrap()
-            .unwrap();
+        let mut o = formats::open_other_with(&p, &FormatOptions::default()).unwrap().unwrap();
         assert_eq!(o.reader.meta().dims, [256, 256, 5]);
         assert!((o.reader.meta().spacing[2] - 1.5).abs() < 1e-12);
         let mut pl = vec![0f32; 256 * 256];
         for k in [4usize, 0, 2, 1, 3] {
             o.reader.read_plane(k, &mut pl).unwrap();
-            assert_eq!(
-                i16_sha(&pl),
-                ct_slice_sha(k),
-                "trailing {trailing} plane {k}"
-            );
+            assert_eq!(i16_sha(&pl), ct_slice_sha(k), "trailing {trailing} plane {k}");
         }
     }
 }
@@ -484,14 +326,7 @@ fn dicom_multiframe() {
 // ---------------------------------------------------------------- NIfTI
 
 /// A NIfTI-1 header for `dims` of `datatype`/`bitpix`, little- or big-endian, single file.
-fn nifti1_header(
-    dims: [i16; 3],
-    datatype: i16,
-    bitpix: i16,
-    be: bool,
-    slope: f32,
-    inter: f32,
-) -> Vec<u8> {
+fn nifti1_header(dims: [i16; 3], datatype: i16, bitpix: i16, be: bool, slope: f32, inter: f32) -> Vec<u8> {
     let mut h = vec![0u8; 352];
     let w16 = |h: &mut Vec<u8>, o: usize, v: i16| {
         h[o..o + 2].copy_from_slice(&if be { v.to_be_bytes() } else { v.to_le_bytes() })
@@ -535,25 +370,18 @@ fn nifti_synthetic_variants() {
     let vals: Vec<i16> = (0..24).map(|i| i * 7 - 50).collect();
     for be in [false, true] {
         let h = nifti1_header(dims, 4, 16, be, 2.0, 10.0);
-        let d: Vec<u8> = vals
-            .iter()
-            .flat_map(|v| if be { v.to_be_bytes() } else { v.to_le_bytes() })
-            .collect();
+        let d: Vec<u8> = vals.iter().flat_map(|v| if be { v.to_be_bytes() } else { v.to_le_bytes() }).collect();
         let p = tmp.path().join(format!("v{be}.nii"));
         write(&p, &[&h, &d]);
         // also gzip
         let pg = tmp.path().join(format!("v{be}.nii.gz"));
-        let mut enc = flate2::write::GzEncoder::new(
-            std::fs::File::create(&pg).unwrap(),
-            flate2::Compression::default(),
-        );
+        let mut enc =
+            flate2::write::GzEncoder::new(std::fs::File::create(&pg).unwrap(), flate2::Compression::default());
         enc.write_all(&h).unwrap();
         enc.write_all(&d).unwrap();
         enc.finish().unwrap();
         for path in [&p, &pg] {
-            let mut o = formats::open_other_with(path, &FormatOptions::default())
-                .unwrap()
-                .unwrap();
+            let mut o = formats::open_other_with(path, &FormatOptions::default()).unwrap().unwrap();
             assert_eq!(o.format, Format::Nifti);
             let m = o.reader.meta().clone();
             assert_eq!(m.dims, [3, 2, 4]);
@@ -610,14 +438,9 @@ fn nifti2_and_pair() {
     h[108..112].copy_from_slice(&0f32.to_le_bytes());
     h[344..348].copy_from_slice(b"ni1\0");
     write(&tmp.path().join("pair.hdr"), &[&h]);
-    let d: Vec<u8> = [1u16, 2, 60000, 4]
-        .iter()
-        .flat_map(|v| v.to_le_bytes())
-        .collect();
+    let d: Vec<u8> = [1u16, 2, 60000, 4].iter().flat_map(|v| v.to_le_bytes()).collect();
     write(&tmp.path().join("pair.img"), &[&d]);
-    let mut r = formats::open_other(&tmp.path().join("pair.hdr"))
-        .unwrap()
-        .unwrap();
+    let mut r = formats::open_other(&tmp.path().join("pair.hdr")).unwrap().unwrap();
     r.read_plane(0, &mut pl).unwrap();
     assert_eq!(pl, [1.0, 2.0, 60000.0, 4.0]);
 }
@@ -627,51 +450,15 @@ fn nifti_bad_headers() {
     let tmp = tempfile::tempdir().unwrap();
     let data = vec![0u8; 3 * 2 * 4 * 2];
     let cases: Vec<(&str, Box<dyn Fn(&mut Vec<u8>)>, &str)> = vec![
-        (
-            "sizeof.nii",
-            Box::new(|h| h[0..4].copy_from_slice(&349i32.to_le_bytes())),
-            "sizeof_hdr",
-        ),
-        (
-            "bitpix.nii",
-            Box::new(|h| h[72..74].copy_from_slice(&8i16.to_le_bytes())),
-            "bitpix",
-        ),
-        (
-            "dtype.nii",
-            Box::new(|h| h[70..72].copy_from_slice(&1234i16.to_le_bytes())),
-            "datatype",
-        ),
-        (
-            "complex.nii",
-            Box::new(|h| h[70..72].copy_from_slice(&32i16.to_le_bytes())),
-            "complex64",
-        ),
-        (
-            "dim0.nii",
-            Box::new(|h| h[42..44].copy_from_slice(&0i16.to_le_bytes())),
-            "dim[1]",
-        ),
-        (
-            "ndim.nii",
-            Box::new(|h| h[40..42].copy_from_slice(&9i16.to_le_bytes())),
-            "dim[0]",
-        ),
-        (
-            "pixdim.nii",
-            Box::new(|h| h[80..84].copy_from_slice(&0f32.to_le_bytes())),
-            "pixdim[1]",
-        ),
-        (
-            "voxoff.nii",
-            Box::new(|h| h[108..112].copy_from_slice(&100f32.to_le_bytes())),
-            "vox_offset",
-        ),
-        (
-            "magic.nii",
-            Box::new(|h| h[344..348].copy_from_slice(b"abc\0")),
-            "magic",
-        ),
+        ("sizeof.nii", Box::new(|h| h[0..4].copy_from_slice(&349i32.to_le_bytes())), "sizeof_hdr"),
+        ("bitpix.nii", Box::new(|h| h[72..74].copy_from_slice(&8i16.to_le_bytes())), "bitpix"),
+        ("dtype.nii", Box::new(|h| h[70..72].copy_from_slice(&1234i16.to_le_bytes())), "datatype"),
+        ("complex.nii", Box::new(|h| h[70..72].copy_from_slice(&32i16.to_le_bytes())), "complex64"),
+        ("dim0.nii", Box::new(|h| h[42..44].copy_from_slice(&0i16.to_le_bytes())), "dim[1]"),
+        ("ndim.nii", Box::new(|h| h[40..42].copy_from_slice(&9i16.to_le_bytes())), "dim[0]"),
+        ("pixdim.nii", Box::new(|h| h[80..84].copy_from_slice(&0f32.to_le_bytes())), "pixdim[1]"),
+        ("voxoff.nii", Box::new(|h| h[108..112].copy_from_slice(&100f32.to_le_bytes())), "vox_offset"),
+        ("magic.nii", Box::new(|h| h[344..348].copy_from_slice(b"abc\0")), "magic"),
         (
             "4d.nii",
             Box::new(|h| {
@@ -680,28 +467,19 @@ fn nifti_bad_headers() {
             }),
             "5 volumes",
         ),
-        (
-            "huge.nii",
-            Box::new(|h| h[46..48].copy_from_slice(&30000i16.to_le_bytes())),
-            "truncated NIfTI data",
-        ),
+        ("huge.nii", Box::new(|h| h[46..48].copy_from_slice(&30000i16.to_le_bytes())), "truncated NIfTI data"),
     ];
     for (name, edit, word) in cases {
         let mut h = nifti1_header([3, 2, 4], 4, 16, false, 1.0, 0.0);
         edit(&mut h);
         let p = tmp.path().join(name);
         write(&p, &[&h, &data]);
-        let e = fv::volume::nifti::NiftiReader::open(&p)
-            .err()
-            .unwrap_or_else(|| panic!("{name} opened"));
+        let e = fv::volume::nifti::NiftiReader::open(&p).err().unwrap_or_else(|| panic!("{name} opened"));
         assert_msg(&e, name, &[word]);
     }
     // Too short to hold a header.
     let p = tmp.path().join("short.nii");
-    write(
-        &p,
-        &[&nifti1_header([3, 2, 4], 4, 16, false, 1.0, 0.0)[..200]],
-    );
+    write(&p, &[&nifti1_header([3, 2, 4], 4, 16, false, 1.0, 0.0)[..200]]);
     let e = fv::volume::nifti::NiftiReader::open(&p).err().unwrap();
     assert_msg(&e, "short.nii", &["NIfTI"]);
 }
@@ -743,38 +521,20 @@ fn metaimage_variants() {
     };
     write(&tmp.path().join("a.raw"), &[&le]);
     write(&tmp.path().join("a.mhd"), &[head("", "a.raw").as_bytes()]);
-    write(
-        &tmp.path().join("b.mha"),
-        &[
-            head("ElementByteOrderMSB = True\n", "LOCAL").as_bytes(),
-            &be,
-        ],
-    );
+    write(&tmp.path().join("b.mha"), &[head("ElementByteOrderMSB = True\n", "LOCAL").as_bytes(), &be]);
     let mut z = flate2::write::ZlibEncoder::new(Vec::new(), flate2::Compression::default());
     z.write_all(&le).unwrap();
     let zc = z.finish().unwrap();
     write(
         &tmp.path().join("c.mha"),
-        &[
-            head(
-                &format!("CompressedData = True\nCompressedDataSize = {}\n", zc.len()),
-                "LOCAL",
-            )
-            .as_bytes(),
-            &zc,
-        ],
+        &[head(&format!("CompressedData = True\nCompressedDataSize = {}\n", zc.len()), "LOCAL").as_bytes(), &zc],
     );
     for name in ["a.mhd", "b.mha", "c.mha"] {
-        let mut o = formats::open_other_with(&tmp.path().join(name), &FormatOptions::default())
-            .unwrap()
-            .unwrap();
+        let mut o = formats::open_other_with(&tmp.path().join(name), &FormatOptions::default()).unwrap().unwrap();
         assert_eq!(o.format, Format::MetaImage, "{name}");
         assert_eq!(o.reader.meta().dims, [5, 4, 3]);
         assert_eq!(o.reader.meta().spacing, [0.5, 0.25, 2.0]);
-        assert_eq!(
-            o.orientation.axes,
-            [[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
-        );
+        assert_eq!(o.orientation.axes, [[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]);
         assert_eq!(o.orientation.origin, [1.0, 2.0, 3.0]);
         let mut pl = vec![0f32; 20];
         for zz in [2usize, 0, 1] {
@@ -785,41 +545,15 @@ fn metaimage_variants() {
         }
     }
     // Truncated data, truncated zlib, unknown type, missing data file.
-    write(
-        &tmp.path().join("t.mha"),
-        &[head("", "LOCAL").as_bytes(), &le[..100]],
-    );
-    assert_msg(
-        &open_err(&tmp.path().join("t.mha")),
-        "t.mha",
-        &["truncated MetaImage data"],
-    );
-    write(
-        &tmp.path().join("tz.mha"),
-        &[
-            head("CompressedData = True\n", "LOCAL").as_bytes(),
-            &zc[..zc.len() / 2],
-        ],
-    );
-    let mut r = formats::open_other(&tmp.path().join("tz.mha"))
-        .unwrap()
-        .unwrap();
-    assert_msg(
-        &read_all(r.as_mut()).unwrap_err(),
-        "tz.mha",
-        &["zlib stream"],
-    );
+    write(&tmp.path().join("t.mha"), &[head("", "LOCAL").as_bytes(), &le[..100]]);
+    assert_msg(&open_err(&tmp.path().join("t.mha")), "t.mha", &["truncated MetaImage data"]);
+    write(&tmp.path().join("tz.mha"), &[head("CompressedData = True\n", "LOCAL").as_bytes(), &zc[..zc.len() / 2]]);
+    let mut r = formats::open_other(&tmp.path().join("tz.mha")).unwrap().unwrap();
+    assert_msg(&read_all(r.as_mut()).unwrap_err(), "tz.mha", &["zlib stream"]);
     let h = head("", "LOCAL").replace("MET_USHORT", "MET_FANCY");
     write(&tmp.path().join("u.mha"), &[h.as_bytes(), &le]);
-    assert_msg(
-        &open_err(&tmp.path().join("u.mha")),
-        "u.mha",
-        &["MET_FANCY"],
-    );
-    write(
-        &tmp.path().join("m.mhd"),
-        &[head("", "nothere.raw").as_bytes()],
-    );
+    assert_msg(&open_err(&tmp.path().join("u.mha")), "u.mha", &["MET_FANCY"]);
+    write(&tmp.path().join("m.mhd"), &[head("", "nothere.raw").as_bytes()]);
     assert_msg(&open_err(&tmp.path().join("m.mhd")), "nothere.raw", &[]);
     let h = head("", "LOCAL").replace("DimSize = 5 4 3", "DimSize = 5 4");
     write(&tmp.path().join("d.mha"), &[h.as_bytes(), &le]);
@@ -832,8 +566,7 @@ fn write_tiff_i16(path: &Path, w: u32, h: u32, pages: &[Vec<i16>]) {
     let f = std::fs::File::create(path).unwrap();
     let mut enc = tiff::encoder::TiffEncoder::new(f).unwrap();
     for p in pages {
-        enc.write_image::<tiff::encoder::colortype::GrayI16>(w, h, p)
-            .unwrap();
+        enc.write_image::<tiff::encoder::colortype::GrayI16>(w, h, p).unwrap();
     }
 }
 
@@ -847,9 +580,7 @@ fn tiff_directory_natural_order() {
         write_tiff_i16(&tmp.path().join(n), 3, 2, &[px]);
     }
     std::fs::write(tmp.path().join("notes.txt"), "x").unwrap();
-    let mut o = formats::open_other_with(tmp.path(), &FormatOptions::default())
-        .unwrap()
-        .unwrap();
+    let mut o = formats::open_other_with(tmp.path(), &FormatOptions::default()).unwrap().unwrap();
     assert_eq!(o.format, Format::Tiff);
     assert_eq!(o.reader.meta().dims, [3, 2, 4]);
     let mut pl = vec![0f32; 6];
@@ -871,16 +602,10 @@ fn tiff_multipage_inconsistent_and_truncated() {
     {
         let f = std::fs::File::create(&p).unwrap();
         let mut enc = tiff::encoder::TiffEncoder::new(f).unwrap();
-        enc.write_image::<tiff::encoder::colortype::GrayI16>(2, 2, &[1, 2, 3, 4])
-            .unwrap();
-        enc.write_image::<tiff::encoder::colortype::Gray8>(2, 2, &[1, 2, 3, 4])
-            .unwrap();
+        enc.write_image::<tiff::encoder::colortype::GrayI16>(2, 2, &[1, 2, 3, 4]).unwrap();
+        enc.write_image::<tiff::encoder::colortype::Gray8>(2, 2, &[1, 2, 3, 4]).unwrap();
     }
-    assert_msg(
-        &open_err(&p),
-        "mixed.tif",
-        &["page 1", "inconsistent sizes"],
-    );
+    assert_msg(&open_err(&p), "mixed.tif", &["page 1", "inconsistent sizes"]);
     let b = std::fs::read(data_dir().join("ct-head/ct-head.tif")).unwrap();
     let p = tmp.path().join("cut.tif");
     std::fs::write(&p, &b[..b.len() / 3]).unwrap();
@@ -895,9 +620,7 @@ fn tiff_multipage_inconsistent_and_truncated() {
         let f = std::fs::File::create(&p).unwrap();
         let mut enc = tiff::encoder::TiffEncoder::new(f).unwrap();
         for _ in 0..4 {
-            let mut im = enc
-                .new_image::<tiff::encoder::colortype::GrayI16>(2, 2)
-                .unwrap();
+            let mut im = enc.new_image::<tiff::encoder::colortype::GrayI16>(2, 2).unwrap();
             im.encoder()
                 .write_tag(
                     tiff::tags::Tag::ImageDescription,
@@ -913,8 +636,7 @@ fn tiff_multipage_inconsistent_and_truncated() {
     {
         let f = std::fs::File::create(&p).unwrap();
         let mut enc = tiff::encoder::TiffEncoder::new(f).unwrap();
-        enc.write_image::<tiff::encoder::colortype::RGB8>(1, 1, &[1, 2, 3])
-            .unwrap();
+        enc.write_image::<tiff::encoder::colortype::RGB8>(1, 1, &[1, 2, 3]).unwrap();
     }
     assert_msg(&open_err(&p), "rgb.tif", &["unsupported", "RGB"]);
 }
@@ -959,23 +681,16 @@ fn zarr_corrupt_and_unsupported() {
     let mut r = formats::open_other(&z).unwrap().unwrap();
     let mut pl = vec![1f32; 256 * 256];
     r.read_plane(64, &mut pl).unwrap();
-    assert!(pl[128 * 256 + 192..128 * 256 + 256]
-        .iter()
-        .all(|&v| v == 0.0));
+    assert!(pl[128 * 256 + 192..128 * 256 + 256].iter().all(|&v| v == 0.0));
     // blosc compressor → unsupported naming it.
     let za = z.join("0/.zarray");
-    let s = std::fs::read_to_string(&za)
-        .unwrap()
-        .replace("\"zstd\"", "\"blosc\"");
+    let s = std::fs::read_to_string(&za).unwrap().replace("\"zstd\"", "\"blosc\"");
     std::fs::write(&za, s).unwrap();
     let e = open_err(&z);
     assert!(matches!(e, Error::Unsupported { .. }));
     assert_msg(&e, ".zarray", &["blosc"]);
     // Shape disagreeing with the axes.
-    let s = std::fs::read_to_string(&za)
-        .unwrap()
-        .replace("\"blosc\"", "\"zstd\"")
-        .replacen("108,", "1,108,", 1);
+    let s = std::fs::read_to_string(&za).unwrap().replace("\"blosc\"", "\"zstd\"").replacen("108,", "1,108,", 1);
     std::fs::write(&za, s).unwrap();
     let e = open_err(&z);
     assert_msg(&e, "", &["dimensions"]);
@@ -1021,16 +736,13 @@ fn zarr_v3_small() {
                 }
                 let dir = d.join(format!("s0/c/0/{kz}/{ky}"));
                 std::fs::create_dir_all(&dir).unwrap();
-                let mut e =
-                    flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
+                let mut e = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
                 e.write_all(&b).unwrap();
                 std::fs::write(dir.join(kx.to_string()), e.finish().unwrap()).unwrap();
             }
         }
     }
-    let mut o = formats::open_other_with(&d, &FormatOptions::default())
-        .unwrap()
-        .unwrap();
+    let mut o = formats::open_other_with(&d, &FormatOptions::default()).unwrap().unwrap();
     assert_eq!(o.format, Format::OmeZarr);
     let m = o.reader.meta().clone();
     assert_eq!(m.dims, [5, 3, 3]);
@@ -1040,11 +752,7 @@ fn zarr_v3_small() {
         o.reader.read_plane(z, &mut pl).unwrap();
         for y in 0..3 {
             for x in 0..5 {
-                let want = if z >= 2 && y >= 2 && x >= 4 {
-                    7.0
-                } else {
-                    val(x, y, z) as f32
-                };
+                let want = if z >= 2 && y >= 2 && x >= 4 { 7.0 } else { val(x, y, z) as f32 };
                 assert_eq!(pl[y * 5 + x], want, "({x},{y},{z})");
             }
         }
@@ -1067,9 +775,7 @@ fn unknown_and_empty_inputs() {
     std::fs::write(&p, vec![0u8; 300]).unwrap();
     assert_msg(&open_err(&p), "junk.dcm", &["DICOM"]);
     // Plane index out of range is an error, not a panic.
-    let mut r = formats::open_other(&data_dir().join("ct-head/ct-head.tif"))
-        .unwrap()
-        .unwrap();
+    let mut r = formats::open_other(&data_dir().join("ct-head/ct-head.tif")).unwrap().unwrap();
     let mut pl = vec![0f32; 256 * 256];
     assert!(r.read_plane(108, &mut pl).is_err());
     assert!(r.read_plane(0, &mut pl[..10]).is_err());

@@ -42,11 +42,7 @@ fn slab_opacity_is_independent_of_the_step_and_survives_warp_and_exr() {
             let o = composite(rgb, a, n);
             // Closed form: A = 1 − (1 − α)^T, C = rgb·A for any step.
             let want_a = 1.0 - (1.0 - rgba[3] as f64).powf(thickness as f64);
-            assert!(
-                (o[3] as f64 - want_a).abs() < 1e-5,
-                "step {step} x {x}: {} vs {want_a}",
-                o[3]
-            );
+            assert!((o[3] as f64 - want_a).abs() < 1e-5, "step {step} x {x}: {} vs {want_a}", o[3]);
             for c in 0..3 {
                 assert!((o[c] as f64 - rgb[c] as f64 * want_a).abs() < 1e-5);
             }
@@ -61,22 +57,10 @@ fn slab_opacity_is_independent_of_the_step_and_survives_warp_and_exr() {
 
     // The identity warp (pixel centres onto intermediate centres) keeps the image bit for bit.
     let img = &results[0];
-    let same = warp(
-        img,
-        [[1.0, 0.0, -0.5], [0.0, 1.0, -0.5]],
-        w,
-        h,
-        Kernel::Cubic4ef,
-    );
+    let same = warp(img, [[1.0, 0.0, -0.5], [0.0, 1.0, -0.5]], w, h, Kernel::Cubic4ef);
     assert_eq!(&same, img);
     // A 2× magnification along x keeps A in [0, 1] and premultiplied colour ≤ A.
-    let big = warp(
-        img,
-        [[0.5, 0.0, -0.25], [0.0, 1.0, -0.5]],
-        2 * w,
-        h,
-        Kernel::CatmullRom,
-    );
+    let big = warp(img, [[0.5, 0.0, -0.25], [0.0, 1.0, -0.5]], 2 * w, h, Kernel::CatmullRom);
     for p in 0..big.w * big.h {
         let a = big.ch[3][p];
         assert!((0.0..=1.0).contains(&a));

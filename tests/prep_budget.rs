@@ -17,14 +17,7 @@ struct Phantom {
 
 impl Phantom {
     fn new(dims: [usize; 3]) -> Phantom {
-        Phantom {
-            meta: VolumeMeta {
-                dims,
-                spacing: [1.0; 3],
-                dtype: Dtype::U16,
-                source: PathBuf::from("phantom"),
-            },
-        }
+        Phantom { meta: VolumeMeta { dims, spacing: [1.0; 3], dtype: Dtype::U16, source: PathBuf::from("phantom") } }
     }
 }
 
@@ -65,42 +58,15 @@ fn plan_sizes_and_budget_error() {
     assert_eq!(plan.dims, [45, 45, 84]);
     assert_eq!(plan.half, [23, 45, 84]);
     assert_eq!(plan.border, [1, 1, 1]);
-    assert_eq!(
-        plan.slab_planes, 84,
-        "a 1G budget holds the whole volume per slab"
-    );
-    let p0 = PrepPlan::new(
-        &meta,
-        &PrepOptions {
-            border: 0,
-            ..Default::default()
-        },
-    )
-    .unwrap();
+    assert_eq!(plan.slab_planes, 84, "a 1G budget holds the whole volume per slab");
+    let p0 = PrepPlan::new(&meta, &PrepOptions { border: 0, ..Default::default() }).unwrap();
     assert_eq!(p0.dims, [42, 42, 80]);
     // Axes of 1 and 2 voxels become 3 even without a border.
-    let tiny = VolumeMeta {
-        dims: [1, 2, 5],
-        ..meta.clone()
-    };
-    let pt = PrepPlan::new(
-        &tiny,
-        &PrepOptions {
-            border: 0,
-            ..Default::default()
-        },
-    )
-    .unwrap();
+    let tiny = VolumeMeta { dims: [1, 2, 5], ..meta.clone() };
+    let pt = PrepPlan::new(&tiny, &PrepOptions { border: 0, ..Default::default() }).unwrap();
     assert_eq!(pt.dims, [3, 3, 5]);
     // A budget too small fails early, naming the minimum; the minimum itself works.
-    let e = PrepPlan::new(
-        &meta,
-        &PrepOptions {
-            mem: 1 << 20,
-            ..Default::default()
-        },
-    )
-    .unwrap_err();
+    let e = PrepPlan::new(&meta, &PrepOptions { mem: 1 << 20, ..Default::default() }).unwrap_err();
     let need = match &e {
         Error::Budget { need, have, .. } => {
             assert_eq!(*have, 1 << 20);
@@ -110,67 +76,31 @@ fn plan_sizes_and_budget_error() {
     };
     assert!(e.to_string().contains("--mem"), "{e}");
     assert_eq!(e.exit_code(), 5);
-    assert!(PrepPlan::new(
-        &meta,
-        &PrepOptions {
-            mem: need,
-            ..Default::default()
-        }
-    )
-    .is_ok());
+    assert!(PrepPlan::new(&meta, &PrepOptions { mem: need, ..Default::default() }).is_ok());
     // Planned memory never exceeds the budget, across budgets.
     for mem in [need, need + (1 << 20), 16 << 20, 64 << 20, 1 << 30] {
-        let p = PrepPlan::new(
-            &meta,
-            &PrepOptions {
-                mem,
-                threads: 2,
-                ..Default::default()
-            },
-        )
-        .unwrap();
+        let p = PrepPlan::new(&meta, &PrepOptions { mem, threads: 2, ..Default::default() }).unwrap();
         assert!(p.mem_pass.iter().all(|&m| m <= mem), "{p}");
         assert!(p.slab_planes >= 1 && p.n_slabs * p.slab_planes >= p.dims[2]);
     }
     // Bad options are usage errors.
     assert!(matches!(
-        PrepPlan::new(
-            &meta,
-            &PrepOptions {
-                compression: 23,
-                ..Default::default()
-            }
-        ),
+        PrepPlan::new(&meta, &PrepOptions { compression: 23, ..Default::default() }),
         Err(Error::Usage(_))
     ));
     assert!(matches!(
-        PrepPlan::new(
-            &meta,
-            &PrepOptions {
-                tile: Some([0, 1, 1]),
-                ..Default::default()
-            }
-        ),
+        PrepPlan::new(&meta, &PrepOptions { tile: Some([0, 1, 1]), ..Default::default() }),
         Err(Error::Usage(_))
     ));
     let text = plan.to_string();
-    assert!(
-        text.contains("[45, 45, 84]") && text.contains("pass 1"),
-        "{text}"
-    );
+    assert!(text.contains("[45, 45, 84]") && text.contains("pass 1"), "{text}");
 }
 
 #[test]
 fn reader_plan_mismatch_is_an_error() {
     let plan = PrepPlan::new(&Phantom::new([8, 8, 8]).meta, &PrepOptions::default()).unwrap();
     let dir = tempfile::tempdir().unwrap();
-    let e = prep::run(
-        &mut Phantom::new([8, 8, 9]),
-        &plan,
-        &dir.path().join("x.fvs"),
-        true,
-    )
-    .unwrap_err();
+    let e = prep::run(&mut Phantom::new([8, 8, 9]), &plan, &dir.path().join("x.fvs"), true).unwrap_err();
     assert!(matches!(e, Error::Usage(_)));
 }
 
@@ -181,12 +111,7 @@ fn compressed_output_equals_uncompressed() {
     let mut spectra = Vec::new();
     let mut sizes = Vec::new();
     for level in [0u8, 3] {
-        let opts = PrepOptions {
-            compression: level,
-            window: Window::Hamming,
-            threads: 2,
-            ..Default::default()
-        };
+        let opts = PrepOptions { compression: level, window: Window::Hamming, threads: 2, ..Default::default() };
         let plan = PrepPlan::new(&Phantom::new(dims).meta, &opts).unwrap();
         let out = dir.path().join(format!("p{level}.fvs"));
         let rep = prep::run(&mut Phantom::new(dims), &plan, &out, true).unwrap();
@@ -215,23 +140,11 @@ fn compressed_output_equals_uncompressed() {
 #[test]
 #[ignore]
 fn measure_phantom() {
-    let n: usize = std::env::var("FV_N")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(128);
-    let mem =
-        fv::util::parse_size(&std::env::var("FV_MEM").unwrap_or_else(|_| "64M".into())).unwrap();
-    let level: u8 = std::env::var("FV_ZSTD")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(0);
+    let n: usize = std::env::var("FV_N").ok().and_then(|s| s.parse().ok()).unwrap_or(128);
+    let mem = fv::util::parse_size(&std::env::var("FV_MEM").unwrap_or_else(|_| "64M".into())).unwrap();
+    let level: u8 = std::env::var("FV_ZSTD").ok().and_then(|s| s.parse().ok()).unwrap_or(0);
     let dims = [n, n, n];
-    let opts = PrepOptions {
-        mem,
-        compression: level,
-        threads: 2,
-        ..Default::default()
-    };
+    let opts = PrepOptions { mem, compression: level, threads: 2, ..Default::default() };
     let plan = PrepPlan::new(&Phantom::new(dims).meta, &opts).unwrap();
     eprintln!("{plan}");
     let dir = tempfile::tempdir_in(std::env::var("FV_DIR").unwrap_or_else(|_| ".".into())).unwrap();

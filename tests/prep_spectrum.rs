@@ -30,19 +30,12 @@ impl PlaneReader for MemReader {
 
 fn random_volume(dims: [usize; 3], seed: u64, offset: f32) -> Vec<f32> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    (0..dims.iter().product::<usize>())
-        .map(|_| offset + rng.gen_range(-1.0f32..1.0))
-        .collect()
+    (0..dims.iter().product::<usize>()).map(|_| offset + rng.gen_range(-1.0f32..1.0)).collect()
 }
 
 fn reader(dims: [usize; 3], data: Vec<f32>) -> MemReader {
     MemReader {
-        meta: VolumeMeta {
-            dims,
-            spacing: [1.0, 1.5, 2.0],
-            dtype: Dtype::F32,
-            source: PathBuf::from("mem"),
-        },
+        meta: VolumeMeta { dims, spacing: [1.0, 1.5, 2.0], dtype: Dtype::F32, source: PathBuf::from("mem") },
         data,
     }
 }
@@ -56,8 +49,7 @@ fn padded(plan: &PrepPlan, data: &[f32]) -> Vec<f64> {
     for z in 0..zo {
         for y in 0..yo {
             for x in 0..xo {
-                v[(x + b[0]) + nx * ((y + b[1]) + ny * (z + b[2]))] =
-                    data[x + xo * (y + yo * z)] as f64;
+                v[(x + b[0]) + nx * ((y + b[1]) + ny * (z + b[2]))] = data[x + xo * (y + yo * z)] as f64;
             }
         }
     }
@@ -74,8 +66,7 @@ fn dft_axis(v: &[C64], dims: [usize; 3], axis: usize) -> Vec<C64> {
         let base = i - k * stride;
         let mut s = C64::new(0.0, 0.0);
         for m in 0..n {
-            s += v[base + m * stride]
-                * C64::from_polar(1.0, -2.0 * PI * ((k * m) % n) as f64 / n as f64);
+            s += v[base + m * stride] * C64::from_polar(1.0, -2.0 * PI * ((k * m) % n) as f64 / n as f64);
         }
         out[i] = s;
     }
@@ -95,8 +86,7 @@ fn dft3_direct(v: &[f64], d: [usize; 3]) -> Vec<C64> {
                             let ph = (kx * x) as f64 / d[0] as f64
                                 + (ky * y) as f64 / d[1] as f64
                                 + (kz * z) as f64 / d[2] as f64;
-                            s +=
-                                v[x + d[0] * (y + d[1] * z)] * C64::from_polar(1.0, -2.0 * PI * ph);
+                            s += v[x + d[0] * (y + d[1] * z)] * C64::from_polar(1.0, -2.0 * PI * ph);
                         }
                     }
                 }
@@ -115,11 +105,7 @@ fn fft3_rustfft(v: &[f64], d: [usize; 3], inverse: bool, input: Option<&[C64]>) 
     let mut planner = rustfft::FftPlanner::<f64>::new();
     for axis in 0..3 {
         let n = d[axis];
-        let fft = if inverse {
-            planner.plan_fft_inverse(n)
-        } else {
-            planner.plan_fft_forward(n)
-        };
+        let fft = if inverse { planner.plan_fft_inverse(n) } else { planner.plan_fft_forward(n) };
         let stride = [1, d[0], d[0] * d[1]][axis];
         let mut buf = vec![C64::new(0.0, 0.0); n];
         for i in 0..a.len() {
@@ -174,23 +160,13 @@ fn file_half(fvs: &Fvs) -> Vec<C64> {
     let h = fvs.header().half_dims();
     let mut out = vec![C32::new(0.0, 0.0); h.iter().product()];
     fvs.read_box([0; 3], h, &mut out).unwrap();
-    let mut r: Vec<C64> = out
-        .iter()
-        .map(|c| C64::new(c.re as f64, c.im as f64))
-        .collect();
+    let mut r: Vec<C64> = out.iter().map(|c| C64::new(c.re as f64, c.im as f64)).collect();
     let n: f64 = fvs.header().dims.iter().map(|&d| d as f64).product();
     r[0] += fvs.header().mean * n;
     r
 }
 
-fn run_case(
-    dims: [usize; 3],
-    border: usize,
-    window: Window,
-    mem: Option<u64>,
-    oracle: Oracle,
-    seed: u64,
-) -> PrepPlan {
+fn run_case(dims: [usize; 3], border: usize, window: Window, mem: Option<u64>, oracle: Oracle, seed: u64) -> PrepPlan {
     run_case_bz(dims, border, window, mem, None, oracle, seed)
 }
 
@@ -204,13 +180,7 @@ fn run_case_bz(
     seed: u64,
 ) -> PrepPlan {
     let data = random_volume(dims, seed, 10.0);
-    let mut opts = PrepOptions {
-        border,
-        window,
-        threads: 2,
-        max_slab_planes: max_bz,
-        ..Default::default()
-    };
+    let mut opts = PrepOptions { border, window, threads: 2, max_slab_planes: max_bz, ..Default::default() };
     if let Some(m) = mem {
         opts.mem = m;
     }
@@ -223,10 +193,7 @@ fn run_case_bz(
     let hd = fvs.header();
     assert_eq!(hd.dims_orig, dims);
     assert_eq!(hd.dims, plan.dims);
-    assert_eq!(
-        hd.half_dims(),
-        [plan.dims[0] / 2 + 1, plan.dims[1], plan.dims[2]]
-    );
+    assert_eq!(hd.half_dims(), [plan.dims[0] / 2 + 1, plan.dims[1], plan.dims[2]]);
     for a in 0..3 {
         assert!(plan.dims[a] >= 3 && plan.dims[a] >= dims[a] + 2 * border);
         assert!(fv::spectral::is_smooth(plan.dims[a]));
@@ -247,10 +214,7 @@ fn run_case_bz(
         }
     }
     let rel = maxdiff / maxref;
-    assert!(
-        rel < 1e-5,
-        "dims {dims:?} border {border} window {window:?} mem {mem:?}: rel err {rel:e}"
-    );
+    assert!(rel < 1e-5, "dims {dims:?} border {border} window {window:?} mem {mem:?}: rel err {rel:e}");
     // The inverse transform of the file reproduces the input (window off only).
     if window == Window::None {
         let mut full = vec![C64::new(0.0, 0.0); d.iter().product()];
@@ -294,11 +258,7 @@ fn spectrum_matches_naive_dft_all_sizes_borders_windows() {
         for border in [0, 1] {
             for window in [Window::None, Window::Hamming, Window::Hann] {
                 let n: usize = dims.iter().map(|&d| d + 2 * border).product();
-                let oracle = if n <= 200 {
-                    Oracle::Direct
-                } else {
-                    Oracle::Separable
-                };
+                let oracle = if n <= 200 { Oracle::Direct } else { Oracle::Separable };
                 run_case(dims, border, window, None, oracle, 100 + i as u64);
             }
         }
@@ -310,49 +270,19 @@ fn tiny_budget_forces_many_slabs_and_tiles() {
     for (i, &dims) in SIZES.iter().enumerate() {
         let meta = reader(dims, vec![]).meta;
         // The smallest budget the planner accepts, found through its own budget error.
-        let need = match PrepPlan::new(
-            &meta,
-            &PrepOptions {
-                mem: 1,
-                threads: 2,
-                ..Default::default()
-            },
-        ) {
+        let need = match PrepPlan::new(&meta, &PrepOptions { mem: 1, threads: 2, ..Default::default() }) {
             Err(Error::Budget { need, .. }) => need,
             other => panic!("expected a budget error, got {other:?}"),
         };
         assert!(matches!(
-            PrepPlan::new(
-                &meta,
-                &PrepOptions {
-                    mem: need - 1,
-                    threads: 2,
-                    ..Default::default()
-                }
-            ),
+            PrepPlan::new(&meta, &PrepOptions { mem: need - 1, threads: 2, ..Default::default() }),
             Err(Error::Budget { .. })
         ));
-        let plan = PrepPlan::new(
-            &meta,
-            &PrepOptions {
-                mem: need,
-                threads: 2,
-                ..Default::default()
-            },
-        )
-        .unwrap();
+        let plan = PrepPlan::new(&meta, &PrepOptions { mem: need, threads: 2, ..Default::default() }).unwrap();
         assert!(plan.mem_pass.iter().all(|&m| m <= need));
         // At the minimum the pass-2 columns shrink to single pencils.
         assert_eq!(&plan.tile[..2], &[1, 1], "{plan}");
-        let got = run_case_bz(
-            dims,
-            1,
-            Window::Hamming,
-            Some(need),
-            Some(1),
-            Oracle::Separable,
-            200 + i as u64,
-        );
+        let got = run_case_bz(dims, 1, Window::Hamming, Some(need), Some(1), Oracle::Separable, 200 + i as u64);
         assert_eq!(got.slab_planes, 1);
         assert_eq!(got.n_slabs, got.dims[2]);
     }
@@ -362,12 +292,7 @@ fn tiny_budget_forces_many_slabs_and_tiles() {
 fn forced_small_tiles_and_slabs() {
     let dims = [13, 11, 6];
     let data = random_volume(dims, 7, -3.0);
-    for (tile, bz) in [
-        ([1, 1, 1], 1),
-        ([2, 3, 4], 2),
-        ([3, 5, 2], 3),
-        ([64, 64, 64], 100),
-    ] {
+    for (tile, bz) in [([1, 1, 1], 1), ([2, 3, 4], 2), ([3, 5, 2], 3), ([64, 64, 64], 100)] {
         let opts = PrepOptions {
             tile: Some(tile),
             max_slab_planes: Some(bz),
@@ -394,11 +319,7 @@ fn forced_small_tiles_and_slabs() {
                 }
             }
         }
-        assert!(
-            worst / maxref < 1e-5,
-            "tile {tile:?} bz {bz}: {:e}",
-            worst / maxref
-        );
+        assert!(worst / maxref < 1e-5, "tile {tile:?} bz {bz}: {:e}", worst / maxref);
         // Only the produced file remains: the scratch file is gone.
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
     }
@@ -407,14 +328,7 @@ fn forced_small_tiles_and_slabs() {
 #[test]
 fn bigger_volume_against_rustfft_f64() {
     run_case([40, 33, 27], 1, Window::None, None, Oracle::RustFft, 5);
-    run_case(
-        [40, 33, 27],
-        2,
-        Window::Hamming,
-        Some(9 << 20),
-        Oracle::RustFft,
-        6,
-    );
+    run_case([40, 33, 27], 2, Window::Hamming, Some(9 << 20), Oracle::RustFft, 6);
 }
 
 #[test]
@@ -431,20 +345,14 @@ fn nonfinite_voxels_error_or_zero() {
     assert!(msg.contains("(4, 0, 0)"), "{msg}");
     assert!(!out.exists());
     assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
-    let opts = PrepOptions {
-        nonfinite: NonFinite::Zero,
-        ..Default::default()
-    };
+    let opts = PrepOptions { nonfinite: NonFinite::Zero, ..Default::default() };
     let plan = PrepPlan::new(&reader(dims, data.clone()).meta, &opts).unwrap();
     let rep = prep::run(&mut reader(dims, data.clone()), &plan, &out, true).unwrap();
     assert_eq!(rep.nonfinite_replaced, 2);
     let fvs = Fvs::open(&out).unwrap();
     assert_eq!(fvs.header().nonfinite_replaced, 2);
     let mut clean = data.clone();
-    clean
-        .iter_mut()
-        .filter(|v| !v.is_finite())
-        .for_each(|v| *v = 0.0);
+    clean.iter_mut().filter(|v| !v.is_finite()).for_each(|v| *v = 0.0);
     let got = file_half(&fvs);
     let want = reference(&plan, &clean, Oracle::Direct);
     let d = plan.dims;
@@ -452,8 +360,7 @@ fn nonfinite_voxels_error_or_zero() {
     for kz in 0..d[2] {
         for ky in 0..d[1] {
             for kx in 0..h[0] {
-                let diff =
-                    (want[kx + d[0] * (ky + d[1] * kz)] - got[kx + h[0] * (ky + h[1] * kz)]).norm();
+                let diff = (want[kx + d[0] * (ky + d[1] * kz)] - got[kx + h[0] * (ky + h[1] * kz)]).norm();
                 assert!(diff < 1e-4 * want[0].norm());
             }
         }

@@ -26,7 +26,11 @@ fn first_hit(field: &dyn Field, cam: &Camera, x: f64, y: f64, iso: f64, dims: [u
                     let (mut a, mut b) = (tp, t);
                     for _ in 0..40 {
                         let m = 0.5 * (a + b);
-                        if (val(o + m * cam.d) < iso) == (vp < iso) { a = m } else { b = m }
+                        if (val(o + m * cam.d) < iso) == (vp < iso) {
+                            a = m
+                        } else {
+                            b = m
+                        }
                     }
                     return Some(0.5 * (a + b));
                 }
@@ -97,7 +101,12 @@ fn iso_depth_matches_an_independent_ray_caster() {
             threads: 0,
         };
         let plan = RenderPlan::new(&geom, &o).unwrap();
-        let look = Appearance { tf: TransferFunction::preset("grey", 0.0, 1.0).unwrap(), shading: None, background: [0.0; 3], iso_rgb: [1.0; 3] };
+        let look = Appearance {
+            tf: TransferFunction::preset("grey", 0.0, 1.0).unwrap(),
+            shading: None,
+            background: [0.0; 3],
+            iso_rgb: [1.0; 3],
+        };
         let (img, _) = render::render_field(&field, &plan, &look, [0.0, 1.0], true).unwrap();
         let (w, h) = (img.w, img.h);
         let zc = img.names.iter().position(|n| n == "Z").unwrap();
@@ -109,7 +118,9 @@ fn iso_depth_matches_an_independent_ray_caster() {
                 if !all_hit {
                     continue;
                 }
-                let Some(t) = first_hit(&field, &plan.cam, px as f64 + 0.5, py as f64 + 0.5, iso, dims, sp) else { continue };
+                let Some(t) = first_hit(&field, &plan.cam, px as f64 + 0.5, py as f64 + 0.5, iso, dims, sp) else {
+                    continue;
+                };
                 // depth of the ray point at parameter t: (o + t d − C)·d = t
                 errs.push(img.ch[zc][py * w + px] as f64 - t);
             }

@@ -138,7 +138,8 @@ fn continuous_across_principal_axis_switch() {
     let h = fvs.header();
     let geom = StoredGeom { dims_orig: h.dims_orig, border: h.border, dims: h.dims, spacing: h.spacing };
     let pt = |value: f64, a: f32| fv::render::tf::TfPoint { value, rgba: [1.0, 1.0, 1.0, a] };
-    let tf = TransferFunction::new(vec![pt(h.value_min, 0.0), pt(h.value_max, 0.05)], 1.0, std::path::Path::new("t")).unwrap();
+    let tf = TransferFunction::new(vec![pt(h.value_min, 0.0), pt(h.value_max, 0.05)], 1.0, std::path::Path::new("t"))
+        .unwrap();
     let l = Appearance { tf, shading: Some(Shading::default()), background: [0.0; 3], iso_rgb: [1.0; 3] };
     let at = |deg: f64, step: f64| {
         let a = deg.to_radians();
@@ -163,10 +164,21 @@ fn continuous_across_principal_axis_switch() {
     let d_same = mean_diff(&a, &af) + mean_diff(&b, &bf);
     if std::env::var("FV_DEBUG").is_ok() {
         for y in (0..120).step_by(3) {
-            let row: String = (0..120).step_by(3).map(|x| {
-                let d = (a.ch[3][y * 120 + x] - b.ch[3][y * 120 + x]).abs();
-                if d > 0.01 { '#' } else if d > 0.002 { '+' } else if a.ch[3][y*120+x] > 0.0 { '.' } else { ' ' }
-            }).collect();
+            let row: String = (0..120)
+                .step_by(3)
+                .map(|x| {
+                    let d = (a.ch[3][y * 120 + x] - b.ch[3][y * 120 + x]).abs();
+                    if d > 0.01 {
+                        '#'
+                    } else if d > 0.002 {
+                        '+'
+                    } else if a.ch[3][y * 120 + x] > 0.0 {
+                        '.'
+                    } else {
+                        ' '
+                    }
+                })
+                .collect();
             eprintln!("{row}");
         }
     }

@@ -53,12 +53,7 @@ fn spectrum(h: &FvsHeader, seed: u64, smooth: bool) -> Vec<C32> {
         .collect()
 }
 
-fn write(
-    dir: &Path,
-    dims: [usize; 3],
-    tile: [usize; 3],
-    level: u8,
-) -> (std::path::PathBuf, FvsHeader, Vec<C32>) {
+fn write(dir: &Path, dims: [usize; 3], tile: [usize; 3], level: u8) -> (std::path::PathBuf, FvsHeader, Vec<C32>) {
     let h = test_header(dims, tile, level);
     let s = spectrum(&h, 1, level > 0);
     let p = dir.join(format!("t{level}.fvs"));
@@ -82,11 +77,7 @@ fn expect_box(s: &[C32], hd: [usize; 3], lo: [usize; 3], hi: [usize; 3]) -> Vec<
 fn round_trip_boxes_raw_and_zstd() {
     let dir = tempfile::tempdir().unwrap();
     for level in [0u8, 3] {
-        for (dims, tile) in [
-            ([9, 7, 5], [2, 3, 2]),
-            ([16, 12, 10], [4, 4, 4]),
-            ([3, 3, 3], [32, 32, 32]),
-        ] {
+        for (dims, tile) in [([9, 7, 5], [2, 3, 2]), ([16, 12, 10], [4, 4, 4]), ([3, 3, 3], [32, 32, 32])] {
             let (p, h, s) = write(dir.path(), dims, tile, level);
             let f = Fvs::open(&p).unwrap();
             assert_eq!(f.header(), &h);
@@ -146,25 +137,15 @@ fn summary_range_in_box() {
     assert_eq!(s.range_in_box([0, 0, 0], [0, 5, 5]), None);
     assert_eq!(s.range_in_box([12, 0, 0], [14, 5, 5]), None);
     // One brick.
-    assert_eq!(
-        s.range_in_box([5, 4, 0], [6, 5, 1]),
-        Some(s.minmax[s.brick_index([1, 1, 0])])
-    );
+    assert_eq!(s.range_in_box([5, 4, 0], [6, 5, 1]), Some(s.minmax[s.brick_index([1, 1, 0])]));
     // Whole volume = fold of all bricks.
-    let all = s
-        .minmax
-        .iter()
-        .fold([f32::INFINITY, f32::NEG_INFINITY], |r, m| {
-            [r[0].min(m[0]), r[1].max(m[1])]
-        });
+    let all = s.minmax.iter().fold([f32::INFINITY, f32::NEG_INFINITY], |r, m| [r[0].min(m[0]), r[1].max(m[1])]);
     assert_eq!(s.range_in_box([0, 0, 0], [100, 100, 100]), Some(all));
     // A box straddling bricks x 0..=1, y 0, z 1.
     let want = [[0, 0, 1], [1, 0, 1]]
         .iter()
         .map(|&b| s.minmax[s.brick_index(b)])
-        .fold([f32::INFINITY, f32::NEG_INFINITY], |r, m| {
-            [r[0].min(m[0]), r[1].max(m[1])]
-        });
+        .fold([f32::INFINITY, f32::NEG_INFINITY], |r, m| [r[0].min(m[0]), r[1].max(m[1])]);
     assert_eq!(s.range_in_box([3, 0, 4], [5, 4, 5]), Some(want));
 }
 
@@ -194,29 +175,11 @@ fn truncated_files_are_errors() {
         let (p, _, _) = write(dir.path(), [9, 7, 5], [2, 3, 2], level);
         let len = std::fs::metadata(&p).unwrap().len() as usize;
         let bad = dir.path().join("cut.fvs");
-        let mut cuts: Vec<usize> = vec![
-            0,
-            1,
-            7,
-            8,
-            12,
-            100,
-            511,
-            512,
-            513,
-            600,
-            4095,
-            4096,
-            4097,
-            len - 1,
-        ];
+        let mut cuts: Vec<usize> = vec![0, 1, 7, 8, 12, 100, 511, 512, 513, 600, 4095, 4096, 4097, len - 1];
         cuts.extend((0..len).step_by(len / 97 + 1));
         for cut in cuts.into_iter().filter(|&c| c < len) {
             copy_with(&p, &bad, |b| b.truncate(cut));
-            assert!(
-                open_and_read(&bad).is_err(),
-                "cut at {cut} of {len} accepted"
-            );
+            assert!(open_and_read(&bad).is_err(), "cut at {cut} of {len} accepted");
         }
         // Appended garbage is also caught (the header records the file length).
         copy_with(&p, &bad, |b| b.extend_from_slice(&[0u8; 100]));
@@ -254,10 +217,7 @@ fn flipped_bytes_are_detected() {
         let summary_len = h.summary_counts().iter().product::<usize>() * 8;
         for i in (HEADER_LEN..HEADER_LEN + index_len + summary_len).step_by(5) {
             copy_with(&p, &bad, |b| b[i] ^= 0x01);
-            assert!(
-                Fvs::open(&bad).is_err(),
-                "index/summary byte {i} flip accepted"
-            );
+            assert!(Fvs::open(&bad).is_err(), "index/summary byte {i} flip accepted");
         }
         // Tile bytes: open succeeds, reading the tile fails naming it.
         for t in [[0, 0, 0], [1, 2, 1], h.tile_counts().map(|c| c - 1)] {
@@ -269,10 +229,7 @@ fn flipped_bytes_are_detected() {
                 let n = (0..3).map(|a| hi[a] - lo[a]).product();
                 let mut out = vec![C32::new(0.0, 0.0); n];
                 let err = g.read_box(lo, hi, &mut out).unwrap_err().to_string();
-                assert!(
-                    err.contains(&format!("tile {t:?}")) && err.contains("checksum"),
-                    "{err}"
-                );
+                assert!(err.contains(&format!("tile {t:?}")) && err.contains("checksum"), "{err}");
                 assert!(g.verify_all().is_err());
                 // Other tiles stay readable.
                 let other = if t == [0, 0, 0] { [0, 0, 1] } else { [0, 0, 0] };
@@ -295,34 +252,15 @@ fn wrong_magic_version_and_absurd_sizes() {
             f(b);
             fix_header_crc(b);
         });
-        let e = Fvs::open(&bad)
-            .err()
-            .unwrap_or_else(|| panic!("accepted: {want}"))
-            .to_string();
+        let e = Fvs::open(&bad).err().unwrap_or_else(|| panic!("accepted: {want}")).to_string();
         assert!(e.contains(want), "expected '{want}' in '{e}'");
     };
     check(&|b| b[1] = b'X', "magic");
-    check(
-        &|b| b[8..12].copy_from_slice(&2u32.to_le_bytes()),
-        "version 2",
-    );
-    check(
-        &|b| b[12..16].copy_from_slice(&0x0403_0201u32.to_le_bytes()),
-        "big-endian",
-    );
+    check(&|b| b[8..12].copy_from_slice(&2u32.to_le_bytes()), "version 2");
+    check(&|b| b[12..16].copy_from_slice(&0x0403_0201u32.to_le_bytes()), "big-endian");
     // Absurd extents: dims_orig, dims, tile, summary brick, near u64::MAX and 2^40.
-    for (off, v) in [
-        (24usize, u64::MAX),
-        (72, 1u64 << 40),
-        (80, 0),
-        (152, u64::MAX),
-        (176, 0),
-        (48, u64::MAX - 1),
-    ] {
-        check(
-            &|b: &mut Vec<u8>| b[off..off + 8].copy_from_slice(&v.to_le_bytes()),
-            "",
-        );
+    for (off, v) in [(24usize, u64::MAX), (72, 1u64 << 40), (80, 0), (152, u64::MAX), (176, 0), (48, u64::MAX - 1)] {
+        check(&|b: &mut Vec<u8>| b[off..off + 8].copy_from_slice(&v.to_le_bytes()), "");
     }
     // Stored dims consistent with a huge index: rejected for the index/file length, no allocation.
     check(
@@ -334,10 +272,7 @@ fn wrong_magic_version_and_absurd_sizes() {
         "",
     );
     // Index offset beyond the file.
-    check(
-        &|b| b[208..216].copy_from_slice(&(1u64 << 50).to_le_bytes()),
-        "outside",
-    );
+    check(&|b| b[208..216].copy_from_slice(&(1u64 << 50).to_le_bytes()), "outside");
     // Random garbage of many lengths.
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
     for n in [0usize, 3, 8, 511, 512, 513, 5000] {

@@ -23,8 +23,7 @@ fn data_dir() -> Option<PathBuf> {
 
 fn expected() -> Option<(PathBuf, serde_json::Value)> {
     let d = data_dir()?;
-    let v: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(d.join("expected.json")).unwrap()).unwrap();
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(d.join("expected.json")).unwrap()).unwrap();
     Some((d, v))
 }
 
@@ -53,31 +52,16 @@ fn check_ct(file: &str) {
     let tol = exp["spacing_tolerance_relative"].as_f64().unwrap();
     for a in 0..3 {
         let want = exp["spacing"][a].as_f64().unwrap();
-        assert!(
-            (r.meta().spacing[a] - want).abs() <= tol * want,
-            "{file} axis {a}: {:?}",
-            r.meta().spacing
-        );
+        assert!((r.meta().spacing[a] - want).abs() <= tol * want, "{file} axis {a}: {:?}", r.meta().spacing);
     }
-    assert_eq!(
-        voxel_sha(r.as_mut()),
-        exp["voxels_sha256"].as_str().unwrap(),
-        "{file}"
-    );
+    assert_eq!(voxel_sha(r.as_mut()), exp["voxels_sha256"].as_str().unwrap(), "{file}");
     // Out-of-order planes (a backwards request reopens a gzip stream) against slice_sha256.
     let mut plane = vec![0f32; 256 * 256];
     for z in [107usize, 3, 50, 2, 2, 106] {
         r.read_plane(z, &mut plane).unwrap();
-        let bytes: Vec<u8> = plane
-            .iter()
-            .flat_map(|&v| (v as i16).to_le_bytes())
-            .collect();
+        let bytes: Vec<u8> = plane.iter().flat_map(|&v| (v as i16).to_le_bytes()).collect();
         let got = format!("{:x}", Sha256::digest(&bytes));
-        assert_eq!(
-            got,
-            exp["slice_sha256"][z].as_str().unwrap(),
-            "{file} z={z}"
-        );
+        assert_eq!(got, exp["slice_sha256"][z].as_str().unwrap(), "{file} z={z}");
     }
 }
 
@@ -103,16 +87,7 @@ fn vals() -> Vec<i16> {
 }
 
 fn bytes_i16(big: bool) -> Vec<u8> {
-    vals()
-        .iter()
-        .flat_map(|v| {
-            if big {
-                v.to_be_bytes()
-            } else {
-                v.to_le_bytes()
-            }
-        })
-        .collect()
+    vals().iter().flat_map(|v| if big { v.to_be_bytes() } else { v.to_le_bytes() }).collect()
 }
 
 fn gz(data: &[u8]) -> Vec<u8> {
@@ -125,8 +100,7 @@ fn read_all(r: &mut dyn PlaneReader) -> Vec<f32> {
     let [nx, ny, nz] = r.meta().dims;
     let mut out = vec![0f32; nx * ny * nz];
     for z in 0..nz {
-        r.read_plane(z, &mut out[z * nx * ny..(z + 1) * nx * ny])
-            .unwrap();
+        r.read_plane(z, &mut out[z * nx * ny..(z + 1) * nx * ny]).unwrap();
     }
     out
 }
@@ -149,10 +123,8 @@ fn attached_raw_gzip_endian_and_versions() {
     for v in 1..=5 {
         for big in [false, true] {
             let endian = if big { "big" } else { "little" };
-            let mut f = format!(
-                "NRRD000{v}\n# comment\n{H}endian: {endian}\nencoding: raw\nspacings: 0.5 -2 3\n\n"
-            )
-            .into_bytes();
+            let mut f = format!("NRRD000{v}\n# comment\n{H}endian: {endian}\nencoding: raw\nspacings: 0.5 -2 3\n\n")
+                .into_bytes();
             f.extend(bytes_i16(big));
             let p = write(dir.path(), "a.nrrd", &f);
             let mut r = open(&p, &RawOptions::default()).unwrap();
@@ -190,20 +162,15 @@ fn detached_skips_and_directions() {
     let mut data = vec![7u8; 13];
     data.extend(bytes_i16(true));
     write(&sub, "tail.bin", &data);
-    let hdr =
-        format!("NRRD0004\n{H}endian: big\nencoding: raw\ndatafile: d/tail.bin\nbyte skip: -1\n");
+    let hdr = format!("NRRD0004\n{H}endian: big\nencoding: raw\ndatafile: d/tail.bin\nbyte skip: -1\n");
     let p = write(dir.path(), "t.nhdr", hdr.as_bytes());
-    assert_eq!(
-        read_all(open(&p, &RawOptions::default()).unwrap().as_mut()),
-        want()
-    );
+    assert_eq!(read_all(open(&p, &RawOptions::default()).unwrap().as_mut()), want());
 
     // Gzip with byte skip applied to the decompressed stream, read backwards.
     let mut inner = vec![9u8; 5];
     inner.extend(bytes_i16(false));
     write(&sub, "z.gz", &gz(&inner));
-    let hdr =
-        format!("NRRD0004\n{H}endian: little\nencoding: gzip\ndata file: d/z.gz\nbyte skip: 5\n");
+    let hdr = format!("NRRD0004\n{H}endian: little\nencoding: gzip\ndata file: d/z.gz\nbyte skip: 5\n");
     let p = write(dir.path(), "z.nhdr", hdr.as_bytes());
     let mut r = open(&p, &RawOptions::default()).unwrap();
     let mut plane = vec![0f32; 6];
@@ -218,10 +185,7 @@ fn detached_skips_and_directions() {
     f.extend(bytes_i16(false));
     let p = write(dir.path(), "4d.nrrd", &f);
     let mut r = open(&p, &RawOptions::default()).unwrap();
-    assert_eq!(
-        (r.meta().dims, r.meta().spacing),
-        ([3, 2, 4], [1.0, 1.0, 2.0])
-    );
+    assert_eq!((r.meta().dims, r.meta().spacing), ([3, 2, 4], [1.0, 1.0, 2.0]));
     assert_eq!(read_all(r.as_mut()), want());
 }
 
@@ -231,27 +195,8 @@ fn type_spellings() {
     let cases: &[(&[&str], Dtype)] = &[
         (&["signed char", "int8", "int8_t"], Dtype::I8),
         (&["uchar", "unsigned char", "uint8", "uint8_t"], Dtype::U8),
-        (
-            &[
-                "short",
-                "short int",
-                "signed short",
-                "signed short int",
-                "int16",
-                "int16_t",
-            ],
-            Dtype::I16,
-        ),
-        (
-            &[
-                "ushort",
-                "unsigned short",
-                "unsigned short int",
-                "uint16",
-                "uint16_t",
-            ],
-            Dtype::U16,
-        ),
+        (&["short", "short int", "signed short", "signed short int", "int16", "int16_t"], Dtype::I16),
+        (&["ushort", "unsigned short", "unsigned short int", "uint16", "uint16_t"], Dtype::U16),
         (&["int", "signed int", "int32", "int32_t"], Dtype::I32),
         (&["uint", "unsigned int", "uint32", "uint32_t"], Dtype::U32),
         (&["float"], Dtype::F32),
@@ -259,7 +204,8 @@ fn type_spellings() {
     ];
     for (names, dt) in cases {
         for name in *names {
-            let mut f = format!("NRRD0004\ntype: {name}\ndimension: 3\nsizes: 1 1 2\nendian: big\nencoding: raw\n\n").into_bytes();
+            let mut f = format!("NRRD0004\ntype: {name}\ndimension: 3\nsizes: 1 1 2\nendian: big\nencoding: raw\n\n")
+                .into_bytes();
             f.extend(vec![0u8; 2 * dt.size()]);
             let p = write(dir.path(), "t.nrrd", &f);
             assert_eq!(parse_header(&p).unwrap().dtype, *dt, "{name}");
@@ -350,10 +296,7 @@ fn unsupported_features_name_themselves() {
         ("encoding: bzip2\n", "encoding 'bzip2'"),
         ("encoding: hex\n", "encoding 'hex'"),
         ("encoding: raw\ndata file: LIST\n", "LIST"),
-        (
-            "encoding: raw\ndata file: slice%03d.raw 0 3 1\n",
-            "multi-file",
-        ),
+        ("encoding: raw\ndata file: slice%03d.raw 0 3 1\n", "multi-file"),
     ];
     for (tail, needle) in cases {
         let h = format!("NRRD0004\n{H}endian: little\n{tail}\n");
@@ -361,20 +304,18 @@ fn unsupported_features_name_themselves() {
         assert!(matches!(e, Error::Unsupported { .. }), "{e}");
         assert!(e.to_string().contains(needle), "{needle}: {e}");
     }
-    let e = err_of(d, b"NRRD0004\ntype: int64\ndimension: 3\nsizes: 1 1 1\nendian: little\nencoding: raw\n\n\0\0\0\0\0\0\0\0");
+    let e = err_of(
+        d,
+        b"NRRD0004\ntype: int64\ndimension: 3\nsizes: 1 1 1\nendian: little\nencoding: raw\n\n\0\0\0\0\0\0\0\0",
+    );
     assert!(matches!(e, Error::Unsupported { .. }), "{e}");
     // A directory and an unknown file list the supported formats.
     let e = open(d, &RawOptions::default()).err().unwrap();
-    assert!(
-        matches!(e, Error::Unsupported { .. }) && e.to_string().contains("NRRD"),
-        "{e}"
-    );
+    assert!(matches!(e, Error::Unsupported { .. }) && e.to_string().contains("NRRD"), "{e}");
     let p = write(d, "x.png", b"\x89PNG\r\n\x1a\n....");
     let e = open(&p, &RawOptions::default()).err().unwrap();
     assert!(
-        matches!(e, Error::Unsupported { .. })
-            && e.to_string().contains("NRRD")
-            && e.to_string().contains("raw"),
+        matches!(e, Error::Unsupported { .. }) && e.to_string().contains("NRRD") && e.to_string().contains("raw"),
         "{e}"
     );
 }
@@ -383,7 +324,9 @@ fn unsupported_features_name_themselves() {
 fn damaged_headers_never_panic() {
     // Every prefix and single-byte corruption of a valid file must give Ok or Err, never a panic.
     let dir = tempfile::tempdir().unwrap();
-    let mut good = format!("NRRD0004\n{H}endian: little\nencoding: gzip\nspace directions: (1,0,0) (0,1,0) (0,0,1)\n\n").into_bytes();
+    let mut good =
+        format!("NRRD0004\n{H}endian: little\nencoding: gzip\nspace directions: (1,0,0) (0,1,0) (0,0,1)\n\n")
+            .into_bytes();
     good.extend(gz(&bytes_i16(false)));
     let p = dir.path().join("f.nrrd");
     let mut buf = vec![0f32; 6];
@@ -414,23 +357,14 @@ fn damaged_headers_never_panic() {
 #[test]
 fn written_header_reads_back() {
     let dir = tempfile::tempdir().unwrap();
-    let mut f = write_header(
-        [3, 2, 4],
-        Dtype::I16,
-        [0.05, 0.5, 2.0],
-        [-1.0, -1.0, -2.95],
-        &["made by a test".into()],
-    )
-    .into_bytes();
+    let mut f = write_header([3, 2, 4], Dtype::I16, [0.05, 0.5, 2.0], [-1.0, -1.0, -2.95], &["made by a test".into()])
+        .into_bytes();
     f.extend(bytes_i16(false));
     let p = write(dir.path(), "w.nrrd", &f);
     let h = parse_header(&p).unwrap();
     assert_eq!(h.spacing, [0.05, 0.5, 2.0]);
     assert_eq!(h.space_origin, Some([-1.0, -1.0, -2.95]));
-    assert_eq!(
-        read_all(open(&p, &RawOptions::default()).unwrap().as_mut()),
-        want()
-    );
+    assert_eq!(read_all(open(&p, &RawOptions::default()).unwrap().as_mut()), want());
 }
 
 #[test]
@@ -447,7 +381,8 @@ fn gzip_planes_larger_than_the_decode_chunk() {
             }
         }
     }
-    let mut f = format!("NRRD0004\ntype: float\ndimension: 3\nsizes: {nx} {ny} {nz}\nendian: big\nencoding: gzip\n\n").into_bytes();
+    let mut f = format!("NRRD0004\ntype: float\ndimension: 3\nsizes: {nx} {ny} {nz}\nendian: big\nencoding: gzip\n\n")
+        .into_bytes();
     f.extend(gz(&raw));
     let p = write(dir.path(), "big.nrrd", &f);
     let mut r = open(&p, &RawOptions::default()).unwrap();

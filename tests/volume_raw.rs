@@ -5,11 +5,7 @@ use fv::Error;
 use std::path::Path;
 
 fn opts(dims: [usize; 3], dtype: Dtype) -> RawOptions {
-    RawOptions {
-        dims: Some(dims),
-        dtype: Some(dtype),
-        ..Default::default()
-    }
+    RawOptions { dims: Some(dims), dtype: Some(dtype), ..Default::default() }
 }
 
 /// Value of voxel n in the test pattern, representable in every dtype (|v| < 128).
@@ -54,16 +50,7 @@ fn expected(dtype: Dtype, v: f64) -> f32 {
     }
 }
 
-const ALL: [Dtype; 8] = [
-    Dtype::U8,
-    Dtype::I8,
-    Dtype::U16,
-    Dtype::I16,
-    Dtype::U32,
-    Dtype::I32,
-    Dtype::F32,
-    Dtype::F64,
-];
+const ALL: [Dtype; 8] = [Dtype::U8, Dtype::I8, Dtype::U16, Dtype::I16, Dtype::U32, Dtype::I32, Dtype::F32, Dtype::F64];
 
 #[test]
 fn every_dtype_and_endian_any_plane_order() {
@@ -72,9 +59,7 @@ fn every_dtype_and_endian_any_plane_order() {
     for dtype in ALL {
         for big in [false, true] {
             for header in [0u64, 7] {
-                let p = dir
-                    .path()
-                    .join(format!("v-{}-{big}-{header}.raw", dtype.name()));
+                let p = dir.path().join(format!("v-{}-{big}-{header}.raw", dtype.name()));
                 let mut bytes = vec![0xAAu8; header as usize];
                 for n in 0..60 {
                     bytes.extend(encode(dtype, big, pattern(n)));
@@ -94,11 +79,7 @@ fn every_dtype_and_endian_any_plane_order() {
                 for z in [3usize, 0, 2, 1, 3] {
                     r.read_plane(z, &mut plane).unwrap();
                     for (i, &v) in plane.iter().enumerate() {
-                        assert_eq!(
-                            v,
-                            expected(dtype, pattern(z * 15 + i)),
-                            "{dtype:?} big={big} z={z} i={i}"
-                        );
+                        assert_eq!(v, expected(dtype, pattern(z * 15 + i)), "{dtype:?} big={big} z={z} i={i}");
                     }
                 }
             }
@@ -120,35 +101,18 @@ fn wrong_length_names_expected_and_found() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("short.raw");
     std::fs::write(&p, vec![0u8; 1_000_000]).unwrap();
-    let e = RawReader::open(&p, &opts([512, 512, 256], Dtype::U16))
-        .err()
-        .unwrap();
+    let e = RawReader::open(&p, &opts([512, 512, 256], Dtype::U16)).err().unwrap();
     let msg = e.to_string();
     assert!(matches!(e, Error::Invalid { .. }), "{msg}");
-    assert!(
-        msg.contains("expected 134217728 bytes of u16 data after the header, found 1000000"),
-        "{msg}"
-    );
+    assert!(msg.contains("expected 134217728 bytes of u16 data after the header, found 1000000"), "{msg}");
     // One byte too long is as wrong as too short.
     std::fs::write(&p, vec![0u8; 9]).unwrap();
-    let e = RawReader::open(&p, &opts([2, 2, 2], Dtype::U8))
-        .err()
-        .unwrap();
-    assert!(
-        e.to_string()
-            .contains("expected 8 bytes of u8 data after the header, found 9"),
-        "{e}"
-    );
+    let e = RawReader::open(&p, &opts([2, 2, 2], Dtype::U8)).err().unwrap();
+    assert!(e.to_string().contains("expected 8 bytes of u8 data after the header, found 9"), "{e}");
     // Header longer than the file.
-    let o = RawOptions {
-        header_bytes: 100,
-        ..opts([1, 1, 1], Dtype::U8)
-    };
+    let o = RawOptions { header_bytes: 100, ..opts([1, 1, 1], Dtype::U8) };
     let e = RawReader::open(&p, &o).err().unwrap();
-    assert!(
-        e.to_string().contains("shorter than the 100-byte header"),
-        "{e}"
-    );
+    assert!(e.to_string().contains("shorter than the 100-byte header"), "{e}");
 }
 
 #[test]
@@ -156,34 +120,15 @@ fn bad_dims_and_options_are_errors() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("x.raw");
     std::fs::write(&p, [0u8; 8]).unwrap();
-    assert!(matches!(
-        RawReader::open(&p, &opts([0, 2, 2], Dtype::U8)),
-        Err(Error::Invalid { .. })
-    ));
+    assert!(matches!(RawReader::open(&p, &opts([0, 2, 2], Dtype::U8)), Err(Error::Invalid { .. })));
     let huge = 1usize << 40;
-    let e = RawReader::open(&p, &opts([huge, huge, huge], Dtype::U16))
-        .err()
-        .unwrap();
+    let e = RawReader::open(&p, &opts([huge, huge, huge], Dtype::U16)).err().unwrap();
     assert!(e.to_string().contains("overflows"), "{e}");
-    let e = RawReader::open(
-        &p,
-        &RawOptions {
-            dims: Some([2, 2, 2]),
-            ..Default::default()
-        },
-    )
-    .err()
-    .unwrap();
+    let e = RawReader::open(&p, &RawOptions { dims: Some([2, 2, 2]), ..Default::default() }).err().unwrap();
     assert!(matches!(e, Error::Usage(_)), "{e}");
     for s in [0.0, -1.0, f64::NAN, f64::INFINITY] {
-        let o = RawOptions {
-            spacing: Some([1.0, s, 1.0]),
-            ..opts([2, 2, 2], Dtype::U8)
-        };
-        assert!(
-            matches!(RawReader::open(&p, &o), Err(Error::Invalid { .. })),
-            "spacing {s}"
-        );
+        let o = RawOptions { spacing: Some([1.0, s, 1.0]), ..opts([2, 2, 2], Dtype::U8) };
+        assert!(matches!(RawReader::open(&p, &o), Err(Error::Invalid { .. })), "spacing {s}");
     }
     // Plane requests out of range or with a wrong buffer are errors, not panics.
     let mut r = RawReader::open(&p, &opts([2, 2, 2], Dtype::U8)).unwrap();
@@ -196,45 +141,29 @@ fn bad_dims_and_options_are_errors() {
 #[test]
 fn directory_fifo_and_missing_file_are_clear_errors() {
     let dir = tempfile::tempdir().unwrap();
-    let e = RawReader::open(dir.path(), &opts([1, 1, 1], Dtype::U8))
-        .err()
-        .unwrap();
+    let e = RawReader::open(dir.path(), &opts([1, 1, 1], Dtype::U8)).err().unwrap();
     assert!(e.to_string().contains("is a directory"), "{e}");
     let fifo = dir.path().join("pipe");
     let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
     assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
     // Must not block waiting for a writer.
-    let e = RawReader::open(&fifo, &opts([1, 1, 1], Dtype::U8))
-        .err()
-        .unwrap();
+    let e = RawReader::open(&fifo, &opts([1, 1, 1], Dtype::U8)).err().unwrap();
     assert!(e.to_string().contains("FIFO"), "{e}");
     let e = open(&fifo, &RawOptions::default()).err().unwrap();
     assert!(e.to_string().contains("FIFO"), "{e}");
-    let e = RawReader::open(
-        Path::new("/nonexistent/fv.raw"),
-        &opts([1, 1, 1], Dtype::U8),
-    )
-    .err()
-    .unwrap();
+    let e = RawReader::open(Path::new("/nonexistent/fv.raw"), &opts([1, 1, 1], Dtype::U8)).err().unwrap();
     assert!(matches!(e, Error::Io { .. }), "{e}");
 }
 
 #[test]
 fn ct_head_raw_matches_expected() {
     let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/ct-head/ct-head.raw");
-    let p = if p.exists() {
-        p
-    } else {
-        Path::new("/work/shared/data/ct-head/ct-head.raw").to_path_buf()
-    };
+    let p = if p.exists() { p } else { Path::new("/work/shared/data/ct-head/ct-head.raw").to_path_buf() };
     if !p.exists() {
         eprintln!("skipping: {} not found", p.display());
         return;
     }
-    let o = RawOptions {
-        spacing: Some([0.9570312, 0.9570312, 1.5]),
-        ..opts([256, 256, 108], Dtype::I16)
-    };
+    let o = RawOptions { spacing: Some([0.9570312, 0.9570312, 1.5]), ..opts([256, 256, 108], Dtype::I16) };
     let mut r = open(&p, &o).unwrap();
     let mut plane = vec![0f32; 256 * 256];
     let (mut mn, mut mx, mut sum) = (f32::MAX, f32::MIN, 0f64);

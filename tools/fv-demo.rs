@@ -38,10 +38,7 @@ fn run() -> fv::Result<()> {
     let meta = VolumeMeta { dims, spacing: p.spacing(), dtype: Dtype::U16, source: PathBuf::from("phantom") };
     let mut reader = PhantomReader { p, meta };
     let fvs_path = dir.join("phantom.fvs");
-    let plan = PrepPlan::new(
-        reader.meta(),
-        &PrepOptions { mem: 256 << 20, ..Default::default() },
-    )?;
+    let plan = PrepPlan::new(reader.meta(), &PrepOptions { mem: 256 << 20, ..Default::default() })?;
     eprintln!("fv-demo: preprocessing a {}x{}x{} phantom into {}", dims[0], dims[1], dims[2], fvs_path.display());
     fv::prep::run(&mut reader, &plan, &fvs_path, false)?;
     let fvs = fv::store::Fvs::open(&fvs_path)?;
@@ -62,10 +59,17 @@ fn run() -> fv::Result<()> {
         1.0,
         Path::new("fv-demo"),
     )?;
-    let look = Appearance { tf, shading: Some(Shading::default()), background: [0.02, 0.02, 0.03], iso_rgb: [0.95, 0.9, 0.8] };
+    let look =
+        Appearance { tf, shading: Some(Shading::default()), background: [0.02, 0.02, 0.03], iso_rgb: [0.95, 0.9, 0.8] };
     for (name, iso) in [("phantom-dvr.png", None), ("phantom-iso.png", Some(1500.0))] {
         let opts = RenderOptions {
-            view: ViewSpec { dir: ViewSpec::dir_from_angles(-60.0, 20.0), up: None, center: None, zoom: 2.0, size: None },
+            view: ViewSpec {
+                dir: ViewSpec::dir_from_angles(-60.0, 20.0),
+                up: None,
+                center: None,
+                zoom: 2.0,
+                size: None,
+            },
             step: 0.5,
             iso,
             shading: true,

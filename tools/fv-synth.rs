@@ -86,9 +86,7 @@ fn parse_dims(s: &str) -> Result<[usize; 3]> {
     let parse = |t: &str| -> Result<usize> {
         match t.parse::<usize>() {
             Ok(v) if v > 0 => Ok(v),
-            _ => Err(Error::usage(format!(
-                "--dims {s}: each size must be a positive integer, found '{t}'"
-            ))),
+            _ => Err(Error::usage(format!("--dims {s}: each size must be a positive integer, found '{t}'"))),
         }
     };
     match parts.as_slice() {
@@ -97,9 +95,7 @@ fn parse_dims(s: &str) -> Result<[usize; 3]> {
             Ok([n, n, n])
         }
         [x, y, z] => Ok([parse(x)?, parse(y)?, parse(z)?]),
-        _ => Err(Error::usage(format!(
-            "--dims {s}: expected X,Y,Z (or N for N³)"
-        ))),
+        _ => Err(Error::usage(format!("--dims {s}: expected X,Y,Z (or N for N³)"))),
     }
 }
 
@@ -122,11 +118,7 @@ struct Config {
 }
 
 fn config(cli: Cli) -> Result<Config> {
-    let name = cli
-        .kind
-        .to_possible_value()
-        .map(|v| v.get_name().to_string())
-        .unwrap_or_default();
+    let name = cli.kind.to_possible_value().map(|v| v.get_name().to_string()).unwrap_or_default();
     let dims = cli.dims.as_deref().map(parse_dims).transpose()?;
     let (source, dtype) = match cli.kind {
         Kind::MarschnerLobb | Kind::MarschnerLobbExt => {
@@ -157,10 +149,7 @@ fn config(cli: Cli) -> Result<Config> {
         }
         Kind::Phantom => {
             let d = dims.ok_or_else(|| Error::usage("phantom needs --dims X,Y,Z"))?;
-            (
-                Source::Phantom(synth::Phantom::new(d, cli.seed)),
-                cli.dtype.map_or(Dtype::U16, OutType::dtype),
-            )
+            (Source::Phantom(synth::Phantom::new(d, cli.seed)), cli.dtype.map_or(Dtype::U16, OutType::dtype))
         }
     };
     let (dims, spacing, origin) = match &source {
@@ -168,8 +157,7 @@ fn config(cli: Cli) -> Result<Config> {
         Source::Phantom(p) => (p.dims(), p.spacing(), [0.0; 3]),
     };
     // Checked sizes before any allocation; one plane must be addressable.
-    fv::volume::raw::volume_sizes(&cli.output, dims, dtype)
-        .map_err(|e| Error::usage(e.to_string()))?;
+    fv::volume::raw::volume_sizes(&cli.output, dims, dtype).map_err(|e| Error::usage(e.to_string()))?;
     Ok(Config {
         kind: cli.kind,
         source,
@@ -201,23 +189,17 @@ fn run(cli: Cli) -> Result<()> {
     fv::interrupt::install();
     let cfg = config(cli)?;
     let [nx, ny, nz] = cfg.dims;
-    let kind = cfg
-        .kind
-        .to_possible_value()
-        .map(|v| v.get_name().to_string())
-        .unwrap_or_default();
+    let kind = cfg.kind.to_possible_value().map(|v| v.get_name().to_string()).unwrap_or_default();
     let comments = vec![format!(
         "written by fv-synth {}: {kind}, seed {}, {nx}x{ny}x{nz} {}",
         env!("CARGO_PKG_VERSION"),
         cfg.seed,
         cfg.dtype.name()
     )];
-    let header =
-        fv::volume::nrrd::write_header(cfg.dims, cfg.dtype, cfg.spacing, cfg.origin, &comments);
+    let header = fv::volume::nrrd::write_header(cfg.dims, cfg.dtype, cfg.spacing, cfg.origin, &comments);
     let target = cfg.output.clone();
     let mut file = AtomicFile::create(&target)?;
-    file.write_all(header.as_bytes())
-        .map_err(|e| Error::io(&target, e))?;
+    file.write_all(header.as_bytes()).map_err(|e| Error::io(&target, e))?;
     let mut plane = vec![0f32; nx * ny];
     let mut wide = if matches!(cfg.source, Source::Field(_)) && cfg.dtype != Dtype::F32 {
         vec![0f64; nx * ny]
@@ -233,17 +215,12 @@ fn run(cli: Cli) -> Result<()> {
             Source::Field(f) => {
                 synth::sample_plane(f.as_ref(), z, &mut plane);
                 if cfg.dtype == Dtype::F32 {
-                    plane
-                        .iter()
-                        .for_each(|&v| encode(Dtype::F32, v as f64, &mut bytes));
+                    plane.iter().for_each(|&v| encode(Dtype::F32, v as f64, &mut bytes));
                 } else {
                     // Quantise from f64, not from the f32 plane, so the mapping is the documented one.
                     wide.par_chunks_mut(nx).enumerate().for_each(|(j, row)| {
                         for (i, w) in row.iter_mut().enumerate() {
-                            *w = synth::store_unit(
-                                f.value([i as f64, j as f64, z as f64]),
-                                cfg.dtype,
-                            );
+                            *w = synth::store_unit(f.value([i as f64, j as f64, z as f64]), cfg.dtype);
                         }
                     });
                     wide.iter().for_each(|&v| encode(cfg.dtype, v, &mut bytes));
@@ -251,9 +228,7 @@ fn run(cli: Cli) -> Result<()> {
             }
             Source::Phantom(p) => {
                 p.plane(z, &mut plane);
-                plane.iter().for_each(|&v| {
-                    encode(cfg.dtype, synth::store_phantom(v, cfg.dtype), &mut bytes)
-                });
+                plane.iter().for_each(|&v| encode(cfg.dtype, synth::store_phantom(v, cfg.dtype), &mut bytes));
             }
         }
         file.write_all(&bytes).map_err(|e| Error::io(&target, e))?;
@@ -263,9 +238,7 @@ fn run(cli: Cli) -> Result<()> {
     // The temporary file is created private (0600); the output is an ordinary data file.
     {
         use std::os::unix::fs::PermissionsExt;
-        file.file()
-            .set_permissions(std::fs::Permissions::from_mode(0o644))
-            .map_err(|e| Error::io(&target, e))?;
+        file.file().set_permissions(std::fs::Permissions::from_mode(0o644)).map_err(|e| Error::io(&target, e))?;
     }
     file.commit()
 }

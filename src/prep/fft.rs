@@ -31,15 +31,9 @@ impl<'a> Ctx<'a> {
     pub fn new(plan: &'a PrepPlan, mean: f64, scratch: &'a File, scratch_dir: PathBuf) -> Ctx<'a> {
         let w = plan.window;
         let [nx, ny, nz] = plan.dims;
-        let wx = (0..plan.half[0])
-            .map(|k| window_factor(w, k as i64, nx) as f32)
-            .collect();
-        let wy = (0..ny)
-            .map(|b| window_factor(w, signed_freq(b, ny), ny) as f32)
-            .collect();
-        let wz = (0..nz)
-            .map(|b| window_factor(w, signed_freq(b, nz), nz) as f32)
-            .collect();
+        let wx = (0..plan.half[0]).map(|k| window_factor(w, k as i64, nx) as f32).collect();
+        let wy = (0..ny).map(|b| window_factor(w, signed_freq(b, ny), ny) as f32).collect();
+        let wz = (0..nz).map(|b| window_factor(w, signed_freq(b, nz), nz) as f32).collect();
         let [cx, cy, _] = plan.tile_counts;
         let mut col_offset = Vec::with_capacity(cx * cy);
         let mut off = 0u64;
@@ -50,16 +44,7 @@ impl<'a> Ctx<'a> {
                 off += (ex * ey * nz * 8) as u64;
             }
         }
-        Ctx {
-            plan,
-            mean,
-            scratch,
-            scratch_dir,
-            wx,
-            wy,
-            wz,
-            col_offset,
-        }
+        Ctx { plan, mean, scratch, scratch_dir, wx, wy, wz, col_offset }
     }
 
     /// (x, y) extents of scratch tile column (tx, ty).
@@ -162,8 +147,7 @@ pub(crate) fn pass1(reader: &mut dyn PlaneReader, ctx: &Ctx, quiet: bool) -> Res
                             };
                             row[b[0] + x] = (v as f64 - mean) as f32;
                         }
-                        r2c.process_with_scratch(row, out, &mut bufs.rscratch)
-                            .map_err(|e| fft_err(plan, e))?;
+                        r2c.process_with_scratch(row, out, &mut bufs.rscratch).map_err(|e| fft_err(plan, e))?;
                     }
                     // c2c along y on blocks of kx columns, then the x·y window.
                     let mut k0 = 0;
@@ -189,25 +173,20 @@ pub(crate) fn pass1(reader: &mut dyn PlaneReader, ctx: &Ctx, quiet: bool) -> Res
             )?;
         // Scatter to scratch: one contiguous pwrite of nzs·ey·ex samples per tile column.
         let slab_ref = &slab;
-        (0..cx * cy).into_par_iter().try_for_each_init(
-            Vec::<C32>::new,
-            |buf, c| -> Result<()> {
-                let (tx, ty) = (c % cx, c / cx);
-                let (ex, ey) = Ctx::extent_of(plan, tx, ty);
-                let (x0, y0) = (tx * plan.tile[0], ty * plan.tile[1]);
-                buf.clear();
-                for zl in 0..nzs {
-                    for y in y0..y0 + ey {
-                        let r = zl * plane_spec + y * hx;
-                        buf.extend_from_slice(&slab_ref[r + x0..r + x0 + ex]);
-                    }
+        (0..cx * cy).into_par_iter().try_for_each_init(Vec::<C32>::new, |buf, c| -> Result<()> {
+            let (tx, ty) = (c % cx, c / cx);
+            let (ex, ey) = Ctx::extent_of(plan, tx, ty);
+            let (x0, y0) = (tx * plan.tile[0], ty * plan.tile[1]);
+            buf.clear();
+            for zl in 0..nzs {
+                for y in y0..y0 + ey {
+                    let r = zl * plane_spec + y * hx;
+                    buf.extend_from_slice(&slab_ref[r + x0..r + x0 + ex]);
                 }
-                let off = ctx.col_offset[c] + (z0 * ex * ey * 8) as u64;
-                ctx.scratch
-                    .write_all_at(bytemuck::cast_slice(buf), off)
-                    .map_err(|e| ctx.scratch_err(e))
-            },
-        )?;
+            }
+            let off = ctx.col_offset[c] + (z0 * ex * ey * 8) as u64;
+            ctx.scratch.write_all_at(bytemuck::cast_slice(buf), off).map_err(|e| ctx.scratch_err(e))
+        })?;
         pb.inc(1);
     }
     pb.finish_and_clear();

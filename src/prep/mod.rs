@@ -80,11 +80,7 @@ fn free_space(dir: &Path) -> Result<u64> {
 /// Fails early when the scratch and output filesystems cannot hold what the plan will write.
 fn check_disk(plan: &PrepPlan, out_dir: &Path, scratch_dir: &Path) -> Result<()> {
     use std::os::unix::fs::MetadataExt;
-    let dev = |d: &Path| {
-        std::fs::metadata(d)
-            .map(|m| m.dev())
-            .map_err(|e| Error::io(d, e))
-    };
+    let dev = |d: &Path| std::fs::metadata(d).map(|m| m.dev()).map_err(|e| Error::io(d, e));
     let (od, sd) = (dev(out_dir)?, dev(scratch_dir)?);
     let need_out = plan.output_bytes_max;
     let need_scratch = plan.scratch_bytes;
@@ -126,8 +122,7 @@ fn pass0(reader: &mut dyn PlaneReader, plan: &PrepPlan, quiet: bool) -> Result<S
     let src = plan.source.clone();
     let mut plane = vec![0f32; xo * yo];
     let mut summary = Summary::new(plan.dims, sb);
-    let (mut vmin, mut vmax, mut sum, mut replaced) =
-        (f64::INFINITY, f64::NEG_INFINITY, 0f64, 0u64);
+    let (mut vmin, mut vmax, mut sum, mut replaced) = (f64::INFINITY, f64::NEG_INFINITY, 0f64, 0u64);
     let pb = util::progress(zo as u64, "pass 0 scan", quiet);
     for z in 0..zo {
         interrupt::check()?;
@@ -194,23 +189,12 @@ fn pass0(reader: &mut dyn PlaneReader, plan: &PrepPlan, quiet: bool) -> Result<S
         }
     }
     let n: f64 = plan.dims.iter().map(|&d| d as f64).product();
-    Ok(Stats {
-        min: vmin,
-        max: vmax,
-        mean: sum / n,
-        replaced,
-        summary,
-    })
+    Ok(Stats { min: vmin, max: vmax, mean: sum / n, replaced, summary })
 }
 
 /// Runs the plan: reads `reader`, writes `out` atomically (nothing appears at `out` on error or
 /// interrupt; the scratch file is unlinked from the start and vanishes with the process).
-pub fn run(
-    reader: &mut dyn PlaneReader,
-    plan: &PrepPlan,
-    out: &Path,
-    quiet: bool,
-) -> Result<PrepReport> {
+pub fn run(reader: &mut dyn PlaneReader, plan: &PrepPlan, out: &Path, quiet: bool) -> Result<PrepReport> {
     let meta = reader.meta();
     if meta.dims != plan.dims_orig || meta.dtype != plan.dtype {
         return Err(Error::usage(format!(

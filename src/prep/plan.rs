@@ -109,48 +109,29 @@ impl PrepPlan {
         let src = &meta.source;
         for a in 0..3 {
             if meta.dims[a] == 0 || meta.dims[a] > MAX_EXTENT / 2 {
-                return Err(Error::invalid(
-                    src,
-                    format!("extent {} on axis {a} out of range", meta.dims[a]),
-                ));
+                return Err(Error::invalid(src, format!("extent {} on axis {a} out of range", meta.dims[a])));
             }
             if !(meta.spacing[a].is_finite() && meta.spacing[a] > 0.0) {
-                return Err(Error::invalid(
-                    src,
-                    format!("spacing {} on axis {a} must be positive", meta.spacing[a]),
-                ));
+                return Err(Error::invalid(src, format!("spacing {} on axis {a} must be positive", meta.spacing[a])));
             }
         }
         if opts.border > MAX_EXTENT / 4 {
             return Err(Error::usage(format!("--border {} is absurd", opts.border)));
         }
         if opts.compression > 22 {
-            return Err(Error::usage(format!(
-                "--compress {} out of range 1..=22 (0 = off)",
-                opts.compression
-            )));
+            return Err(Error::usage(format!("--compress {} out of range 1..=22 (0 = off)", opts.compression)));
         }
         let dims_orig = meta.dims;
         let border = [opts.border; 3];
         // Axes of 1 or 2 samples carry only DC (+ Nyquist): pad them spatially to ≥ 3 (NUMERICS §9).
         let dims = [0, 1, 2].map(|a| next_smooth((dims_orig[a] + 2 * opts.border).max(3)));
         let half = [dims[0] / 2 + 1, dims[1], dims[2]];
-        match dims
-            .iter()
-            .try_fold(1u64, |acc, &d| acc.checked_mul(d as u64))
-        {
+        match dims.iter().try_fold(1u64, |acc, &d| acc.checked_mul(d as u64)) {
             Some(n) if n <= 1u64 << 48 => {}
-            _ => {
-                return Err(Error::invalid(
-                    src,
-                    format!("padded volume {dims:?} is absurdly large"),
-                ))
-            }
+            _ => return Err(Error::invalid(src, format!("padded volume {dims:?} is absurdly large"))),
         }
         let threads = match opts.threads {
-            0 => std::thread::available_parallelism()
-                .map(|n| n.get())
-                .unwrap_or(1),
+            0 => std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
             t => t,
         };
         if threads > 1024 {
@@ -163,14 +144,9 @@ impl PrepPlan {
         // the dims only, so a larger budget never needs more memory than a smaller one.
         let mut sb = opts.summary_brick.unwrap_or(16);
         if sb == 0 || sb > MAX_TILE {
-            return Err(Error::usage(format!(
-                "summary brick {sb} out of range 1..={MAX_TILE}"
-            )));
+            return Err(Error::usage(format!("summary brick {sb} out of range 1..={MAX_TILE}")));
         }
-        while opts.summary_brick.is_none()
-            && Summary::bytes_for(dims, [sb; 3]) > 2 << 20
-            && sb < MAX_TILE
-        {
+        while opts.summary_brick.is_none() && Summary::bytes_for(dims, [sb; 3]) > 2 << 20 && sb < MAX_TILE {
             sb *= 2;
         }
         let summary_brick = [sb; 3];
@@ -189,9 +165,7 @@ impl PrepPlan {
         let mut tile = match opts.tile {
             Some(tl) => {
                 if tl.iter().any(|&e| e == 0 || e > MAX_TILE) {
-                    return Err(Error::usage(format!(
-                        "tile {tl:?}: extents must be in 1..={MAX_TILE}"
-                    )));
+                    return Err(Error::usage(format!("tile {tl:?}: extents must be in 1..={MAX_TILE}")));
                 }
                 tl
             }
@@ -210,11 +184,7 @@ impl PrepPlan {
             let area = usz(tile[0] * tile[1]);
             let col = area * nz * 8;
             let brick = area * usz(tile[2]) * 8;
-            let encoded = if opts.compression == 0 {
-                col
-            } else {
-                col + col / 64 + 4096
-            };
+            let encoded = if opts.compression == 0 { col } else { col + col / 64 + 4096 };
             // per thread: column + gathered pencils + FFT scratch + one raw brick + zstd context;
             // plus the encoded columns waiting in order to be written.
             fixed + t * (col + 2 * usz(PENCIL_BLOCK) * nz * 8 + nz * 8 + brick + cctx) + t * encoded
@@ -222,15 +192,11 @@ impl PrepPlan {
         // Pass 1: B_z input planes and their spectra, plus per-thread row/pencil/tile buffers.
         let pass1_for = |tile: [usize; 3], bz: u64| -> u64 {
             let tile_area = usz(tile[0] * tile[1]);
-            let per_thread =
-                nx * 4 + 2 * hx * 8 + 2 * usz(PENCIL_BLOCK) * ny * 8 + ny * 8 + bz * tile_area * 8;
+            let per_thread = nx * 4 + 2 * hx * 8 + 2 * usz(PENCIL_BLOCK) * ny * 8 + ny * 8 + bz * tile_area * 8;
             fixed + bz * (plane_in + hx * ny * 8) + t * per_thread
         };
         // Shrink the tile columns until both passes fit (or they are single pencils).
-        while pass2_for(tile).max(pass1_for(tile, 1)) > mem
-            && opts.tile.is_none()
-            && (tile[0] > 1 || tile[1] > 1)
-        {
+        while pass2_for(tile).max(pass1_for(tile, 1)) > mem && opts.tile.is_none() && (tile[0] > 1 || tile[1] > 1) {
             tile[0] = (tile[0] / 2).max(1);
             tile[1] = (tile[1] / 2).max(1);
         }
@@ -328,33 +294,19 @@ impl PrepPlan {
 impl fmt::Display for PrepPlan {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         writeln!(f, "fv-prep plan for {}", self.source.display())?;
-        writeln!(
-            f,
-            "  input        {:?} {} spacing {:?}",
-            self.dims_orig,
-            self.dtype.name(),
-            self.spacing
-        )?;
+        writeln!(f, "  input        {:?} {} spacing {:?}", self.dims_orig, self.dtype.name(), self.spacing)?;
         writeln!(
             f,
             "  stored       {:?} (border {:?}, smooth), half-spectrum {:?}",
             self.dims, self.border, self.half
         )?;
-        writeln!(
-            f,
-            "  window       {:?}, zstd level {} (0 = off)",
-            self.window, self.compression
-        )?;
+        writeln!(f, "  window       {:?}, zstd level {} (0 = off)", self.window, self.compression)?;
         writeln!(
             f,
             "  tiles        {:?} × {:?}, summary bricks {:?}",
             self.tile, self.tile_counts, self.summary_brick
         )?;
-        writeln!(
-            f,
-            "  pass 1 slabs {} planes × {} slabs, {} threads",
-            self.slab_planes, self.n_slabs, self.threads
-        )?;
+        writeln!(f, "  pass 1 slabs {} planes × {} slabs, {} threads", self.slab_planes, self.n_slabs, self.threads)?;
         writeln!(
             f,
             "  memory       pass 0 {}, pass 1 {}, pass 2 {} (budget {})",

@@ -15,7 +15,11 @@ pub fn by_name(name: &str) -> Result<Box<dyn Field>> {
             if parts.len() != 3 {
                 return Err(bad());
             }
-            let d: Vec<usize> = parts[1].split(',').map(|t| t.trim().parse::<usize>()).collect::<std::result::Result<_, _>>().map_err(|_| bad())?;
+            let d: Vec<usize> = parts[1]
+                .split(',')
+                .map(|t| t.trim().parse::<usize>())
+                .collect::<std::result::Result<_, _>>()
+                .map_err(|_| bad())?;
             if d.len() != 3 || d.iter().any(|&v| v == 0 || v > 1 << 14) {
                 return Err(bad());
             }

@@ -31,20 +31,11 @@ fn rank(name: &str) -> usize {
 impl Planes {
     /// A zero image with the named channels. Errors if `w·h` overflows or the names repeat.
     pub fn new(w: usize, h: usize, names: &[&str]) -> Result<Planes> {
-        let n = w
-            .checked_mul(h)
-            .ok_or_else(|| Error::usage(format!("image size {w}×{h} overflows")))?;
-        let p = Planes {
-            w,
-            h,
-            names: names.iter().map(|s| s.to_string()).collect(),
-            ch: vec![Vec::new(); names.len()],
-        };
+        let n = w.checked_mul(h).ok_or_else(|| Error::usage(format!("image size {w}×{h} overflows")))?;
+        let p =
+            Planes { w, h, names: names.iter().map(|s| s.to_string()).collect(), ch: vec![Vec::new(); names.len()] };
         p.check_names(Path::new("image"))?;
-        Ok(Planes {
-            ch: vec![vec![0.0; n]; names.len()],
-            ..p
-        })
+        Ok(Planes { ch: vec![vec![0.0; n]; names.len()], ..p })
     }
 
     /// Index of the channel called `name`.
@@ -63,10 +54,7 @@ impl Planes {
     fn check_names(&self, path: &Path) -> Result<()> {
         for (i, n) in self.names.iter().enumerate() {
             if n.is_empty() || self.names[..i].contains(n) {
-                return Err(Error::invalid(
-                    path,
-                    format!("image channel name '{n}' is empty or repeated"),
-                ));
+                return Err(Error::invalid(path, format!("image channel name '{n}' is empty or repeated")));
             }
         }
         Ok(())
@@ -74,35 +62,24 @@ impl Planes {
 
     /// Checks the shape: one buffer of w·h samples per name, unique names, nonzero size.
     pub fn validate(&self, path: &Path) -> Result<()> {
-        let n = self.w.checked_mul(self.h).ok_or_else(|| {
-            Error::invalid(path, format!("image size {}×{} overflows", self.w, self.h))
-        })?;
+        let n = self
+            .w
+            .checked_mul(self.h)
+            .ok_or_else(|| Error::invalid(path, format!("image size {}×{} overflows", self.w, self.h)))?;
         if n == 0 {
-            return Err(Error::invalid(
-                path,
-                format!("image size {}×{} is empty", self.w, self.h),
-            ));
+            return Err(Error::invalid(path, format!("image size {}×{} is empty", self.w, self.h)));
         }
         if self.names.len() != self.ch.len() {
             return Err(Error::invalid(
                 path,
-                format!(
-                    "image has {} channel names but {} channels",
-                    self.names.len(),
-                    self.ch.len()
-                ),
+                format!("image has {} channel names but {} channels", self.names.len(), self.ch.len()),
             ));
         }
         for (name, c) in self.names.iter().zip(&self.ch) {
             if c.len() != n {
                 return Err(Error::invalid(
                     path,
-                    format!(
-                        "image channel '{name}' has {} samples, expected {}×{} = {n}",
-                        c.len(),
-                        self.w,
-                        self.h
-                    ),
+                    format!("image channel '{name}' has {} samples, expected {}×{} = {n}", c.len(), self.w, self.h),
                 ));
             }
         }
@@ -127,25 +104,15 @@ pub fn srgb_encode(linear: f64) -> f64 {
 pub fn write_png(path: &Path, img: &Planes, background: [f32; 3], sixteen_bit: bool) -> Result<()> {
     img.validate(path)?;
     if background.iter().any(|v| !v.is_finite()) {
-        return Err(Error::usage(format!(
-            "background colour {background:?} is not finite"
-        )));
+        return Err(Error::usage(format!("background colour {background:?} is not finite")));
     }
     let (w32, h32) = match (u32::try_from(img.w), u32::try_from(img.h)) {
         (Ok(w), Ok(h)) if w < 1 << 31 && h < 1 << 31 => (w, h),
-        _ => {
-            return Err(Error::invalid(
-                path,
-                format!("image {}×{} is too large for PNG", img.w, img.h),
-            ))
-        }
+        _ => return Err(Error::invalid(path, format!("image {}×{} is too large for PNG", img.w, img.h))),
     };
     let rgb: Vec<&[f32]> = ["R", "G", "B"]
         .iter()
-        .map(|n| {
-            img.channel(n)
-                .ok_or_else(|| Error::invalid(path, format!("image has no '{n}' channel for PNG")))
-        })
+        .map(|n| img.channel(n).ok_or_else(|| Error::invalid(path, format!("image has no '{n}' channel for PNG"))))
         .collect::<Result<_>>()?;
     let alpha = img.channel("A");
     let n = img.w * img.h;
@@ -168,19 +135,11 @@ pub fn write_png(path: &Path, img: &Planes, background: [f32; 3], sixteen_bit: b
     {
         let mut enc = png::Encoder::new(&mut out, w32, h32);
         enc.set_color(png::ColorType::Rgb);
-        enc.set_depth(if sixteen_bit {
-            png::BitDepth::Sixteen
-        } else {
-            png::BitDepth::Eight
-        });
+        enc.set_depth(if sixteen_bit { png::BitDepth::Sixteen } else { png::BitDepth::Eight });
         enc.set_source_srgb(png::SrgbRenderingIntent::Perceptual);
-        let mut wr = enc
-            .write_header()
-            .map_err(|e| Error::invalid(path, format!("PNG encoding: {e}")))?;
-        wr.write_image_data(&data)
-            .map_err(|e| Error::invalid(path, format!("PNG encoding: {e}")))?;
-        wr.finish()
-            .map_err(|e| Error::invalid(path, format!("PNG encoding: {e}")))?;
+        let mut wr = enc.write_header().map_err(|e| Error::invalid(path, format!("PNG encoding: {e}")))?;
+        wr.write_image_data(&data).map_err(|e| Error::invalid(path, format!("PNG encoding: {e}")))?;
+        wr.finish().map_err(|e| Error::invalid(path, format!("PNG encoding: {e}")))?;
     }
     write_atomic(path, &out)
 }
@@ -188,9 +147,7 @@ pub fn write_png(path: &Path, img: &Planes, background: [f32; 3], sixteen_bit: b
 fn exr_error(path: &Path, e: exr::error::Error) -> Error {
     match e {
         exr::error::Error::Io(io) => Error::io(path, io),
-        exr::error::Error::NotSupported(what) => {
-            Error::unsupported(path, format!("OpenEXR: {what}"))
-        }
+        exr::error::Error::NotSupported(what) => Error::unsupported(path, format!("OpenEXR: {what}")),
         other => Error::invalid(path, format!("OpenEXR: {other}")),
     }
 }
@@ -201,38 +158,20 @@ pub fn write_exr(path: &Path, img: &Planes) -> Result<()> {
     use exr::prelude::*;
     img.validate(path)?;
     if i32::try_from(img.w).is_err() || i32::try_from(img.h).is_err() {
-        return Err(crate::Error::invalid(
-            path,
-            format!("image {}×{} is too large for OpenEXR", img.w, img.h),
-        ));
+        return Err(crate::Error::invalid(path, format!("image {}×{} is too large for OpenEXR", img.w, img.h)));
     }
     let mut list = SmallVec::<[AnyChannel<FlatSamples>; 4]>::new();
     for (name, c) in img.names.iter().zip(&img.ch) {
-        let text = Text::new_or_none(name).ok_or_else(|| {
-            crate::Error::invalid(
-                path,
-                format!("channel name '{name}' is not valid in OpenEXR"),
-            )
-        })?;
+        let text = Text::new_or_none(name)
+            .ok_or_else(|| crate::Error::invalid(path, format!("channel name '{name}' is not valid in OpenEXR")))?;
         list.push(AnyChannel::new(text, FlatSamples::F32(c.clone())));
     }
-    let encoding = Encoding {
-        compression: Compression::ZIP16,
-        blocks: Blocks::ScanLines,
-        line_order: LineOrder::Increasing,
-    };
-    let layer = Layer::new(
-        (img.w, img.h),
-        LayerAttributes::default(),
-        encoding,
-        AnyChannels::sort(list),
-    );
+    let encoding =
+        Encoding { compression: Compression::ZIP16, blocks: Blocks::ScanLines, line_order: LineOrder::Increasing };
+    let layer = Layer::new((img.w, img.h), LayerAttributes::default(), encoding, AnyChannels::sort(list));
     let image = Image::from_layer(layer);
     let mut buf = std::io::Cursor::new(Vec::new());
-    image
-        .write()
-        .to_buffered(&mut buf)
-        .map_err(|e| exr_error(path, e))?;
+    image.write().to_buffered(&mut buf).map_err(|e| exr_error(path, e))?;
     write_atomic(path, &buf.into_inner())
 }
 
@@ -268,11 +207,8 @@ mod tests {
     use super::*;
 
     fn test_image(w: usize, h: usize, extra: bool) -> Planes {
-        let names: &[&str] = if extra {
-            &["R", "G", "B", "A", "N.X", "N.Y", "N.Z", "Z"]
-        } else {
-            &["R", "G", "B", "A"]
-        };
+        let names: &[&str] =
+            if extra { &["R", "G", "B", "A", "N.X", "N.Y", "N.Z", "Z"] } else { &["R", "G", "B", "A"] };
         let mut p = Planes::new(w, h, names).unwrap();
         for y in 0..h {
             for x in 0..w {
@@ -356,15 +292,11 @@ mod tests {
                         let lin = img.ch[c][i] as f64 + (1.0 - a) * bg[c] as f64;
                         let want = srgb_encode(lin) * max;
                         let got = if sixteen {
-                            u16::from_be_bytes([buf[(i * 3 + c) * 2], buf[(i * 3 + c) * 2 + 1]])
-                                as f64
+                            u16::from_be_bytes([buf[(i * 3 + c) * 2], buf[(i * 3 + c) * 2 + 1]]) as f64
                         } else {
                             buf[i * 3 + c] as f64
                         };
-                        assert!(
-                            (got - want).abs() <= 0.5 + 1e-6,
-                            "px {i} ch {c}: {got} vs {want}"
-                        );
+                        assert!((got - want).abs() <= 0.5 + 1e-6, "px {i} ch {c}: {got} vs {want}");
                     }
                 }
             }
@@ -376,9 +308,7 @@ mod tests {
         }
         let p = d.path().join("bw.png");
         write_png(&p, &img, [0.0, 0.0, 1.0], false).unwrap();
-        let mut r = png::Decoder::new(std::fs::File::open(&p).unwrap())
-            .read_info()
-            .unwrap();
+        let mut r = png::Decoder::new(std::fs::File::open(&p).unwrap()).read_info().unwrap();
         let mut buf = vec![0; r.output_buffer_size()];
         r.next_frame(&mut buf).unwrap();
         assert_eq!(&buf[..6], &[255, 255, 255, 0, 0, 255]);
@@ -390,51 +320,27 @@ mod tests {
         let img = test_image(4, 4, false);
         // A missing directory, and a "directory" that is a regular file.
         let missing = d.path().join("no/such/dir/out.png");
-        assert!(matches!(
-            write_png(&missing, &img, [0.0; 3], false),
-            Err(Error::Io { .. })
-        ));
-        assert!(matches!(
-            write_exr(&missing.with_extension("exr"), &img),
-            Err(Error::Io { .. })
-        ));
+        assert!(matches!(write_png(&missing, &img, [0.0; 3], false), Err(Error::Io { .. })));
+        assert!(matches!(write_exr(&missing.with_extension("exr"), &img), Err(Error::Io { .. })));
         let file = d.path().join("plain");
         std::fs::write(&file, b"x").unwrap();
-        assert!(matches!(
-            write_png(&file.join("out.png"), &img, [0.0; 3], true),
-            Err(Error::Io { .. })
-        ));
-        assert!(matches!(
-            write_exr(&file.join("out.exr"), &img),
-            Err(Error::Io { .. })
-        ));
+        assert!(matches!(write_png(&file.join("out.png"), &img, [0.0; 3], true), Err(Error::Io { .. })));
+        assert!(matches!(write_exr(&file.join("out.exr"), &img), Err(Error::Io { .. })));
         // A malformed image is rejected before anything is written.
         let mut bad = img.clone();
         bad.ch[1].pop();
         let out = d.path().join("bad.png");
-        assert!(matches!(
-            write_png(&out, &bad, [0.0; 3], false),
-            Err(Error::Invalid { .. })
-        ));
-        assert!(matches!(
-            write_exr(&out.with_extension("exr"), &bad),
-            Err(Error::Invalid { .. })
-        ));
+        assert!(matches!(write_png(&out, &bad, [0.0; 3], false), Err(Error::Invalid { .. })));
+        assert!(matches!(write_exr(&out.with_extension("exr"), &bad), Err(Error::Invalid { .. })));
         let mut no_b = Planes::new(2, 2, &["R", "G", "A"]).unwrap();
         no_b.ch[0][0] = 1.0;
-        assert!(matches!(
-            write_png(&out, &no_b, [0.0; 3], false),
-            Err(Error::Invalid { .. })
-        ));
+        assert!(matches!(write_png(&out, &no_b, [0.0; 3], false), Err(Error::Invalid { .. })));
         assert!(write_png(&out, &img, [f32::NAN, 0.0, 0.0], false).is_err());
         assert!(Planes::new(usize::MAX, 2, &["R"]).is_err());
         assert!(Planes::new(2, 2, &["R", "R"]).is_err());
         assert!(Planes::new(0, 2, &["R"]).unwrap().validate(&out).is_err());
         // Only the plain file remains: no temporary or partial outputs.
-        let left: Vec<_> = std::fs::read_dir(d.path())
-            .unwrap()
-            .map(|e| e.unwrap().file_name())
-            .collect();
+        let left: Vec<_> = std::fs::read_dir(d.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
         assert_eq!(left, vec![std::ffi::OsString::from("plain")]);
         // An existing target survives a failed write.
         let keep = d.path().join("keep.exr");
@@ -454,9 +360,6 @@ mod tests {
             std::fs::write(&q, &bytes[..cut]).unwrap();
             assert!(read_exr(&q).is_err(), "truncated at {cut}");
         }
-        assert!(matches!(
-            read_exr(&d.path().join("none.exr")),
-            Err(Error::Io { .. })
-        ));
+        assert!(matches!(read_exr(&d.path().join("none.exr")), Err(Error::Io { .. })));
     }
 }

@@ -18,12 +18,7 @@ pub struct Shading {
 
 impl Default for Shading {
     fn default() -> Self {
-        Shading {
-            ambient: 0.2,
-            diffuse: 0.7,
-            specular: 0.3,
-            shininess: 24.0,
-        }
+        Shading { ambient: 0.2, diffuse: 0.7, specular: 0.3, shininess: 24.0 }
     }
 }
 
@@ -46,11 +41,7 @@ impl Shading {
         }
         let ndl = ndl.min(1.0);
         let diff = self.ambient + self.diffuse * ndl;
-        let spec = if self.specular != 0.0 {
-            self.specular * ndl.powf(self.shininess)
-        } else {
-            0.0
-        };
+        let spec = if self.specular != 0.0 { self.specular * ndl.powf(self.shininess) } else { 0.0 };
         [
             (rgb[0] * diff + spec).clamp(0.0, 1.0),
             (rgb[1] * diff + spec).clamp(0.0, 1.0),
@@ -71,24 +62,14 @@ impl Shading {
     /// Shades with a raw gradient: normalised when `|g| > tau` (NUMERICS §9: a vanishing gradient
     /// would give NaN), otherwise ambient only.
     #[inline]
-    pub fn shade_gradient(
-        &self,
-        rgb: [f32; 3],
-        gradient: [f32; 3],
-        view_dir: [f32; 3],
-        tau: f32,
-    ) -> [f32; 3] {
+    pub fn shade_gradient(&self, rgb: [f32; 3], gradient: [f32; 3], view_dir: [f32; 3], tau: f32) -> [f32; 3] {
         let g2 = dot(gradient, gradient);
         let len = g2.sqrt();
         if !(len > tau) || !len.is_finite() {
             return self.ambient_only(rgb);
         }
         let inv = 1.0 / len;
-        self.shade(
-            rgb,
-            [gradient[0] * inv, gradient[1] * inv, gradient[2] * inv],
-            view_dir,
-        )
+        self.shade(rgb, [gradient[0] * inv, gradient[1] * inv, gradient[2] * inv], view_dir)
     }
 }
 
@@ -138,22 +119,10 @@ mod tests {
         let s = Shading::default();
         let view = [0.0, 1.0, 0.0];
         let rgb = [0.8, 0.6, 0.4];
-        assert_eq!(
-            s.shade_gradient(rgb, [0.0; 3], view, 1e-6),
-            s.ambient_only(rgb)
-        );
-        assert_eq!(
-            s.shade_gradient(rgb, [1e-9, 0.0, 0.0], view, 1e-6),
-            s.ambient_only(rgb)
-        );
-        assert_eq!(
-            s.shade_gradient(rgb, [f32::NAN, 0.0, 0.0], view, 1e-6),
-            s.ambient_only(rgb)
-        );
-        assert_eq!(
-            s.shade(rgb, [f32::NAN, 0.0, 0.0], view),
-            s.ambient_only(rgb)
-        );
+        assert_eq!(s.shade_gradient(rgb, [0.0; 3], view, 1e-6), s.ambient_only(rgb));
+        assert_eq!(s.shade_gradient(rgb, [1e-9, 0.0, 0.0], view, 1e-6), s.ambient_only(rgb));
+        assert_eq!(s.shade_gradient(rgb, [f32::NAN, 0.0, 0.0], view, 1e-6), s.ambient_only(rgb));
+        assert_eq!(s.shade(rgb, [f32::NAN, 0.0, 0.0], view), s.ambient_only(rgb));
         let a = s.shade_gradient(rgb, [0.0, -250.0, 0.0], view, 1e-6);
         assert_eq!(a, s.shade(rgb, [0.0, -1.0, 0.0], view));
         assert!(a.iter().all(|v| v.is_finite()));

@@ -22,7 +22,14 @@ pub struct SliceStore {
 
 impl SliceStore {
     /// `slice_elems` = (I/2+1)·J complex values per volume and slice; slices m in [first, first+count).
-    pub fn new(nvol: usize, slice_elems: usize, first: usize, count: usize, in_ram: bool, scratch: &Path) -> Result<Self> {
+    pub fn new(
+        nvol: usize,
+        slice_elems: usize,
+        first: usize,
+        count: usize,
+        in_ram: bool,
+        scratch: &Path,
+    ) -> Result<Self> {
         let total = nvol
             .checked_mul(slice_elems)
             .and_then(|v| v.checked_mul(count))

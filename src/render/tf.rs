@@ -75,33 +75,21 @@ impl TransferFunction {
             return Err(Error::invalid(what, "transfer function has no points"));
         }
         if points.len() > 1 << 20 {
-            return Err(Error::invalid(
-                what,
-                format!("transfer function has {} points (limit 2^20)", points.len()),
-            ));
+            return Err(Error::invalid(what, format!("transfer function has {} points (limit 2^20)", points.len())));
         }
         if !(unit_step.is_finite() && unit_step > 0.0) {
-            return Err(Error::invalid(
-                what,
-                format!("\"step\" must be a positive finite number, got {unit_step}"),
-            ));
+            return Err(Error::invalid(what, format!("\"step\" must be a positive finite number, got {unit_step}")));
         }
         for (i, p) in points.iter().enumerate() {
             if !p.value.is_finite() {
-                return Err(Error::invalid(
-                    what,
-                    format!("point {i}: value {} is not finite", p.value),
-                ));
+                return Err(Error::invalid(what, format!("point {i}: value {} is not finite", p.value)));
             }
             for c in 0..3 {
                 let v = p.rgba[c];
                 if !(0.0..=1.0).contains(&v) {
                     return Err(Error::invalid(
                         what,
-                        format!(
-                            "point {i} (value {}): colour component {c} = {v} is outside [0, 1]",
-                            p.value
-                        ),
+                        format!("point {i} (value {}): colour component {c} = {v} is outside [0, 1]", p.value),
                     ));
                 }
             }
@@ -109,10 +97,7 @@ impl TransferFunction {
             if !(a.is_finite() && a >= 0.0) {
                 return Err(Error::invalid(
                     what,
-                    format!(
-                        "point {i} (value {}): opacity {a} must be finite and >= 0",
-                        p.value
-                    ),
+                    format!("point {i} (value {}): opacity {a} must be finite and >= 0", p.value),
                 ));
             }
         }
@@ -123,10 +108,7 @@ impl TransferFunction {
     /// A built-in transfer function. CT presets are in Hounsfield units and ignore the data range;
     /// `mri` and `grey` are placed relative to [data_min, data_max].
     pub fn preset(name: &str, data_min: f64, data_max: f64) -> Result<Self> {
-        let p = |value: f64, r: f32, g: f32, b: f32, a: f32| TfPoint {
-            value,
-            rgba: [r, g, b, a],
-        };
+        let p = |value: f64, r: f32, g: f32, b: f32, a: f32| TfPoint { value, rgba: [r, g, b, a] };
         let relative = || -> Result<(f64, f64)> {
             if !(data_min.is_finite() && data_max.is_finite()) || data_min > data_max {
                 return Err(Error::usage(format!(
@@ -134,11 +116,7 @@ impl TransferFunction {
                 )));
             }
             // A constant volume still gets a usable (unit-wide) ramp.
-            let span = if data_max > data_min {
-                data_max - data_min
-            } else {
-                1.0
-            };
+            let span = if data_max > data_min { data_max - data_min } else { 1.0 };
             Ok((data_min, span))
         };
         let points = match name {
@@ -205,14 +183,7 @@ impl TransferFunction {
 
     fn parse_json(text: &str, path: &Path) -> Result<Self> {
         let j: TfJson = serde_json::from_str(text).map_err(|e| {
-            Error::invalid(
-                path,
-                format!(
-                    "transfer function JSON, line {}, column {}: {e}",
-                    e.line(),
-                    e.column()
-                ),
-            )
+            Error::invalid(path, format!("transfer function JSON, line {}, column {}: {e}", e.line(), e.column()))
         })?;
         TransferFunction::new(j.points, j.step, path)
     }
@@ -224,11 +195,8 @@ impl TransferFunction {
             points: &'a [TfPoint],
             step: f64,
         }
-        serde_json::to_string_pretty(&Out {
-            points: &self.points,
-            step: self.unit_step,
-        })
-        .expect("serialising plain numbers cannot fail")
+        serde_json::to_string_pretty(&Out { points: &self.points, step: self.unit_step })
+            .expect("serialising plain numbers cannot fail")
     }
 
     /// The control points, sorted by value.
@@ -243,17 +211,12 @@ impl TransferFunction {
 
     /// [first value, last value] of the control points.
     pub fn value_range(&self) -> (f64, f64) {
-        (
-            self.points[0].value,
-            self.points[self.points.len() - 1].value,
-        )
+        (self.points[0].value, self.points[self.points.len() - 1].value)
     }
 
     /// Index of the segment start for `v`: the last point with value ≤ v (right-continuous at ties).
     fn segment(&self, v: f64) -> usize {
-        self.points
-            .partition_point(|p| p.value <= v)
-            .saturating_sub(1)
+        self.points.partition_point(|p| p.value <= v).saturating_sub(1)
     }
 
     /// RGBA at density `v`, in f64 (exact evaluation; `eval` rounds this to f32).
@@ -287,11 +250,7 @@ impl TransferFunction {
         if lo.is_nan() || hi.is_nan() {
             return self.points.iter().map(|p| p.rgba[3]).fold(0.0, f32::max);
         }
-        let (lo, hi) = if lo <= hi {
-            (lo as f64, hi as f64)
-        } else {
-            (hi as f64, lo as f64)
-        };
+        let (lo, hi) = if lo <= hi { (lo as f64, hi as f64) } else { (hi as f64, lo as f64) };
         let mut m = self.eval_f64(lo)[3].max(self.eval_f64(hi)[3]);
         // Points with value in [lo, hi] (inclusive: a tie at the border may be a jump).
         let start = self.points.partition_point(|p| p.value < lo);
@@ -315,16 +274,8 @@ impl TransferFunction {
         let pts = &self.points;
         let first = pts.iter().position(|p| p.rgba[3] > 0.0)?;
         let last = pts.iter().rposition(|p| p.rgba[3] > 0.0)?;
-        let lo = if first == 0 {
-            f64::NEG_INFINITY
-        } else {
-            pts[first - 1].value
-        };
-        let hi = if last == pts.len() - 1 {
-            f64::INFINITY
-        } else {
-            pts[last + 1].value
-        };
+        let lo = if first == 0 { f64::NEG_INFINITY } else { pts[first - 1].value };
+        let hi = if last == pts.len() - 1 { f64::INFINITY } else { pts[last + 1].value };
         Some((lo, hi))
     }
 
@@ -333,30 +284,16 @@ impl TransferFunction {
     /// 2..=2^24.
     pub fn lut(&self, lo: f32, hi: f32, n: usize) -> Result<Lut> {
         if !(lo.is_finite() && hi.is_finite()) || lo > hi {
-            return Err(Error::usage(format!(
-                "transfer-function table: invalid range [{lo}, {hi}]"
-            )));
+            return Err(Error::usage(format!("transfer-function table: invalid range [{lo}, {hi}]")));
         }
         if !(2..=1 << 24).contains(&n) {
-            return Err(Error::usage(format!(
-                "transfer-function table: {n} entries (need 2 to 2^24)"
-            )));
+            return Err(Error::usage(format!("transfer-function table: {n} entries (need 2 to 2^24)")));
         }
         let span = hi as f64 - lo as f64;
-        let table: Vec<[f32; 4]> = (0..n)
-            .map(|i| self.eval_f64(lo as f64 + span * i as f64 / (n - 1) as f64))
-            .collect();
-        let scale = if span > 0.0 {
-            ((n - 1) as f64 / span) as f32
-        } else {
-            0.0
-        };
-        Ok(Lut {
-            lo,
-            hi,
-            scale,
-            table,
-        })
+        let table: Vec<[f32; 4]> =
+            (0..n).map(|i| self.eval_f64(lo as f64 + span * i as f64 / (n - 1) as f64)).collect();
+        let scale = if span > 0.0 { ((n - 1) as f64 / span) as f32 } else { 0.0 };
+        Ok(Lut { lo, hi, scale, table })
     }
 }
 
@@ -400,12 +337,7 @@ impl Lut {
     pub fn lookup(&self, v: f32) -> [f32; 4] {
         let (i, f) = self.position(v);
         let (a, b) = (&self.table[i], &self.table[i + 1]);
-        [
-            a[0] + (b[0] - a[0]) * f,
-            a[1] + (b[1] - a[1]) * f,
-            a[2] + (b[2] - a[2]) * f,
-            a[3] + (b[3] - a[3]) * f,
-        ]
+        [a[0] + (b[0] - a[0]) * f, a[1] + (b[1] - a[1]) * f, a[2] + (b[2] - a[2]) * f, a[3] + (b[3] - a[3]) * f]
     }
 
     /// Maximum opacity of this table's interpolant over [lo, hi] (either order); exact for the table,
@@ -442,10 +374,7 @@ mod tests {
 
     fn tf(points: &[(f64, [f32; 4])]) -> TransferFunction {
         TransferFunction::new(
-            points
-                .iter()
-                .map(|&(value, rgba)| TfPoint { value, rgba })
-                .collect(),
+            points.iter().map(|&(value, rgba)| TfPoint { value, rgba }).collect(),
             1.0,
             Path::new("test"),
         )
@@ -454,19 +383,13 @@ mod tests {
 
     #[test]
     fn eval_piecewise_linear_and_clamped() {
-        let t = tf(&[
-            (10.0, [0.0, 0.0, 0.0, 0.0]),
-            (0.0, [1.0, 0.5, 0.0, 0.2]),
-            (20.0, [0.0, 1.0, 1.0, 0.6]),
-        ]);
+        let t = tf(&[(10.0, [0.0, 0.0, 0.0, 0.0]), (0.0, [1.0, 0.5, 0.0, 0.2]), (20.0, [0.0, 1.0, 1.0, 0.6])]);
         assert_eq!(t.points()[0].value, 0.0, "sorted");
         assert_eq!(t.eval(-1e30), [1.0, 0.5, 0.0, 0.2]);
         assert_eq!(t.eval(f32::NEG_INFINITY), [1.0, 0.5, 0.0, 0.2]);
         assert_eq!(t.eval(0.0), [1.0, 0.5, 0.0, 0.2]);
         let m = t.eval(5.0);
-        assert!(
-            (m[0] - 0.5).abs() < 1e-7 && (m[1] - 0.25).abs() < 1e-7 && (m[3] - 0.1).abs() < 1e-7
-        );
+        assert!((m[0] - 0.5).abs() < 1e-7 && (m[1] - 0.25).abs() < 1e-7 && (m[3] - 0.1).abs() < 1e-7);
         assert_eq!(t.eval(10.0), [0.0; 4]);
         let q = t.eval(15.0);
         assert!((q[1] - 0.5).abs() < 1e-7 && (q[3] - 0.3).abs() < 1e-7);
@@ -478,12 +401,7 @@ mod tests {
 
     #[test]
     fn step_ties_are_right_continuous() {
-        let t = tf(&[
-            (0.0, [0.0; 4]),
-            (5.0, [0.0, 0.0, 0.0, 0.0]),
-            (5.0, [1.0, 1.0, 1.0, 1.0]),
-            (10.0, [1.0; 4]),
-        ]);
+        let t = tf(&[(0.0, [0.0; 4]), (5.0, [0.0, 0.0, 0.0, 0.0]), (5.0, [1.0, 1.0, 1.0, 1.0]), (10.0, [1.0; 4])]);
         assert_eq!(t.eval(4.999), [0.0; 4]);
         assert_eq!(t.eval(5.0), [1.0; 4]);
         assert_eq!(t.max_alpha_in(0.0, 4.9), 0.0);
@@ -503,24 +421,12 @@ mod tests {
             (40.0, [1.0, 1.0, 1.0, 0.0]),
         ]);
         // Against a dense scan.
-        let intervals = [
-            (0.0f32, 10.0f32),
-            (-5.0, 9.0),
-            (12.0, 18.0),
-            (15.0, 35.0),
-            (25.0, 29.0),
-            (38.0, 100.0),
-            (41.0, 50.0),
-        ];
+        let intervals =
+            [(0.0f32, 10.0f32), (-5.0, 9.0), (12.0, 18.0), (15.0, 35.0), (25.0, 29.0), (38.0, 100.0), (41.0, 50.0)];
         for (lo, hi) in intervals {
-            let scan = (0..=10000)
-                .map(|i| t.eval(lo + (hi - lo) * i as f32 / 10000.0)[3])
-                .fold(0.0f32, f32::max);
+            let scan = (0..=10000).map(|i| t.eval(lo + (hi - lo) * i as f32 / 10000.0)[3]).fold(0.0f32, f32::max);
             let m = t.max_alpha_in(lo, hi);
-            assert!(
-                m >= scan && m - scan < 1e-6,
-                "[{lo},{hi}]: {m} vs scan {scan}"
-            );
+            assert!(m >= scan && m - scan < 1e-6, "[{lo},{hi}]: {m} vs scan {scan}");
             assert_eq!(m, t.max_alpha_in(hi, lo));
         }
         assert!(t.alpha_is_zero_in(-100.0, 10.0));
@@ -530,10 +436,7 @@ mod tests {
         assert_eq!(t.nonzero_alpha_range(), Some((10.0, 40.0)));
         let held = tf(&[(0.0, [0.0; 4]), (1.0, [1.0; 4])]);
         assert_eq!(held.nonzero_alpha_range(), Some((0.0, f64::INFINITY)));
-        assert_eq!(
-            tf(&[(0.0, [1.0, 1.0, 1.0, 0.0])]).nonzero_alpha_range(),
-            None
-        );
+        assert_eq!(tf(&[(0.0, [1.0, 1.0, 1.0, 0.0])]).nonzero_alpha_range(), None);
     }
 
     #[test]
@@ -549,16 +452,7 @@ mod tests {
                 assert!((a[c] - b[c]).abs() < 1e-5, "entry {i} channel {c}");
             }
         }
-        for v in [
-            -1e30f32,
-            -5000.0,
-            1e30,
-            f32::INFINITY,
-            f32::NEG_INFINITY,
-            f32::NAN,
-            3071.0,
-            -1024.0,
-        ] {
+        for v in [-1e30f32, -5000.0, 1e30, f32::INFINITY, f32::NEG_INFINITY, f32::NAN, 3071.0, -1024.0] {
             let _ = lut.lookup(v);
         }
         assert_eq!(lut.lookup(1e30), t.eval(3071.0));
@@ -566,11 +460,7 @@ mod tests {
         // Ringing beyond the data range (NUMERICS §9: ±1000 edge reaching ±1282).
         assert_eq!(lut.lookup(-1282.0), lut.lookup(-1024.0));
         // A grid aligned with the points reproduces the function exactly everywhere.
-        let g = tf(&[
-            (0.0, [0.0; 4]),
-            (1.0, [1.0, 0.0, 0.0, 0.5]),
-            (3.0, [0.0, 1.0, 0.0, 0.0]),
-        ]);
+        let g = tf(&[(0.0, [0.0; 4]), (1.0, [1.0, 0.0, 0.0, 0.5]), (3.0, [0.0, 1.0, 0.0, 0.0])]);
         let gl = g.lut(0.0, 3.0, 7).unwrap();
         for i in 0..=300 {
             let v = i as f32 * 0.01;
@@ -591,24 +481,10 @@ mod tests {
 
     #[test]
     fn lut_max_alpha_matches_lookup() {
-        let g = tf(&[
-            (0.0, [0.0; 4]),
-            (10.0, [0.0; 4]),
-            (10.5, [1.0, 1.0, 1.0, 1.0]),
-            (20.0, [0.0; 4]),
-        ]);
+        let g = tf(&[(0.0, [0.0; 4]), (10.0, [0.0; 4]), (10.5, [1.0, 1.0, 1.0, 1.0]), (20.0, [0.0; 4])]);
         let lut = g.lut(0.0, 20.0, 9).unwrap();
-        for (lo, hi) in [
-            (0.0f32, 7.4f32),
-            (0.0, 7.6),
-            (8.0, 9.0),
-            (12.0, 18.0),
-            (-10.0, 30.0),
-            (19.0, 25.0),
-        ] {
-            let scan = (0..=4000)
-                .map(|i| lut.lookup(lo + (hi - lo) * i as f32 / 4000.0)[3])
-                .fold(0.0f32, f32::max);
+        for (lo, hi) in [(0.0f32, 7.4f32), (0.0, 7.6), (8.0, 9.0), (12.0, 18.0), (-10.0, 30.0), (19.0, 25.0)] {
+            let scan = (0..=4000).map(|i| lut.lookup(lo + (hi - lo) * i as f32 / 4000.0)[3]).fold(0.0f32, f32::max);
             let m = lut.max_alpha_in(lo, hi);
             assert!(m >= scan && m - scan < 2e-4, "[{lo},{hi}]: {m} vs {scan}");
         }
@@ -624,10 +500,7 @@ mod tests {
                 for _ in 0..n {
                     acc += (1.0 - acc) * a1;
                 }
-                assert!(
-                    (acc - alpha as f64).abs() < 2e-6 * (1.0 + n as f64 * 1e-2),
-                    "α={alpha} n={n}: {acc}"
-                );
+                assert!((acc - alpha as f64).abs() < 2e-6 * (1.0 + n as f64 * 1e-2), "α={alpha} n={n}: {acc}");
             }
         }
         assert_eq!(correct_alpha(0.3, 1.0), 0.3);
@@ -640,10 +513,7 @@ mod tests {
         // Small opacity at a small ratio keeps its relative precision (naive 1 − (1−α)^r would not).
         let tiny = correct_alpha(1e-7, 0.1);
         assert!((tiny as f64 / 1e-8 - 1.0).abs() < 1e-3, "{tiny}");
-        let lut = tf(&[(0.0, [0.0; 4]), (1.0, [1.0, 1.0, 1.0, 0.3])])
-            .lut(0.0, 1.0, 2)
-            .unwrap()
-            .corrected(2.0);
+        let lut = tf(&[(0.0, [0.0; 4]), (1.0, [1.0, 1.0, 1.0, 0.3])]).lut(0.0, 1.0, 2).unwrap().corrected(2.0);
         assert!((lut.lookup(1.0)[3] - 0.51).abs() < 1e-6);
     }
 
@@ -660,10 +530,7 @@ mod tests {
         assert!(bone.eval(1000.0)[..3].iter().all(|&c| c > 0.9), "off-white");
         let skin = TransferFunction::preset("ct-skin", -1024.0, 2986.0).unwrap();
         let s = skin.eval(-300.0);
-        assert!(
-            s[3] > 0.0 && s[3] < 0.3 && s[0] > s[2],
-            "semi-transparent skin colour"
-        );
+        assert!(s[3] > 0.0 && s[3] < 0.3 && s[0] > s[2], "semi-transparent skin colour");
         assert!(skin.eval(600.0)[3] > 0.8, "bone");
         assert_eq!(skin.eval(-1000.0)[3], 0.0);
         let mri = TransferFunction::preset("mri", 0.0, 200.0).unwrap();
@@ -691,37 +558,18 @@ mod tests {
         assert_eq!(t.unit_step(), 2.0);
         assert_eq!(t.points().len(), 2);
         assert_eq!(TransferFunction::from_json_str(&t.to_json()).unwrap(), t);
-        let t2 = TransferFunction::from_json_str(r#"{"points":[{"value":1,"rgba":[0,0,0,0]}]}"#)
-            .unwrap();
+        let t2 = TransferFunction::from_json_str(r#"{"points":[{"value":1,"rgba":[0,0,0,0]}]}"#).unwrap();
         assert_eq!(t2.unit_step(), 1.0, "step defaults to 1");
 
         let bad = [
-            (
-                "{\"points\": [\n  {\"value\": 1, \"rgba\": [0,0,0]}\n]}",
-                "line 2",
-            ),
+            ("{\"points\": [\n  {\"value\": 1, \"rgba\": [0,0,0]}\n]}", "line 2"),
             ("{\"points\": [", "line 1"),
             ("{\"points\": []}", "no points"),
-            (
-                "{\"points\": [{\"value\": 1, \"rgba\": [0,0,1.5,0]}]}",
-                "outside [0, 1]",
-            ),
-            (
-                "{\"points\": [{\"value\": 1, \"rgba\": [0,0,0,-0.1]}]}",
-                "opacity",
-            ),
-            (
-                "{\"points\": [{\"value\": 1, \"rgba\": [0,0,0,0]}], \"step\": 0}",
-                "step",
-            ),
-            (
-                "{\"points\": [{\"value\": 1, \"rgba\": [0,0,0,0]}], \"colour\": 1}",
-                "unknown field",
-            ),
-            (
-                "{\"points\": [{\"value\": 1e999, \"rgba\": [0,0,0,0]}]}",
-                "line 1",
-            ),
+            ("{\"points\": [{\"value\": 1, \"rgba\": [0,0,1.5,0]}]}", "outside [0, 1]"),
+            ("{\"points\": [{\"value\": 1, \"rgba\": [0,0,0,-0.1]}]}", "opacity"),
+            ("{\"points\": [{\"value\": 1, \"rgba\": [0,0,0,0]}], \"step\": 0}", "step"),
+            ("{\"points\": [{\"value\": 1, \"rgba\": [0,0,0,0]}], \"colour\": 1}", "unknown field"),
+            ("{\"points\": [{\"value\": 1e999, \"rgba\": [0,0,0,0]}]}", "line 1"),
         ];
         for (text, want) in bad {
             let e = TransferFunction::from_json_str(text).unwrap_err();
@@ -731,14 +579,8 @@ mod tests {
 
         let d = tempfile::tempdir().unwrap();
         let p = d.path().join("tf.json");
-        std::fs::write(
-            &p,
-            "{\n\"points\": [\n{\"value\": 1, \"rgba\": [0,0,0,0],}\n]}",
-        )
-        .unwrap();
-        let e = TransferFunction::from_json_file(&p)
-            .unwrap_err()
-            .to_string();
+        std::fs::write(&p, "{\n\"points\": [\n{\"value\": 1, \"rgba\": [0,0,0,0],}\n]}").unwrap();
+        let e = TransferFunction::from_json_file(&p).unwrap_err().to_string();
         assert!(e.contains("tf.json") && e.contains("line 3"), "{e}");
         let e = TransferFunction::from_json_file(&d.path().join("missing.json")).unwrap_err();
         assert!(matches!(e, Error::Io { .. }));

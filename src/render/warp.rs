@@ -31,22 +31,10 @@ pub fn warp(
     kernel: Kernel,
 ) -> Planes {
     let nch = src.ch.len();
-    let n_src = src
-        .w
-        .checked_mul(src.h)
-        .expect("warp: source size overflows");
-    assert_eq!(
-        src.names.len(),
-        nch,
-        "warp: channel names and buffers differ"
-    );
-    assert!(
-        src.ch.iter().all(|c| c.len() == n_src),
-        "warp: a source channel is not w·h long"
-    );
-    let n_out = out_w
-        .checked_mul(out_h)
-        .expect("warp: output size overflows");
+    let n_src = src.w.checked_mul(src.h).expect("warp: source size overflows");
+    assert_eq!(src.names.len(), nch, "warp: channel names and buffers differ");
+    assert!(src.ch.iter().all(|c| c.len() == n_src), "warp: a source channel is not w·h long");
+    let n_out = out_w.checked_mul(out_h).expect("warp: output size overflows");
 
     let idx = |n: &str| src.names.iter().position(|s| s == n);
     let alpha = idx("A");
@@ -77,11 +65,7 @@ pub fn warp(
                 let u = m[0][0] * xc + m[0][1] * yc + m[0][2];
                 let v = m[1][0] * xc + m[1][1] * yc + m[1][2];
                 // Entirely outside (or non-finite): every tap is 0 or out of the image.
-                if !(u > -(s as f64)
-                    && u < (src.w - 1 + s) as f64
-                    && v > -(s as f64)
-                    && v < (src.h - 1 + s) as f64)
-                {
+                if !(u > -(s as f64) && u < (src.w - 1 + s) as f64 && v > -(s as f64) && v < (src.h - 1 + s) as f64) {
                     continue;
                 }
                 let fu = kernel.weights(u, &mut wu, None);
@@ -121,12 +105,7 @@ pub fn warp(
             }
         });
     }
-    Planes {
-        w: out_w,
-        h: out_h,
-        names: src.names.clone(),
-        ch,
-    }
+    Planes { w: out_w, h: out_h, names: src.names.clone(), ch }
 }
 
 #[cfg(test)]
@@ -181,10 +160,7 @@ mod tests {
 
     fn map_pos(m: &[[f64; 3]; 2], px: usize, py: usize) -> (f64, f64) {
         let (x, y) = (px as f64 + 0.5, py as f64 + 0.5);
-        (
-            m[0][0] * x + m[0][1] * y + m[0][2],
-            m[1][0] * x + m[1][1] * y + m[1][2],
-        )
+        (m[0][0] * x + m[0][1] * y + m[0][2], m[1][0] * x + m[1][1] * y + m[1][2])
     }
 
     fn rot_scale(angle: f64, scale: f64, tu: f64, tv: f64) -> [[f64; 3]; 2] {
@@ -216,17 +192,12 @@ mod tests {
                     for px in 0..ow {
                         let (sx, sy) = (px as i64 + tx, py as i64 + ty);
                         for c in 0..src.ch.len() {
-                            let want = if (0..w as i64).contains(&sx) && (0..h as i64).contains(&sy)
-                            {
+                            let want = if (0..w as i64).contains(&sx) && (0..h as i64).contains(&sy) {
                                 src.ch[c][sy as usize * w + sx as usize]
                             } else {
                                 0.0
                             };
-                            assert_eq!(
-                                out.ch[c][py * ow + px],
-                                want,
-                                "{k} t=({tx},{ty}) px=({px},{py}) c={c}"
-                            );
+                            assert_eq!(out.ch[c][py * ow + px], want, "{k} t=({tx},{ty}) px=({px},{py}) c={c}");
                         }
                     }
                 }
@@ -251,10 +222,7 @@ mod tests {
                 }
                 let got = out.ch[0][py * ow + px] as f64;
                 let want = f(u, v);
-                assert!(
-                    (got - want).abs() <= tol,
-                    "{k} at ({u:.3},{v:.3}): {got} vs {want}"
-                );
+                assert!((got - want).abs() <= tol, "{k} at ({u:.3},{v:.3}): {got} vs {want}");
                 checked += 1;
             }
         }
@@ -283,8 +251,7 @@ mod tests {
         let worst = (0..26 * 26)
             .filter_map(|p| {
                 let (u, v) = map_pos(&m, p % 26, p / 26);
-                (u > 1.0 && v > 1.0 && u < 22.0 && v < 18.0)
-                    .then(|| (out.ch[0][p] as f64 - f(u, v)).abs())
+                (u > 1.0 && v > 1.0 && u < 22.0 && v < 18.0).then(|| (out.ch[0][p] as f64 - f(u, v)).abs())
             })
             .fold(0.0, f64::max);
         assert!(worst > 1e-3, "linear reproduced a quadratic? {worst}");
@@ -304,9 +271,7 @@ mod tests {
             for py in 0..oh {
                 for px in 0..ow {
                     let (u, v) = map_pos(&m, px, py);
-                    let mut want: Vec<f64> = (0..src.ch.len())
-                        .map(|c| reference(&src, c, u, v, k))
-                        .collect();
+                    let mut want: Vec<f64> = (0..src.ch.len()).map(|c| reference(&src, c, u, v, k)).collect();
                     want[3] = want[3].clamp(0.0, 1.0);
                     for c in 0..3 {
                         want[c] = want[c].clamp(0.0, want[3]);
@@ -314,11 +279,7 @@ mod tests {
                     for c in 0..src.ch.len() {
                         let got = out.ch[c][py * ow + px] as f64;
                         let scale = if c == 5 { 100.0 } else { 1.0 };
-                        assert!(
-                            (got - want[c]).abs() <= 2e-6 * scale,
-                            "{k} ({px},{py}) c={c}: {got} vs {}",
-                            want[c]
-                        );
+                        assert!((got - want[c]).abs() <= 2e-6 * scale, "{k} ({px},{py}) c={c}: {got} vs {}", want[c]);
                     }
                 }
             }
@@ -351,22 +312,13 @@ mod tests {
             nmax = nmax.max(out.ch[4][p]);
             assert_eq!(out.ch[4][p], out.ch[5][p]);
         }
-        assert!(
-            nmin < -1e-3 && nmax > 1.0 + 1e-3,
-            "N.X keeps its ringing: [{nmin}, {nmax}]"
-        );
+        assert!(nmin < -1e-3 && nmax > 1.0 + 1e-3, "N.X keeps its ringing: [{nmin}, {nmax}]");
         // Without an A channel, colours are clamped to [0, 1].
         let mut rgb = Planes::new(w, 1, &["R"]).unwrap();
         for x in 6..w {
             rgb.ch[0][x] = 1.0;
         }
-        let o = warp(
-            &rgb,
-            [[0.25, 0.0, 0.0], [0.0, 1.0, -0.5]],
-            4 * w,
-            1,
-            Kernel::Cubic4ef,
-        );
+        let o = warp(&rgb, [[0.25, 0.0, 0.0], [0.0, 1.0, -0.5]], 4 * w, 1, Kernel::Cubic4ef);
         assert!(o.ch[0].iter().all(|&v| (0.0..=1.0).contains(&v)));
     }
 
@@ -377,10 +329,7 @@ mod tests {
         let out = warp(&src, far, 4, 4, Kernel::Cubic4ef);
         assert!(out.ch.iter().all(|c| c.iter().all(|&v| v == 0.0)));
         let nan = [[f64::NAN, 0.0, 0.0], [0.0, 1.0, 0.0]];
-        assert!(warp(&src, nan, 3, 3, Kernel::Linear)
-            .ch
-            .iter()
-            .all(|c| c.iter().all(|&v| v == 0.0)));
+        assert!(warp(&src, nan, 3, 3, Kernel::Linear).ch.iter().all(|c| c.iter().all(|&v| v == 0.0)));
         let huge = [[1e300, 0.0, 0.0], [0.0, -1e300, 0.0]];
         let _ = warp(&src, huge, 3, 3, Kernel::CatmullRom);
         let empty = warp(&src, IDENTITY, 0, 7, Kernel::Linear);
@@ -391,21 +340,10 @@ mod tests {
     fn deterministic_across_thread_counts() {
         let src = random_image(33, 21, 9);
         let m = rot_scale(1.1, 0.6, 10.0, -4.0);
-        let one = crate::util::thread_pool(1)
-            .unwrap()
-            .install(|| warp(&src, m, 47, 39, Kernel::Cubic4ef));
-        let two = crate::util::thread_pool(2)
-            .unwrap()
-            .install(|| warp(&src, m, 47, 39, Kernel::Cubic4ef));
-        let three = crate::util::thread_pool(3)
-            .unwrap()
-            .install(|| warp(&src, m, 47, 39, Kernel::Cubic4ef));
-        let bits = |p: &Planes| {
-            p.ch.iter()
-                .flatten()
-                .map(|v| v.to_bits())
-                .collect::<Vec<u32>>()
-        };
+        let one = crate::util::thread_pool(1).unwrap().install(|| warp(&src, m, 47, 39, Kernel::Cubic4ef));
+        let two = crate::util::thread_pool(2).unwrap().install(|| warp(&src, m, 47, 39, Kernel::Cubic4ef));
+        let three = crate::util::thread_pool(3).unwrap().install(|| warp(&src, m, 47, 39, Kernel::Cubic4ef));
+        let bits = |p: &Planes| p.ch.iter().flatten().map(|v| v.to_bits()).collect::<Vec<u32>>();
         assert_eq!(bits(&one), bits(&two));
         assert_eq!(bits(&one), bits(&three));
         assert!(one.ch[3].iter().any(|&a| a > 0.0), "non-trivial output");

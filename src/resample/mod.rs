@@ -29,48 +29,24 @@ struct Piece {
     den: f64,
 }
 
-const LINEAR: [Piece; 1] = [Piece {
-    num: &[1.0, -1.0],
-    den: 1.0,
-}];
+const LINEAR: [Piece; 1] = [Piece { num: &[1.0, -1.0], den: 1.0 }];
 const CATMULL_ROM: [Piece; 2] = [
     // 3x³/2 − 5x²/2 + 1
-    Piece {
-        num: &[2.0, 0.0, -5.0, 3.0],
-        den: 2.0,
-    },
+    Piece { num: &[2.0, 0.0, -5.0, 3.0], den: 2.0 },
     // −x³/2 + 5x²/2 − 4x + 2
-    Piece {
-        num: &[4.0, -8.0, 5.0, -1.0],
-        den: 2.0,
-    },
+    Piece { num: &[4.0, -8.0, 5.0, -1.0], den: 2.0 },
 ];
 const BSPLINE: [Piece; 2] = [
     // x³/2 − x² + 2/3
-    Piece {
-        num: &[4.0, 0.0, -6.0, 3.0],
-        den: 6.0,
-    },
+    Piece { num: &[4.0, 0.0, -6.0, 3.0], den: 6.0 },
     // −x³/6 + x² − 2x + 4/3
-    Piece {
-        num: &[8.0, -12.0, 6.0, -1.0],
-        den: 6.0,
-    },
+    Piece { num: &[8.0, -12.0, 6.0, -1.0], den: 6.0 },
 ];
 const CUBIC_4EF: [Piece; 3] = [
     // 7x⁶/24 − 3x⁵/2 + 7x⁴/3 − 17x²/8 + 1
-    Piece {
-        num: &[48.0, 0.0, -102.0, 0.0, 112.0, -72.0, 14.0],
-        den: 48.0,
-    },
-    Piece {
-        num: &[-108.0, 760.0, -1617.0, 1580.0, -798.0, 204.0, -21.0],
-        den: 48.0,
-    },
-    Piece {
-        num: &[1620.0, -4104.0, 4239.0, -2292.0, 686.0, -108.0, 7.0],
-        den: 48.0,
-    },
+    Piece { num: &[48.0, 0.0, -102.0, 0.0, 112.0, -72.0, 14.0], den: 48.0 },
+    Piece { num: &[-108.0, 760.0, -1617.0, 1580.0, -798.0, 204.0, -21.0], den: 48.0 },
+    Piece { num: &[1620.0, -4104.0, 4239.0, -2292.0, 686.0, -108.0, 7.0], den: 48.0 },
 ];
 
 /// Horner evaluation of `Σ c[p]·x^p`.
@@ -91,12 +67,7 @@ fn horner_deriv(c: &[f64], x: f64) -> f64 {
 
 impl Kernel {
     /// Every kernel, in order of increasing support.
-    pub const ALL: [Kernel; 4] = [
-        Kernel::Linear,
-        Kernel::CatmullRom,
-        Kernel::BSpline,
-        Kernel::Cubic4ef,
-    ];
+    pub const ALL: [Kernel; 4] = [Kernel::Linear, Kernel::CatmullRom, Kernel::BSpline, Kernel::Cubic4ef];
 
     /// Parses "linear", "catmull-rom", "bspline" or "cubic-4ef".
     pub fn from_name(s: &str) -> Option<Kernel> {
@@ -173,19 +144,11 @@ impl Kernel {
     pub fn weights(self, t: f64, w: &mut [f32], dw: Option<&mut [f32]>) -> i64 {
         let s = self.support();
         let taps = 2 * s;
-        assert!(
-            w.len() >= taps,
-            "Kernel::weights: w has {} entries, needs {taps}",
-            w.len()
-        );
+        assert!(w.len() >= taps, "Kernel::weights: w has {} entries, needs {taps}", w.len());
         if !t.is_finite() {
             w[..taps].fill(0.0);
             if let Some(dw) = dw {
-                assert!(
-                    dw.len() >= taps,
-                    "Kernel::weights: dw has {} entries, needs {taps}",
-                    dw.len()
-                );
+                assert!(dw.len() >= taps, "Kernel::weights: dw has {} entries, needs {taps}", dw.len());
                 dw[..taps].fill(0.0);
             }
             return 0;
@@ -200,11 +163,7 @@ impl Kernel {
             *wj = self.eval(frac + (s as f64 - 1.0 - j as f64)) as f32;
         }
         if let Some(dw) = dw {
-            assert!(
-                dw.len() >= taps,
-                "Kernel::weights: dw has {} entries, needs {taps}",
-                dw.len()
-            );
+            assert!(dw.len() >= taps, "Kernel::weights: dw has {} entries, needs {taps}", dw.len());
             for (j, dj) in dw[..taps].iter_mut().enumerate() {
                 *dj = self.deriv(frac + (s as f64 - 1.0 - j as f64)) as f32;
             }
@@ -240,9 +199,7 @@ mod tests {
 
     fn positions() -> Vec<f64> {
         // Irregular fractional positions, including integers and negative values.
-        let mut v: Vec<f64> = (0..97)
-            .map(|i| -3.0 + i as f64 * 0.0625 + 0.003 * ((i * 7) % 5) as f64)
-            .collect();
+        let mut v: Vec<f64> = (0..97).map(|i| -3.0 + i as f64 * 0.0625 + 0.003 * ((i * 7) % 5) as f64).collect();
         v.extend([-2.0, -1.0, 0.0, 1.0, 2.0, 0.5, -0.5, 2.999]);
         v
     }
@@ -272,15 +229,10 @@ mod tests {
         for (k, deg, _, _) in PROPS {
             for x in positions() {
                 for p in 0..=deg + 1 {
-                    let sum: f64 = taps(k, x)
-                        .map(|n| (n as f64).powi(p as i32) * k.eval(x - n as f64))
-                        .sum();
+                    let sum: f64 = taps(k, x).map(|n| (n as f64).powi(p as i32) * k.eval(x - n as f64)).sum();
                     let want = x.powi(p as i32);
                     if p <= deg {
-                        assert!(
-                            (sum - want).abs() < 1e-12 * 4f64.powi(p as i32),
-                            "{k} p={p} x={x}: {sum} vs {want}"
-                        );
+                        assert!((sum - want).abs() < 1e-12 * 4f64.powi(p as i32), "{k} p={p} x={x}: {sum} vs {want}");
                     }
                 }
             }
@@ -289,9 +241,7 @@ mod tests {
             let worst = positions()
                 .into_iter()
                 .map(|x| {
-                    let s: f64 = taps(k, x)
-                        .map(|n| (n as f64).powi(p) * k.eval(x - n as f64))
-                        .sum();
+                    let s: f64 = taps(k, x).map(|n| (n as f64).powi(p) * k.eval(x - n as f64)).sum();
                     (s - x.powi(p)).abs()
                 })
                 .fold(0.0, f64::max);
@@ -304,22 +254,13 @@ mod tests {
         for (k, _, hdeg, _) in PROPS {
             for x in positions() {
                 for p in 0..=hdeg {
-                    let sum: f64 = taps(k, x)
-                        .map(|n| (n as f64).powi(p as i32) * k.deriv(x - n as f64))
-                        .sum();
-                    let want = if p == 0 {
-                        0.0
-                    } else {
-                        p as f64 * x.powi(p as i32 - 1)
-                    };
+                    let sum: f64 = taps(k, x).map(|n| (n as f64).powi(p as i32) * k.deriv(x - n as f64)).sum();
+                    let want = if p == 0 { 0.0 } else { p as f64 * x.powi(p as i32 - 1) };
                     // The linear kernel's derivative jumps at the knots; skip integer x for it.
                     if k == Kernel::Linear && x.fract() == 0.0 {
                         continue;
                     }
-                    assert!(
-                        (sum - want).abs() < 1e-11 * 4f64.powi(p as i32),
-                        "{k}' p={p} x={x}: {sum} vs {want}"
-                    );
+                    assert!((sum - want).abs() < 1e-11 * 4f64.powi(p as i32), "{k}' p={p} x={x}: {sum} vs {want}");
                 }
             }
             let p = hdeg as i32 + 1;
@@ -327,9 +268,7 @@ mod tests {
                 .into_iter()
                 .filter(|x| x.fract() != 0.0)
                 .map(|x| {
-                    let s: f64 = taps(k, x)
-                        .map(|n| (n as f64).powi(p) * k.deriv(x - n as f64))
-                        .sum();
+                    let s: f64 = taps(k, x).map(|n| (n as f64).powi(p) * k.deriv(x - n as f64)).sum();
                     (s - p as f64 * x.powi(p - 1)).abs()
                 })
                 .fold(0.0, f64::max);
@@ -380,18 +319,10 @@ mod tests {
             let s = pieces.len();
             for m in 0..=cont as usize + 1 {
                 // x = 0: an even function is C^m there iff every odd derivative ≤ m vanishes.
-                let jump0 = if m % 2 == 1 {
-                    2.0 * piece_deriv(&pieces[0], m, 0.0).abs()
-                } else {
-                    0.0
-                };
+                let jump0 = if m % 2 == 1 { 2.0 * piece_deriv(&pieces[0], m, 0.0).abs() } else { 0.0 };
                 let mut jumps = vec![jump0];
                 for i in 1..s {
-                    jumps.push(
-                        (piece_deriv(&pieces[i - 1], m, i as f64)
-                            - piece_deriv(&pieces[i], m, i as f64))
-                        .abs(),
-                    );
+                    jumps.push((piece_deriv(&pieces[i - 1], m, i as f64) - piece_deriv(&pieces[i], m, i as f64)).abs());
                 }
                 jumps.push(piece_deriv(&pieces[s - 1], m, s as f64).abs());
                 let worst = jumps.iter().cloned().fold(0.0, f64::max);
@@ -414,11 +345,7 @@ mod tests {
                     continue;
                 }
                 let num = (k.eval(x + h) - k.eval(x - h)) / (2.0 * h);
-                assert!(
-                    (num - k.deriv(x)).abs() < 1e-7,
-                    "{k}' at {x}: {} vs numeric {num}",
-                    k.deriv(x)
-                );
+                assert!((num - k.deriv(x)).abs() < 1e-7, "{k}' at {x}: {} vs numeric {num}", k.deriv(x));
             }
         }
     }
@@ -435,18 +362,12 @@ mod tests {
             (Kernel::CatmullRom, 1) => -3.0 * x2 / 2.0 + 5.0 * x - 4.0,
             (Kernel::BSpline, 0) => 3.0 * x2 / 2.0 - 2.0 * x,
             (Kernel::BSpline, 1) => -x2 / 2.0 + 2.0 * x - 2.0,
-            (Kernel::Cubic4ef, 0) => {
-                7.0 * x5 / 4.0 - 15.0 * x4 / 2.0 + 28.0 * x3 / 3.0 - 17.0 * x / 4.0
-            }
+            (Kernel::Cubic4ef, 0) => 7.0 * x5 / 4.0 - 15.0 * x4 / 2.0 + 28.0 * x3 / 3.0 - 17.0 * x / 4.0,
             (Kernel::Cubic4ef, 1) => {
-                -21.0 * x5 / 8.0 + 85.0 * x4 / 4.0 - 133.0 * x3 / 2.0 + 395.0 * x2 / 4.0
-                    - 539.0 * x / 8.0
-                    + 95.0 / 6.0
+                -21.0 * x5 / 8.0 + 85.0 * x4 / 4.0 - 133.0 * x3 / 2.0 + 395.0 * x2 / 4.0 - 539.0 * x / 8.0 + 95.0 / 6.0
             }
             (Kernel::Cubic4ef, 2) => {
-                7.0 * x5 / 8.0 - 45.0 * x4 / 4.0 + 343.0 * x3 / 6.0 - 573.0 * x2 / 4.0
-                    + 1413.0 * x / 8.0
-                    - 171.0 / 2.0
+                7.0 * x5 / 8.0 - 45.0 * x4 / 4.0 + 343.0 * x3 / 6.0 - 573.0 * x2 / 4.0 + 1413.0 * x / 8.0 - 171.0 / 2.0
             }
             _ => 0.0,
         }
@@ -458,11 +379,7 @@ mod tests {
             for i in 1..3000 {
                 let x = i as f64 * 0.001 + 1e-4;
                 let want = table_h(k, x);
-                assert!(
-                    (k.deriv(x) - want).abs() < 1e-11,
-                    "{k}' at {x}: {} vs table {want}",
-                    k.deriv(x)
-                );
+                assert!((k.deriv(x) - want).abs() < 1e-11, "{k}' at {x}: {} vs table {want}", k.deriv(x));
                 assert!((k.deriv(-x) + want).abs() < 1e-11);
             }
         }
@@ -505,10 +422,7 @@ mod tests {
                 // 0.05 unit for that double rounding.
                 let (digits, slack) = if want < 0.1 { (2, 0.55) } else { (3, 0.5) };
                 let ulp = 10f64.powi(want.abs().log10().floor() as i32 - digits + 1);
-                assert!(
-                    (got - want).abs() <= slack * ulp + 1e-12,
-                    "{k}: H({f}) = {got}, table {want}"
-                );
+                assert!((got - want).abs() <= slack * ulp + 1e-12, "{k}: H({f}) = {got}, table {want}");
             }
         }
         // Linear has the closed form sinc²(f).
@@ -535,10 +449,7 @@ mod tests {
                     sum += w[j] as f64;
                 }
                 assert!((sum - 1.0).abs() < 1e-6);
-                assert!(
-                    w[2 * s..].iter().all(|&v| v == 9.0),
-                    "entries beyond 2S untouched"
-                );
+                assert!(w[2 * s..].iter().all(|&v| v == 9.0), "entries beyond 2S untouched");
             }
             // Interpolating kernels at an integer: a single 1.
             if k != Kernel::BSpline {

@@ -57,9 +57,7 @@ impl CztPlan {
     /// large lengths and non-finite t0 / delta.
     pub fn new(n: usize, m: usize, t0: f64, delta: f64) -> Result<Self> {
         if n == 0 || n > MAX_CZT_LEN || m == 0 || m > MAX_CZT_LEN {
-            return Err(bad(format!(
-                "lengths n = {n}, m = {m} must be in 1..={MAX_CZT_LEN}"
-            )));
+            return Err(bad(format!("lengths n = {n}, m = {m} must be in 1..={MAX_CZT_LEN}")));
         }
         if !(t0.is_finite() && delta.is_finite()) {
             return Err(bad(format!("t0 = {t0} and delta = {delta} must be finite")));
@@ -82,10 +80,7 @@ impl CztPlan {
         let kmin = raw.iter().map(|t| t.1).min().unwrap_or(0);
         let kmax = raw.iter().map(|t| t.1).max().unwrap_or(0);
         let len_l = (kmax - kmin) as usize + 1;
-        let terms: Vec<(usize, usize, f32)> = raw
-            .iter()
-            .map(|&(b, k, w)| (b, (k - kmin) as usize, w))
-            .collect();
+        let terms: Vec<(usize, usize, f32)> = raw.iter().map(|&(b, k, w)| (b, (k - kmin) as usize, w)).collect();
         let p = next_smooth(len_l + m - 1);
 
         // chirp W^{j²/2} = e^{iπΔ j²/N}: j² exact in u64 → f64, phase reduced mod 2 (units of π)
@@ -101,9 +96,7 @@ impl CztPlan {
         let mut planner = FftPlanner::<f32>::new();
         let fwd = planner.plan_fft_forward(p);
         let inv = planner.plan_fft_inverse(p);
-        let fft_scratch = fwd
-            .get_inplace_scratch_len()
-            .max(inv.get_inplace_scratch_len());
+        let fft_scratch = fwd.get_inplace_scratch_len().max(inv.get_inplace_scratch_len());
         let mut kernel = vec![C32::new(0.0, 0.0); p];
         for (i, v) in kernel.iter_mut().enumerate().take(m) {
             *v = to32(chirp(i).conj());
@@ -122,19 +115,7 @@ impl CztPlan {
                 to32(chirp(i) * cis_pi(ph) * norm)
             })
             .collect();
-        Ok(CztPlan {
-            n,
-            m,
-            terms,
-            len_l,
-            p,
-            pre,
-            kernel,
-            post,
-            fwd,
-            inv,
-            fft_scratch,
-        })
+        Ok(CztPlan { n, m, terms, len_l, p, pre, kernel, post, fwd, inv, fft_scratch })
     }
 
     /// Input length N.
@@ -161,25 +142,13 @@ impl CztPlan {
     /// Errors on wrong lengths; never allocates.
     pub fn eval(&self, spec_full: &[C32], out: &mut [C32], scratch: &mut [C32]) -> Result<()> {
         if spec_full.len() != self.n {
-            return Err(bad(format!(
-                "spectrum has {} values, expected {}",
-                spec_full.len(),
-                self.n
-            )));
+            return Err(bad(format!("spectrum has {} values, expected {}", spec_full.len(), self.n)));
         }
         if out.len() != self.m {
-            return Err(bad(format!(
-                "output has {} values, expected {}",
-                out.len(),
-                self.m
-            )));
+            return Err(bad(format!("output has {} values, expected {}", out.len(), self.m)));
         }
         if scratch.len() < self.scratch_len() {
-            return Err(bad(format!(
-                "scratch has {} values, needs {}",
-                scratch.len(),
-                self.scratch_len()
-            )));
+            return Err(bad(format!("scratch has {} values, needs {}", scratch.len(), self.scratch_len())));
         }
         let (u, rest) = scratch.split_at_mut(self.p);
         let fs = &mut rest[..self.fft_scratch];
@@ -210,9 +179,7 @@ mod tests {
 
     fn random_spec(n: usize, seed: u64) -> (Vec<C64>, Vec<C32>) {
         let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        let x: Vec<C64> = (0..n)
-            .map(|_| C64::new(r.gen_range(-1.0..1.0), r.gen_range(-1.0..1.0)))
-            .collect();
+        let x: Vec<C64> = (0..n).map(|_| C64::new(r.gen_range(-1.0..1.0), r.gen_range(-1.0..1.0))).collect();
         let s = naive::dft(&x);
         let s32 = s.iter().map(|&z| to32(z)).collect();
         (s, s32)
@@ -227,11 +194,7 @@ mod tests {
         let mut s = C64::new(0.0, 0.0);
         for (b, &v) in spec.iter().enumerate() {
             let k = signed_freq(b, n);
-            let ks: Vec<(i64, f64)> = if 2 * b == n {
-                vec![(k, 0.5), (-k, 0.5)]
-            } else {
-                vec![(k, 1.0)]
-            };
+            let ks: Vec<(i64, f64)> = if 2 * b == n { vec![(k, 0.5), (-k, 0.5)] } else { vec![(k, 1.0)] };
             for (k, w) in ks {
                 if (2 * k.unsigned_abs()) as f64 * delta.abs() < n as f64 {
                     let ph = (k as f64 * t).rem_euclid(n as f64) / n as f64;
@@ -270,13 +233,13 @@ mod tests {
                 let m = if m == 0 { (9 * n).max(1) } else { m };
                 let plan = CztPlan::new(n, m, t0, dt).unwrap();
                 let got = run(&plan, &s32);
-                let want: Vec<C64> = (0..m)
-                    .map(|i| direct(&s64, t0 + i as f64 * dt, dt))
-                    .collect();
+                let want: Vec<C64> = (0..m).map(|i| direct(&s64, t0 + i as f64 * dt, dt)).collect();
                 let scale = want.iter().fold(1.0f64, |a, z| a.max(z.norm()));
-                let e = got.iter().zip(&want).fold(0.0f64, |a, (g, w)| {
-                    a.max((C64::new(g.re as f64, g.im as f64) - w).norm())
-                }) / scale;
+                let e = got
+                    .iter()
+                    .zip(&want)
+                    .fold(0.0f64, |a, (g, w)| a.max((C64::new(g.re as f64, g.im as f64) - w).norm()))
+                    / scale;
                 worst = worst.max(e);
                 assert!(e < 2e-5, "n={n} t0={t0} dt={dt} m={m}: err {e:.2e}");
             }
@@ -286,15 +249,7 @@ mod tests {
 
     #[test]
     fn equals_zero_padding() {
-        for (n, m) in [
-            (41usize, 410usize),
-            (8, 24),
-            (7, 7),
-            (2, 5),
-            (1, 3),
-            (16, 16),
-            (6, 13),
-        ] {
+        for (n, m) in [(41usize, 410usize), (8, 24), (7, 7), (2, 5), (1, 3), (16, 16), (6, 13)] {
             let (_, s32) = random_spec(n, 77 + n as u64);
             let plan = CztPlan::new(n, m, 0.0, n as f64 / m as f64).unwrap();
             let got = run(&plan, &s32);
@@ -313,16 +268,12 @@ mod tests {
     fn minification_does_not_alias() {
         // cos at k = 30/64 sampled with Δ = 2: the full band would alias to amplitude 1 at k = 2 of 32
         let n = 64;
-        let x: Vec<C64> = (0..n)
-            .map(|j| C64::new((2.0 * PI * 30.0 * j as f64 / n as f64).cos(), 0.0))
-            .collect();
+        let x: Vec<C64> = (0..n).map(|j| C64::new((2.0 * PI * 30.0 * j as f64 / n as f64).cos(), 0.0)).collect();
         let s32: Vec<C32> = naive::dft(&x).into_iter().map(to32).collect();
         let out = run(&CztPlan::new(n, 32, 0.0, 2.0).unwrap(), &s32);
         assert!(out.iter().all(|z| z.norm() < 1e-5), "{out:?}");
         // a low frequency passes unchanged
-        let x: Vec<C64> = (0..n)
-            .map(|j| C64::new((2.0 * PI * 5.0 * j as f64 / n as f64).cos(), 0.0))
-            .collect();
+        let x: Vec<C64> = (0..n).map(|j| C64::new((2.0 * PI * 5.0 * j as f64 / n as f64).cos(), 0.0)).collect();
         let s32: Vec<C32> = naive::dft(&x).into_iter().map(to32).collect();
         let out = run(&CztPlan::new(n, 32, 0.5, 2.0).unwrap(), &s32);
         for (i, z) in out.iter().enumerate() {
@@ -349,8 +300,6 @@ mod tests {
         assert!(plan.eval(&spec, &mut out, &mut s[..l - 1]).is_err());
         assert!(plan.eval(&spec, &mut out, &mut s).is_ok());
         // constant spectrum → x(t) = δ-comb interpolant; at t = 0 that is 1·N/N·... = Σ X/N = x[0]
-        assert!(
-            (out[0].re - naive::interpolant(&[C64::new(1.0, 0.0); 5], 0.1).re as f32).abs() < 1e-5
-        );
+        assert!((out[0].re - naive::interpolant(&[C64::new(1.0, 0.0); 5], 0.1).re as f32).abs() < 1e-5);
     }
 }

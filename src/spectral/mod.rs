@@ -109,12 +109,7 @@ pub fn axis_map_full(n: usize, m: usize) -> Vec<MapEntry> {
     }
     full_terms(n)
         .filter(|&(_, k, _)| 2 * k.unsigned_abs() as u128 <= m as u128)
-        .map(|(b, k, w)| MapEntry {
-            src: b,
-            dst: k.rem_euclid(m as i64) as usize,
-            k,
-            w,
-        })
+        .map(|(b, k, w)| MapEntry { src: b, dst: k.rem_euclid(m as i64) as usize, k, w })
         .collect()
 }
 
@@ -134,12 +129,7 @@ pub fn axis_map_half(n: usize, m: usize) -> Vec<MapEntry> {
             if 2 * b == m && b > 0 {
                 w *= 2.0;
             }
-            MapEntry {
-                src: b,
-                dst: b,
-                k: b as i64,
-                w,
-            }
+            MapEntry { src: b, dst: b, k: b as i64, w }
         })
         .collect()
 }
@@ -217,10 +207,7 @@ mod tests {
     fn err(a: &[C64], b: &[C64]) -> f64 {
         // relative to the data scale (1 here), since a derivative can be exactly 0 everywhere
         let m = b.iter().fold(1.0f64, |m, z| m.max(z.norm()));
-        a.iter()
-            .zip(b)
-            .fold(0.0f64, |e, (x, y)| e.max((x - y).norm()))
-            / m
+        a.iter().zip(b).fold(0.0f64, |e, (x, y)| e.max((x - y).norm())) / m
     }
 
     #[test]
@@ -273,10 +260,7 @@ mod tests {
             }
         }
         // 8 → 8: Nyquist as two halves at ±4 on the same bin
-        let nyq: Vec<_> = axis_map_full(8, 8)
-            .into_iter()
-            .filter(|e| e.src == 4)
-            .collect();
+        let nyq: Vec<_> = axis_map_full(8, 8).into_iter().filter(|e| e.src == 4).collect();
         assert_eq!(nyq.len(), 2);
         assert!(nyq.iter().all(|e| e.dst == 4 && e.w == 0.5));
         assert_eq!(nyq[0].k + nyq[1].k, 0);
@@ -292,13 +276,7 @@ mod tests {
                     continue;
                 }
                 // plain, shifted and differentiated: all equal the interpolant at t = m·N/M − a
-                for (a, d) in [
-                    (0.0, false),
-                    (0.37, false),
-                    (-2.3, false),
-                    (0.0, true),
-                    (0.61, true),
-                ] {
+                for (a, d) in [(0.0, false), (0.37, false), (-2.3, false), (0.0, true), (0.61, true)] {
                     let y = apply64(
                         &axis_map_full(n, m),
                         &xs,
@@ -351,19 +329,11 @@ mod tests {
         let kmax = 3;
         let f = |t: f64| {
             (0..=kmax)
-                .map(|k| {
-                    ((k + 1) as f64).recip()
-                        * (2.0 * PI * k as f64 * t / n as f64 + 0.3 * k as f64).cos()
-                })
+                .map(|k| ((k + 1) as f64).recip() * (2.0 * PI * k as f64 * t / n as f64 + 0.3 * k as f64).cos())
                 .sum::<f64>()
         };
         let x: Vec<f64> = (0..n).map(|j| f(j as f64)).collect();
-        let y = apply64(
-            &axis_map_full(n, m),
-            &spectrum(&x),
-            |_| C64::new(1.0, 0.0),
-            m,
-        );
+        let y = apply64(&axis_map_full(n, m), &spectrum(&x), |_| C64::new(1.0, 0.0), m);
         for (j, v) in naive::idft(&y).iter().enumerate() {
             assert!((v.re / n as f64 - f(j as f64 * n as f64 / m as f64)).abs() < 1e-12);
         }
@@ -388,18 +358,13 @@ mod tests {
                     };
                     let yf = apply64(&axis_map_full(n, m), &xs, fac, m);
                     let full: Vec<f64> = naive::idft(&yf).iter().map(|v| v.re).collect();
-                    let im = naive::idft(&yf)
-                        .iter()
-                        .fold(0.0f64, |e, v| e.max(v.im.abs()));
+                    let im = naive::idft(&yf).iter().fold(0.0f64, |e, v| e.max(v.im.abs()));
                     assert!(im < 1e-12, "full rule output not real n={n} m={m}");
                     let yh = apply64(&axis_map_half(n, m), &half, fac, m / 2 + 1);
                     let h = c2r_naive(&yh, m);
                     let scale = full.iter().fold(1.0f64, |s, v| s.max(v.abs()));
                     for (p, q) in h.iter().zip(&full) {
-                        assert!(
-                            (p - q).abs() < 1e-12 * scale,
-                            "n={n} m={m} a={a} d={d}: {p} vs {q}"
-                        );
+                        assert!((p - q).abs() < 1e-12 * scale, "n={n} m={m} a={a} d={d}: {p} vs {q}");
                     }
                 }
             }
@@ -412,10 +377,7 @@ mod tests {
         assert!((shift_phase(0.5, -3, 4) - C64::from_polar(1.0, 0.75 * PI)).norm() < 1e-15);
         // large a·k: reduced mod n exactly (3·10⁹ mod 7 in integers)
         let r = (3_000_000_000u64 % 7) as f64 + 1.5;
-        assert!(
-            (shift_phase(1e9 + 0.5, 3, 7) - C64::from_polar(1.0, -2.0 * PI * r / 7.0)).norm()
-                < 1e-9
-        );
+        assert!((shift_phase(1e9 + 0.5, 3, 7) - C64::from_polar(1.0, -2.0 * PI * r / 7.0)).norm() < 1e-9);
         // conj symmetry (real outputs)
         for k in -5..=5 {
             assert!((shift_phase(0.37, -k, 9) - shift_phase(0.37, k, 9).conj()).norm() < 1e-15);
@@ -423,23 +385,10 @@ mod tests {
         assert!((deriv_factor(3, 12) - C64::new(0.0, PI / 2.0)).norm() < 1e-15);
         // apply_map zeroes dst and accumulates
         let map = axis_map_full(4, 4);
-        let src = [
-            C32::new(1.0, 0.0),
-            C32::new(2.0, 0.0),
-            C32::new(3.0, 0.0),
-            C32::new(4.0, 0.0),
-        ];
+        let src = [C32::new(1.0, 0.0), C32::new(2.0, 0.0), C32::new(3.0, 0.0), C32::new(4.0, 0.0)];
         let mut dst = [C32::new(9.0, 9.0); 4];
         apply_map(&map, &src, |k| C64::new(k as f64, 0.0), &mut dst);
         // bins: 0 → 0, 1 → 1·2, 2 → 0.5·(2)·3 + 0.5·(−2)·3 = 0, 3 (k = −1) → −4
-        assert_eq!(
-            dst,
-            [
-                C32::new(0.0, 0.0),
-                C32::new(2.0, 0.0),
-                C32::new(0.0, 0.0),
-                C32::new(-4.0, 0.0)
-            ]
-        );
+        assert_eq!(dst, [C32::new(0.0, 0.0), C32::new(2.0, 0.0), C32::new(0.0, 0.0), C32::new(-4.0, 0.0)]);
     }
 }

@@ -32,25 +32,14 @@ pub fn dft(x: &[C64]) -> Vec<C64> {
 /// (so `idft(dft(x)) = N·x`). Slow: O(N²).
 pub fn idft(x: &[C64]) -> Vec<C64> {
     let n = x.len();
-    (0..n)
-        .map(|j| {
-            x.iter()
-                .enumerate()
-                .map(|(b, &v)| v * cis_frac(((b * j) % n) as f64, n as f64))
-                .sum()
-        })
-        .collect()
+    (0..n).map(|j| x.iter().enumerate().map(|(b, &v)| v * cis_frac(((b * j) % n) as f64, n as f64)).sum()).collect()
 }
 
 /// Separable forward DFT of an n-D array (axis 0 fastest), by direct 1D sums along each axis.
 /// Panics if `x.len()` is not the product of `n`.
 pub fn dft_nd(x: &[C64], n: &[usize]) -> Vec<C64> {
     let total: usize = n.iter().product();
-    assert_eq!(
-        x.len(),
-        total,
-        "dft_nd: data length does not match the shape"
-    );
+    assert_eq!(x.len(), total, "dft_nd: data length does not match the shape");
     let mut a = x.to_vec();
     let mut stride = 1;
     for &len in n {
@@ -93,11 +82,7 @@ pub fn interp_weights(n: usize, t: f64, deriv: bool) -> Vec<C64> {
         .map(|b| {
             let w = if 2 * b == n {
                 // the two half terms at ±N/2 combine to cos(πt) (derivative −π sin(πt))
-                let c = if deriv {
-                    -PI * (PI * t).sin()
-                } else {
-                    (PI * t).cos()
-                };
+                let c = if deriv { -PI * (PI * t).sin() } else { (PI * t).cos() };
                 C64::new(c, 0.0)
             } else {
                 let k = super::signed_freq(b, n);
@@ -133,14 +118,8 @@ fn dot(w: &[C64], x: &[C64]) -> C64 {
 pub fn interpolant_nd(spec: &[C64], n: &[usize], t: &[f64], deriv: &[bool]) -> C64 {
     assert_eq!(n.len(), t.len());
     assert_eq!(n.len(), deriv.len());
-    assert_eq!(
-        spec.len(),
-        n.iter().product::<usize>(),
-        "interpolant_nd: shape mismatch"
-    );
-    let w: Vec<Vec<C64>> = (0..n.len())
-        .map(|a| interp_weights(n[a], t[a], deriv[a]))
-        .collect();
+    assert_eq!(spec.len(), n.iter().product::<usize>(), "interpolant_nd: shape mismatch");
+    let w: Vec<Vec<C64>> = (0..n.len()).map(|a| interp_weights(n[a], t[a], deriv[a])).collect();
     let mut sum = C64::new(0.0, 0.0);
     for (idx, &v) in spec.iter().enumerate() {
         let mut rem = idx;
@@ -198,9 +177,7 @@ mod tests {
             }
             // e^{2πi k0 j/N} → N·δ[b−k0]
             let k0 = (n - 1) / 2;
-            let x: Vec<C64> = (0..n)
-                .map(|j| C64::from_polar(1.0, 2.0 * PI * (k0 * j) as f64 / n as f64))
-                .collect();
+            let x: Vec<C64> = (0..n).map(|j| C64::from_polar(1.0, 2.0 * PI * (k0 * j) as f64 / n as f64)).collect();
             for (b, v) in dft(&x).iter().enumerate() {
                 let e = if b == k0 { n as f64 } else { 0.0 };
                 assert!((v - e).norm() < 1e-10, "n={n} b={b}");
@@ -211,10 +188,7 @@ mod tests {
     #[test]
     fn idft_inverts_unnormalised() {
         for &n in &SIZES {
-            let x: Vec<C64> = rand_real(2 * n, n as u64)
-                .chunks(2)
-                .map(|c| C64::new(c[0], c[1]))
-                .collect();
+            let x: Vec<C64> = rand_real(2 * n, n as u64).chunks(2).map(|c| C64::new(c[0], c[1])).collect();
             let y = idft(&dft(&x));
             for (a, b) in x.iter().zip(&y) {
                 assert!((a * n as f64 - b).norm() < 1e-11);
@@ -231,10 +205,7 @@ mod tests {
                 // periodic: sample j also at j ± N
                 for t in [j as f64, j as f64 + n as f64, j as f64 - 2.0 * n as f64] {
                     let y = interpolant(&spec, t);
-                    assert!(
-                        (y.re - v).abs() < 1e-12 && y.im.abs() < 1e-12,
-                        "n={n} t={t}"
-                    );
+                    assert!((y.re - v).abs() < 1e-12 && y.im.abs() < 1e-12, "n={n} t={t}");
                 }
             }
             for t in [0.3, -1.7, 2.5, 11.1] {
@@ -251,8 +222,7 @@ mod tests {
             let k = ((n - 1) / 2) as f64;
             let phi = 0.4;
             let f = |t: f64| (2.0 * PI * k * t / n as f64 + phi).cos();
-            let df =
-                |t: f64| -(2.0 * PI * k / n as f64) * (2.0 * PI * k * t / n as f64 + phi).sin();
+            let df = |t: f64| -(2.0 * PI * k / n as f64) * (2.0 * PI * k * t / n as f64 + phi).sin();
             let x: Vec<C64> = (0..n).map(|j| C64::new(f(j as f64), 0.0)).collect();
             let spec = dft(&x);
             for t in [0.25, 1.5, -3.3, 7.9] {
@@ -262,9 +232,7 @@ mod tests {
         }
         // even-N Nyquist (−1)^j interpolates as cos(πt)
         for &n in &[2usize, 4, 8] {
-            let x: Vec<C64> = (0..n)
-                .map(|j| C64::new(if j % 2 == 0 { 1.0 } else { -1.0 }, 0.0))
-                .collect();
+            let x: Vec<C64> = (0..n).map(|j| C64::new(if j % 2 == 0 { 1.0 } else { -1.0 }, 0.0)).collect();
             let spec = dft(&x);
             for t in [0.25, 0.5, 1.3] {
                 assert!((interpolant(&spec, t) - (PI * t).cos()).norm() < 1e-12);
@@ -310,12 +278,7 @@ mod tests {
             }
         }
         let s = rdft3(&v, n);
-        let c1 = |d: &[f64], t: f64| {
-            interpolant(
-                &dft(&d.iter().map(|&q| C64::new(q, 0.0)).collect::<Vec<_>>()),
-                t,
-            )
-        };
+        let c1 = |d: &[f64], t: f64| interpolant(&dft(&d.iter().map(|&q| C64::new(q, 0.0)).collect::<Vec<_>>()), t);
         let want = c1(&a, t[0]) * c1(&b, t[1]) * c1(&c, t[2]);
         assert!((interpolant3(&s, n, t) - want).norm() < 1e-12);
     }

@@ -98,16 +98,10 @@ impl FvsHeader {
         let bad = |what: String| Err(Error::invalid(path, what));
         for a in 0..3 {
             if self.dims_orig[a] == 0 || self.dims_orig[a] > MAX_EXTENT {
-                return bad(format!(
-                    "original extent {} on axis {a} out of range 1..={MAX_EXTENT}",
-                    self.dims_orig[a]
-                ));
+                return bad(format!("original extent {} on axis {a} out of range 1..={MAX_EXTENT}", self.dims_orig[a]));
             }
             if self.dims[a] == 0 || self.dims[a] > MAX_EXTENT {
-                return bad(format!(
-                    "stored extent {} on axis {a} out of range 1..={MAX_EXTENT}",
-                    self.dims[a]
-                ));
+                return bad(format!("stored extent {} on axis {a} out of range 1..={MAX_EXTENT}", self.dims[a]));
             }
             if self.border[a] > MAX_EXTENT || self.border[a] + self.dims_orig[a] > self.dims[a] {
                 return bad(format!(
@@ -116,35 +110,20 @@ impl FvsHeader {
                 ));
             }
             if self.tile[a] == 0 || self.tile[a] > MAX_TILE {
-                return bad(format!(
-                    "tile extent {} on axis {a} out of range 1..={MAX_TILE}",
-                    self.tile[a]
-                ));
+                return bad(format!("tile extent {} on axis {a} out of range 1..={MAX_TILE}", self.tile[a]));
             }
             if self.summary_brick[a] == 0 || self.summary_brick[a] > MAX_TILE {
-                return bad(format!(
-                    "summary brick extent {} on axis {a} out of range",
-                    self.summary_brick[a]
-                ));
+                return bad(format!("summary brick extent {} on axis {a} out of range", self.summary_brick[a]));
             }
             if !(self.spacing[a].is_finite() && self.spacing[a] > 0.0) {
-                return bad(format!(
-                    "spacing {} on axis {a} is not a positive finite number",
-                    self.spacing[a]
-                ));
+                return bad(format!("spacing {} on axis {a} is not a positive finite number", self.spacing[a]));
             }
         }
         if self.tile.iter().product::<usize>() > MAX_TILE_ELEMS {
-            return bad(format!(
-                "tile {:?} holds more than {MAX_TILE_ELEMS} samples",
-                self.tile
-            ));
+            return bad(format!("tile {:?} holds more than {MAX_TILE_ELEMS} samples", self.tile));
         }
         // With extents ≤ 2^24 the voxel count fits in 72 bits at most, so check it explicitly.
-        let n = self
-            .dims
-            .iter()
-            .try_fold(1u64, |acc, &d| acc.checked_mul(d as u64));
+        let n = self.dims.iter().try_fold(1u64, |acc, &d| acc.checked_mul(d as u64));
         match n {
             Some(n) if n <= (1u64 << 48) => {}
             _ => return bad(format!("stored dims {:?} are absurdly large", self.dims)),
@@ -153,16 +132,10 @@ impl FvsHeader {
             return bad("mean or value range is not finite".into());
         }
         if self.value_min > self.value_max {
-            return bad(format!(
-                "value range [{}, {}] is reversed",
-                self.value_min, self.value_max
-            ));
+            return bad(format!("value range [{}, {}] is reversed", self.value_min, self.value_max));
         }
         if self.compression > 22 {
-            return bad(format!(
-                "zstd level {} out of range 0..=22",
-                self.compression
-            ));
+            return bad(format!("zstd level {} out of range 0..=22", self.compression));
         }
         Ok(())
     }
@@ -301,10 +274,7 @@ pub fn encode_header(h: &FvsHeader, l: &Layout) -> [u8; HEADER_LEN] {
 pub fn decode_header(path: &Path, buf: &[u8]) -> Result<(FvsHeader, Layout)> {
     let bad = |what: String| Error::invalid(path, what);
     if buf.len() < HEADER_LEN {
-        return Err(bad(format!(
-            "file is {} bytes, shorter than the {HEADER_LEN}-byte .fvs header",
-            buf.len()
-        )));
+        return Err(bad(format!("file is {} bytes, shorter than the {HEADER_LEN}-byte .fvs header", buf.len())));
     }
     let buf = &buf[..HEADER_LEN];
     if buf[..8] != MAGIC {
@@ -320,23 +290,16 @@ pub fn decode_header(path: &Path, buf: &[u8]) -> Result<(FvsHeader, Layout)> {
         return Err(bad(format!("bad endianness marker {marker:#010x}")));
     }
     if version != VERSION {
-        return Err(Error::unsupported(
-            path,
-            format!(".fvs version {version} (this build reads version {VERSION})"),
-        ));
+        return Err(Error::unsupported(path, format!(".fvs version {version} (this build reads version {VERSION})")));
     }
     let stored = u32::from_le_bytes(buf[HEADER_LEN - 4..].try_into().expect("4 bytes"));
     let crc = crc32fast::hash(&buf[..HEADER_LEN - 4]);
     if stored != crc {
-        return Err(bad(format!(
-            "header checksum mismatch (stored {stored:#010x}, computed {crc:#010x})"
-        )));
+        return Err(bad(format!("header checksum mismatch (stored {stored:#010x}, computed {crc:#010x})")));
     }
     let header_len = g.u32();
     if header_len as usize != HEADER_LEN {
-        return Err(bad(format!(
-            "header length {header_len}, expected {HEADER_LEN}"
-        )));
+        return Err(bad(format!("header length {header_len}, expected {HEADER_LEN}")));
     }
     let _flags = g.u32();
     let dims_orig = g.dims();
@@ -348,15 +311,10 @@ pub fn decode_header(path: &Path, buf: &[u8]) -> Result<(FvsHeader, Layout)> {
     let compression = g.u8();
     let sample = g.u8();
     let _ = g.u32();
-    let dtype = Dtype::from_code(dtype_code)
-        .ok_or_else(|| bad(format!("unknown input dtype code {dtype_code}")))?;
-    let window =
-        window_from_code(window_c).ok_or_else(|| bad(format!("unknown window code {window_c}")))?;
+    let dtype = Dtype::from_code(dtype_code).ok_or_else(|| bad(format!("unknown input dtype code {dtype_code}")))?;
+    let window = window_from_code(window_c).ok_or_else(|| bad(format!("unknown window code {window_c}")))?;
     if sample != 1 {
-        return Err(Error::unsupported(
-            path,
-            format!("sample type {sample} (only 1 = complex64)"),
-        ));
+        return Err(Error::unsupported(path, format!("sample type {sample} (only 1 = complex64)")));
     }
     let value_min = g.f64();
     let value_max = g.f64();

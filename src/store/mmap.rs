@@ -25,10 +25,7 @@ impl MappedFile {
         }
         // SAFETY: read-only private mapping; see the module header for truncation handling.
         let map = unsafe { MmapOptions::new().len(len).map(file)? };
-        Ok(MappedFile {
-            map: Some(map),
-            len,
-        })
+        Ok(MappedFile { map: Some(map), len })
     }
 
     pub fn len(&self) -> usize {

@@ -30,11 +30,7 @@ impl Summary {
     /// An empty summary (min = +inf, max = −inf everywhere) of `dims` stored voxels.
     pub fn new(dims: [usize; 3], brick: [usize; 3]) -> Summary {
         let counts = [0, 1, 2].map(|a| dims[a].div_ceil(brick[a]));
-        Summary {
-            brick,
-            counts,
-            minmax: vec![[f32::INFINITY, f32::NEG_INFINITY]; counts.iter().product()],
-        }
+        Summary { brick, counts, minmax: vec![[f32::INFINITY, f32::NEG_INFINITY]; counts.iter().product()] }
     }
 
     pub fn brick_index(&self, b: [usize; 3]) -> usize {
@@ -88,25 +84,15 @@ impl Summary {
         let minmax = bytes
             .chunks_exact(8)
             .map(|c| {
-                [
-                    f32::from_le_bytes(c[0..4].try_into().expect("4")),
-                    f32::from_le_bytes(c[4..8].try_into().expect("4")),
-                ]
+                [f32::from_le_bytes(c[0..4].try_into().expect("4")), f32::from_le_bytes(c[4..8].try_into().expect("4"))]
             })
             .collect();
-        Summary {
-            brick,
-            counts,
-            minmax,
-        }
+        Summary { brick, counts, minmax }
     }
 
     /// Bytes of the summary in memory and on disk.
     pub fn bytes_for(dims: [usize; 3], brick: [usize; 3]) -> u64 {
-        (0..3)
-            .map(|a| dims[a].div_ceil(brick[a]) as u64)
-            .product::<u64>()
-            * 8
+        (0..3).map(|a| dims[a].div_ceil(brick[a]) as u64).product::<u64>() * 8
     }
 }
 
@@ -143,15 +129,11 @@ impl Fvs {
         }
         let real_len = md.len();
         if real_len < HEADER_LEN as u64 {
-            return Err(bad(format!(
-                "file is {real_len} bytes, shorter than the {HEADER_LEN}-byte .fvs header"
-            )));
+            return Err(bad(format!("file is {real_len} bytes, shorter than the {HEADER_LEN}-byte .fvs header")));
         }
         let map_len = usize::try_from(real_len).map_err(|_| bad("file too large to map".into()))?;
         let map = MappedFile::map(&file, map_len).map_err(|e| Error::io(path, e))?;
-        let head = map
-            .get(0, HEADER_LEN)
-            .ok_or_else(|| bad("cannot read header".into()))?;
+        let head = map.get(0, HEADER_LEN).ok_or_else(|| bad("cannot read header".into()))?;
         let (header, layout) = header::decode_header(path, head)?;
         map.release(0, HEADER_LEN);
         if layout.file_len != real_len {
@@ -161,54 +143,33 @@ impl Fvs {
             )));
         }
         let n_tiles = header.num_tiles() as u64;
-        let n_summary = header
-            .summary_counts()
-            .iter()
-            .map(|&c| c as u64)
-            .product::<u64>();
+        let n_summary = header.summary_counts().iter().map(|&c| c as u64).product::<u64>();
         let want_index = n_tiles.checked_mul(INDEX_ENTRY_LEN as u64);
         let want_summary = n_summary.checked_mul(8);
         if want_index != Some(layout.index_len) {
-            return Err(bad(format!(
-                "index length {} does not match {n_tiles} tiles",
-                layout.index_len
-            )));
+            return Err(bad(format!("index length {} does not match {n_tiles} tiles", layout.index_len)));
         }
         if want_summary != Some(layout.summary_len) {
-            return Err(bad(format!(
-                "summary length {} does not match {n_summary} bricks",
-                layout.summary_len
-            )));
+            return Err(bad(format!("summary length {} does not match {n_summary} bricks", layout.summary_len)));
         }
         let within = |off: u64, len: u64, what: &str| -> Result<(usize, usize)> {
             match off.checked_add(len) {
-                Some(end) if off >= HEADER_LEN as u64 && end <= real_len => {
-                    Ok((off as usize, len as usize))
-                }
-                _ => Err(bad(format!(
-                    "{what} [{off}, +{len}) lies outside the {real_len}-byte file"
-                ))),
+                Some(end) if off >= HEADER_LEN as u64 && end <= real_len => Ok((off as usize, len as usize)),
+                _ => Err(bad(format!("{what} [{off}, +{len}) lies outside the {real_len}-byte file"))),
             }
         };
         let (io, il) = within(layout.index_offset, layout.index_len, "index")?;
         let (so, sl) = within(layout.summary_offset, layout.summary_len, "summary")?;
         if layout.data_offset % ALIGN != 0 || layout.data_offset < (io + il).max(so + sl) as u64 {
-            return Err(bad(format!(
-                "data offset {} is misaligned or overlaps the index",
-                layout.data_offset
-            )));
+            return Err(bad(format!("data offset {} is misaligned or overlaps the index", layout.data_offset)));
         }
-        let index_bytes = map
-            .get(io, il)
-            .ok_or_else(|| bad("index out of range".into()))?;
+        let index_bytes = map.get(io, il).ok_or_else(|| bad("index out of range".into()))?;
         if crc32fast::hash(index_bytes) != layout.index_crc {
             return Err(bad("index checksum mismatch".into()));
         }
         let index = header::decode_index(index_bytes);
         map.release(io, il);
-        let summary_bytes = map
-            .get(so, sl)
-            .ok_or_else(|| bad("summary out of range".into()))?;
+        let summary_bytes = map.get(so, sl).ok_or_else(|| bad("summary out of range".into()))?;
         if crc32fast::hash(summary_bytes) != layout.summary_crc {
             return Err(bad("summary checksum mismatch".into()));
         }
@@ -228,35 +189,17 @@ impl Fvs {
                 e.len > 0 && e.len <= zstd::zstd_safe::compress_bound(raw as usize) as u64
             };
             if !ok_len {
-                return Err(bad(format!(
-                    "tile {t:?} (#{i}): stored length {} is impossible (raw {raw})",
-                    e.len
-                )));
+                return Err(bad(format!("tile {t:?} (#{i}): stored length {} is impossible (raw {raw})", e.len)));
             }
             if e.offset % ALIGN != 0 || e.offset < prev_end {
-                return Err(bad(format!(
-                    "tile {t:?} (#{i}): offset {} misaligned or overlapping",
-                    e.offset
-                )));
+                return Err(bad(format!("tile {t:?} (#{i}): offset {} misaligned or overlapping", e.offset)));
             }
             match e.offset.checked_add(e.len) {
                 Some(end) if end <= real_len => prev_end = end,
-                _ => {
-                    return Err(bad(format!(
-                        "tile {t:?} (#{i}): [{}, +{}) lies outside the file",
-                        e.offset, e.len
-                    )))
-                }
+                _ => return Err(bad(format!("tile {t:?} (#{i}): [{}, +{}) lies outside the file", e.offset, e.len))),
             }
         }
-        Ok(Fvs {
-            path: path.to_path_buf(),
-            file,
-            header,
-            layout,
-            index,
-            summary,
-        })
+        Ok(Fvs { path: path.to_path_buf(), file, header, layout, index, summary })
     }
 
     pub fn header(&self) -> &FvsHeader {
@@ -286,18 +229,11 @@ impl Fvs {
     }
 
     fn check_len(&self) -> Result<()> {
-        let now = self
-            .file
-            .metadata()
-            .map_err(|e| Error::io(&self.path, e))?
-            .len();
+        let now = self.file.metadata().map_err(|e| Error::io(&self.path, e))?.len();
         if now != self.layout.file_len {
             return Err(Error::invalid(
                 &self.path,
-                format!(
-                    "file changed size since it was opened ({} → {now} bytes)",
-                    self.layout.file_len
-                ),
+                format!("file changed size since it was opened ({} → {now} bytes)", self.layout.file_len),
             ));
         }
         Ok(())
@@ -333,10 +269,7 @@ impl Fvs {
         let stored: &'a [u8] = sbuf;
         let crc = crc32fast::hash(stored);
         if crc != e.crc {
-            return Err(bad(format!(
-                "checksum mismatch (stored {:#010x}, computed {crc:#010x})",
-                e.crc
-            )));
+            return Err(bad(format!("checksum mismatch (stored {:#010x}, computed {crc:#010x})", e.crc)));
         }
         if self.header.compression == 0 {
             return Ok(stored);
@@ -353,9 +286,7 @@ impl Fvs {
             .decompress_to_buffer(stored, dbuf)
             .map_err(|e| bad(format!("zstd: {e}")))?;
         if n != raw_len || dbuf.len() != raw_len {
-            return Err(bad(format!(
-                "decompressed to {n} bytes, expected {raw_len}"
-            )));
+            return Err(bad(format!("decompressed to {n} bytes, expected {raw_len}")));
         }
         Ok(&dbuf[..])
     }

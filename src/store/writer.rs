@@ -30,23 +30,14 @@ pub fn samples_to_le_bytes(samples: &[C32], out: &mut Vec<u8>) {
 
 /// Encodes one tile's samples (tile layout: x fastest, then y, then z) at zstd `level` (0 = raw).
 /// `raw` is a reusable scratch buffer.
-pub fn encode_tile(
-    samples: &[C32],
-    level: u8,
-    raw: &mut Vec<u8>,
-    path: &Path,
-) -> Result<EncodedTile> {
+pub fn encode_tile(samples: &[C32], level: u8, raw: &mut Vec<u8>, path: &Path) -> Result<EncodedTile> {
     raw.clear();
     samples_to_le_bytes(samples, raw);
     let bytes = if level == 0 {
         raw.clone()
     } else {
-        zstd::bulk::compress(raw, level as i32).map_err(|e| {
-            Error::io(
-                path,
-                std::io::Error::other(format!("zstd compression failed: {e}")),
-            )
-        })?
+        zstd::bulk::compress(raw, level as i32)
+            .map_err(|e| Error::io(path, std::io::Error::other(format!("zstd compression failed: {e}"))))?
     };
     let crc = crc32fast::hash(&bytes);
     Ok(EncodedTile { bytes, crc })
@@ -70,17 +61,11 @@ impl FvsWriter {
     pub fn create(target: &Path, header: FvsHeader, summary: Summary) -> Result<FvsWriter> {
         header.validate(target)?;
         if summary.brick != header.summary_brick || summary.counts != header.summary_counts() {
-            return Err(Error::invalid(
-                target,
-                "summary shape does not match the header",
-            ));
+            return Err(Error::invalid(target, "summary shape does not match the header"));
         }
         let n_summary = summary.counts.iter().product::<usize>();
         if summary.minmax.len() != n_summary {
-            return Err(Error::invalid(
-                target,
-                "summary length does not match its counts",
-            ));
+            return Err(Error::invalid(target, "summary length does not match its counts"));
         }
         let n_tiles = header.num_tiles() as u64;
         let index_offset = HEADER_LEN as u64;
@@ -89,14 +74,7 @@ impl FvsWriter {
         let summary_len = n_summary as u64 * 8;
         let data_offset = header::align_up(summary_offset + summary_len)
             .ok_or_else(|| Error::invalid(target, "file layout overflows"))?;
-        let layout = Layout {
-            index_offset,
-            index_len,
-            summary_offset,
-            summary_len,
-            data_offset,
-            ..Default::default()
-        };
+        let layout = Layout { index_offset, index_len, summary_offset, summary_len, data_offset, ..Default::default() };
         let file = AtomicFile::create(target)?;
         Ok(FvsWriter {
             file,
@@ -123,28 +101,15 @@ impl FvsWriter {
         let i = self.entries.len();
         let target = self.file.target().to_path_buf();
         if i >= self.header.num_tiles() {
-            return Err(Error::invalid(
-                &target,
-                "more tiles written than the header declares",
-            ));
+            return Err(Error::invalid(&target, "more tiles written than the header declares"));
         }
         let raw_len = self.header.tile_raw_len(self.header.tile_coords(i));
         if self.header.compression == 0 && tile.bytes.len() != raw_len {
-            return Err(Error::invalid(
-                &target,
-                format!("tile {i}: {} bytes, expected {raw_len}", tile.bytes.len()),
-            ));
+            return Err(Error::invalid(&target, format!("tile {i}: {} bytes, expected {raw_len}", tile.bytes.len())));
         }
-        self.file
-            .file()
-            .write_all_at(&tile.bytes, self.pos)
-            .map_err(|e| Error::io(&target, e))?;
+        self.file.file().write_all_at(&tile.bytes, self.pos).map_err(|e| Error::io(&target, e))?;
         let len = tile.bytes.len() as u64;
-        self.entries.push(TileEntry {
-            offset: self.pos,
-            len,
-            crc: tile.crc,
-        });
+        self.entries.push(TileEntry { offset: self.pos, len, crc: tile.crc });
         self.written += len;
         self.pos = header::align_up(self.pos + len.max(1)).expect("file offsets fit in u64");
         Ok(())
@@ -157,11 +122,7 @@ impl FvsWriter {
         if self.entries.len() != self.header.num_tiles() {
             return Err(Error::invalid(
                 &target,
-                format!(
-                    "only {} of {} tiles were written",
-                    self.entries.len(),
-                    self.header.num_tiles()
-                ),
+                format!("only {} of {} tiles were written", self.entries.len(), self.header.num_tiles()),
             ));
         }
         let last = self.entries.last().expect("at least one tile");
@@ -175,20 +136,15 @@ impl FvsWriter {
         let f = self.file.file();
         let io = |e| Error::io(&target, e);
         f.set_len(file_len).map_err(io)?;
-        f.write_all_at(&index, self.layout.index_offset)
-            .map_err(io)?;
-        f.write_all_at(&summary, self.layout.summary_offset)
-            .map_err(io)?;
+        f.write_all_at(&index, self.layout.index_offset).map_err(io)?;
+        f.write_all_at(&summary, self.layout.summary_offset).map_err(io)?;
         f.write_all_at(&head, 0).map_err(io)?;
         {
             // Verify through the real reader, under the temporary name.
             let check = Fvs::open(self.file.path())?;
             check.verify_all()?;
             if check.header() != &self.header {
-                return Err(Error::invalid(
-                    &target,
-                    "header read back differs from the header written",
-                ));
+                return Err(Error::invalid(&target, "header read back differs from the header written"));
             }
         }
         self.file.commit()?;
@@ -207,34 +163,19 @@ pub fn max_file_len(h: &FvsHeader) -> u64 {
     let n_tiles = h.num_tiles() as u64;
     let n_summary = h.summary_counts().iter().product::<usize>() as u64;
     let mut total =
-        header::align_up(HEADER_LEN as u64 + n_tiles * INDEX_ENTRY_LEN as u64 + n_summary * 8)
-            .unwrap_or(u64::MAX);
+        header::align_up(HEADER_LEN as u64 + n_tiles * INDEX_ENTRY_LEN as u64 + n_summary * 8).unwrap_or(u64::MAX);
     let full = h.tile.iter().product::<usize>() * 8;
-    let per = if h.compression == 0 {
-        full
-    } else {
-        zstd::zstd_safe::compress_bound(full)
-    };
-    total = total
-        .saturating_add(n_tiles.saturating_mul(header::align_up(per as u64).unwrap_or(u64::MAX)));
+    let per = if h.compression == 0 { full } else { zstd::zstd_safe::compress_bound(full) };
+    total = total.saturating_add(n_tiles.saturating_mul(header::align_up(per as u64).unwrap_or(u64::MAX)));
     total
 }
 
 /// Writes a whole in-memory half-spectrum (`half`, x fastest over `header.half_dims()`) to `target`.
 /// The simple path used by tests and small volumes; `prep` streams tiles instead.
-pub fn write_spectrum(
-    target: &Path,
-    header: FvsHeader,
-    summary: Summary,
-    half: &[C32],
-) -> Result<u64> {
+pub fn write_spectrum(target: &Path, header: FvsHeader, summary: Summary, half: &[C32]) -> Result<u64> {
     let h = header.half_dims();
     if half.len() != h[0] * h[1] * h[2] {
-        return Err(Error::usage(format!(
-            "spectrum has {} samples, expected {:?}",
-            half.len(),
-            h
-        )));
+        return Err(Error::usage(format!("spectrum has {} samples, expected {:?}", half.len(), h)));
     }
     let mut w = FvsWriter::create(target, header, summary)?;
     let mut tile = Vec::new();

@@ -23,16 +23,10 @@ use std::path::{Path, PathBuf};
 const IMAGE_SOP_CLASSES: &[(&str, &str)] = &[
     ("1.2.840.10008.5.1.4.1.1.2", "CT Image Storage"),
     ("1.2.840.10008.5.1.4.1.1.2.1", "Enhanced CT Image Storage"),
-    (
-        "1.2.840.10008.5.1.4.1.1.2.2",
-        "Legacy Converted Enhanced CT Image Storage",
-    ),
+    ("1.2.840.10008.5.1.4.1.1.2.2", "Legacy Converted Enhanced CT Image Storage"),
     ("1.2.840.10008.5.1.4.1.1.4", "MR Image Storage"),
     ("1.2.840.10008.5.1.4.1.1.4.1", "Enhanced MR Image Storage"),
-    (
-        "1.2.840.10008.5.1.4.1.1.4.4",
-        "Legacy Converted Enhanced MR Image Storage",
-    ),
+    ("1.2.840.10008.5.1.4.1.1.4.4", "Legacy Converted Enhanced MR Image Storage"),
 ];
 
 /// One series found in a directory.
@@ -89,14 +83,10 @@ fn dcm_err(path: &Path, what: impl std::fmt::Display) -> Error {
 }
 
 fn get_str(o: &InMemDicomObject, tag: dicom_core::Tag) -> Option<String> {
-    o.get(tag)
-        .and_then(|e| e.to_str().ok())
-        .map(|s| s.trim_end_matches(['\0', ' ']).trim().to_string())
+    o.get(tag).and_then(|e| e.to_str().ok()).map(|s| s.trim_end_matches(['\0', ' ']).trim().to_string())
 }
 fn get_f64s(o: &InMemDicomObject, tag: dicom_core::Tag) -> Option<Vec<f64>> {
-    o.get(tag)
-        .and_then(|e| e.to_multi_float64().ok())
-        .filter(|v| !v.is_empty())
+    o.get(tag).and_then(|e| e.to_multi_float64().ok()).filter(|v| !v.is_empty())
 }
 fn get_u32(o: &InMemDicomObject, tag: dicom_core::Tag) -> Option<u32> {
     o.get(tag).and_then(|e| e.to_int::<u32>().ok())
@@ -107,12 +97,11 @@ fn item(o: &InMemDicomObject, seq: dicom_core::Tag) -> Option<&InMemDicomObject>
 }
 
 fn arr<const N: usize>(v: Option<Vec<f64>>) -> Option<[f64; N]> {
-    v.filter(|v| v.len() >= N && v.iter().all(|x| x.is_finite()))
-        .map(|v| {
-            let mut a = [0.0; N];
-            a.copy_from_slice(&v[..N]);
-            a
-        })
+    v.filter(|v| v.len() >= N && v.iter().all(|x| x.is_finite())).map(|v| {
+        let mut a = [0.0; N];
+        a.copy_from_slice(&v[..N]);
+        a
+    })
 }
 
 /// Reads the file meta group: the transfer syntax UID and, when its pixel data cannot be decoded
@@ -120,28 +109,19 @@ fn arr<const N: usize>(v: Option<Vec<f64>>) -> Option<[f64; N]> {
 /// cannot even be parsed is an error at once.
 fn check_transfer_syntax(path: &Path) -> Result<(String, Option<String>)> {
     let mut f = BufReader::new(File::open(path).map_err(|e| Error::io(path, e))?);
-    f.seek(SeekFrom::Start(128))
-        .map_err(|e| Error::io(path, e))?;
+    f.seek(SeekFrom::Start(128)).map_err(|e| Error::io(path, e))?;
     let meta = dicom_object::meta::FileMetaTable::from_reader(&mut f)
         .map_err(|e| dcm_err(path, format!("bad file meta group: {e}")))?;
     let ts = meta.transfer_syntax().to_string();
     match TransferSyntaxRegistry.get(&ts) {
-        None => Err(Error::unsupported(
-            path,
-            format!("DICOM transfer syntax {ts} is unknown"),
-        )),
+        None => Err(Error::unsupported(path, format!("DICOM transfer syntax {ts} is unknown"))),
         Some(t) if t.is_unsupported() || !t.can_decode_dataset() => Err(Error::unsupported(
             path,
-            format!(
-                "DICOM transfer syntax {ts} ({}) cannot be read by this build",
-                t.name()
-            ),
+            format!("DICOM transfer syntax {ts} ({}) cannot be read by this build", t.name()),
         )),
         Some(t) if !t.can_decode_all() => {
-            let why = format!(
-                "DICOM transfer syntax {ts} ({}): its pixel data cannot be decoded by this build",
-                t.name()
-            );
+            let why =
+                format!("DICOM transfer syntax {ts} ({}): its pixel data cannot be decoded by this build", t.name());
             Ok((ts, Some(why)))
         }
         Some(_) => Ok((ts, None)),
@@ -154,41 +134,28 @@ fn read_header(path: &Path) -> Result<Option<FileHeader>> {
         .read_until(tags::PIXEL_DATA)
         .open_file(path)
         .map_err(|e| dcm_err(path, format!("cannot read the header: {e}")))?;
-    let sop_class = obj
-        .meta()
-        .media_storage_sop_class_uid()
-        .trim_end_matches(['\0', ' '])
-        .to_string();
+    let sop_class = obj.meta().media_storage_sop_class_uid().trim_end_matches(['\0', ' ']).to_string();
     let o: &InMemDicomObject = &obj;
     let sop_class = get_str(o, tags::SOP_CLASS_UID).unwrap_or(sop_class);
     if !IMAGE_SOP_CLASSES.iter().any(|(u, _)| *u == sop_class) {
         return Ok(None);
     }
-    let need_u32 = |tag, name: &str| {
-        get_u32(o, tag).ok_or_else(|| dcm_err(path, format!("missing or bad {name}")))
-    };
+    let need_u32 = |tag, name: &str| get_u32(o, tag).ok_or_else(|| dcm_err(path, format!("missing or bad {name}")));
     let rows = need_u32(tags::ROWS, "Rows")?;
     let cols = need_u32(tags::COLUMNS, "Columns")?;
     let spp = get_u32(o, tags::SAMPLES_PER_PIXEL).unwrap_or(1);
     if spp != 1 {
-        return Err(Error::unsupported(
-            path,
-            format!("DICOM SamplesPerPixel {spp} (only grey images)"),
-        ));
+        return Err(Error::unsupported(path, format!("DICOM SamplesPerPixel {spp} (only grey images)")));
     }
     let pi = get_str(o, tags::PHOTOMETRIC_INTERPRETATION).unwrap_or_else(|| "MONOCHROME2".into());
     if pi != "MONOCHROME1" && pi != "MONOCHROME2" {
-        return Err(Error::unsupported(
-            path,
-            format!("DICOM PhotometricInterpretation {pi}"),
-        ));
+        return Err(Error::unsupported(path, format!("DICOM PhotometricInterpretation {pi}")));
     }
     // Clamp before narrowing so that absurd values fail the check below instead of wrapping.
     let small = |v: u32| v.min(u16::MAX as u32) as u16;
     let bits_allocated = small(need_u32(tags::BITS_ALLOCATED, "BitsAllocated")?);
     let bits_stored = small(get_u32(o, tags::BITS_STORED).unwrap_or(bits_allocated as u32));
-    let high_bit =
-        small(get_u32(o, tags::HIGH_BIT).unwrap_or((bits_stored as u32).saturating_sub(1)));
+    let high_bit = small(get_u32(o, tags::HIGH_BIT).unwrap_or((bits_stored as u32).saturating_sub(1)));
     if !matches!(bits_allocated, 8 | 16 | 32)
         || bits_stored == 0
         || bits_stored > bits_allocated
@@ -212,17 +179,13 @@ fn read_header(path: &Path) -> Result<Option<FileHeader>> {
     };
     // Geometry: per-frame functional groups, then shared groups, then the top level.
     let shared = item(o, tags::SHARED_FUNCTIONAL_GROUPS_SEQUENCE);
-    let per_frame: Option<&[InMemDicomObject]> = o
-        .get(tags::PER_FRAME_FUNCTIONAL_GROUPS_SEQUENCE)
-        .and_then(|e| e.items());
+    let per_frame: Option<&[InMemDicomObject]> =
+        o.get(tags::PER_FRAME_FUNCTIONAL_GROUPS_SEQUENCE).and_then(|e| e.items());
     if let Some(pf) = per_frame {
         if pf.len() != frames as usize {
             return Err(dcm_err(
                 path,
-                format!(
-                    "PerFrameFunctionalGroupsSequence has {} items for {frames} frames",
-                    pf.len()
-                ),
+                format!("PerFrameFunctionalGroupsSequence has {} items for {frames} frames", pf.len()),
             ));
         }
     }
@@ -235,72 +198,43 @@ fn read_header(path: &Path) -> Result<Option<FileHeader>> {
     for k in 0..frames as usize {
         let fi = per_frame.and_then(|p| p.get(k));
         let from = |seq, tag| lookup(fi, seq, tag).or_else(|| lookup(shared, seq, tag));
-        let ipp = arr::<3>(
-            from(tags::PLANE_POSITION_SEQUENCE, tags::IMAGE_POSITION_PATIENT).or_else(|| {
-                if k == 0 || per_frame.is_none() {
-                    get_f64s(o, tags::IMAGE_POSITION_PATIENT)
-                } else {
-                    None
-                }
-            }),
-        );
+        let ipp = arr::<3>(from(tags::PLANE_POSITION_SEQUENCE, tags::IMAGE_POSITION_PATIENT).or_else(|| {
+            if k == 0 || per_frame.is_none() {
+                get_f64s(o, tags::IMAGE_POSITION_PATIENT)
+            } else {
+                None
+            }
+        }));
         // Classic files: top-level IPP belongs to frame 0 only (multi-frame without groups has none per frame).
-        let ipp = if per_frame.is_none() && frames > 1 && k > 0 {
-            None
-        } else {
-            ipp
-        };
+        let ipp = if per_frame.is_none() && frames > 1 && k > 0 { None } else { ipp };
         let iop = arr::<6>(
-            from(
-                tags::PLANE_ORIENTATION_SEQUENCE,
-                tags::IMAGE_ORIENTATION_PATIENT,
-            )
-            .or_else(|| get_f64s(o, tags::IMAGE_ORIENTATION_PATIENT)),
+            from(tags::PLANE_ORIENTATION_SEQUENCE, tags::IMAGE_ORIENTATION_PATIENT)
+                .or_else(|| get_f64s(o, tags::IMAGE_ORIENTATION_PATIENT)),
         );
         let pixel_spacing = arr::<2>(
-            from(tags::PIXEL_MEASURES_SEQUENCE, tags::PIXEL_SPACING)
-                .or_else(|| get_f64s(o, tags::PIXEL_SPACING)),
+            from(tags::PIXEL_MEASURES_SEQUENCE, tags::PIXEL_SPACING).or_else(|| get_f64s(o, tags::PIXEL_SPACING)),
         );
-        let slope = from(
-            tags::PIXEL_VALUE_TRANSFORMATION_SEQUENCE,
-            tags::RESCALE_SLOPE,
-        )
-        .and_then(|v| v.first().copied())
-        .or(top_slope)
-        .unwrap_or(1.0);
-        let intercept = from(
-            tags::PIXEL_VALUE_TRANSFORMATION_SEQUENCE,
-            tags::RESCALE_INTERCEPT,
-        )
-        .and_then(|v| v.first().copied())
-        .or(top_inter)
-        .unwrap_or(0.0);
+        let slope = from(tags::PIXEL_VALUE_TRANSFORMATION_SEQUENCE, tags::RESCALE_SLOPE)
+            .and_then(|v| v.first().copied())
+            .or(top_slope)
+            .unwrap_or(1.0);
+        let intercept = from(tags::PIXEL_VALUE_TRANSFORMATION_SEQUENCE, tags::RESCALE_INTERCEPT)
+            .and_then(|v| v.first().copied())
+            .or(top_inter)
+            .unwrap_or(0.0);
         if !(slope.is_finite() && intercept.is_finite() && slope != 0.0) {
-            return Err(dcm_err(
-                path,
-                format!("bad RescaleSlope {slope} / RescaleIntercept {intercept}"),
-            ));
+            return Err(dcm_err(path, format!("bad RescaleSlope {slope} / RescaleIntercept {intercept}")));
         }
-        frame_geo.push(FrameGeo {
-            ipp,
-            iop,
-            pixel_spacing,
-            slope,
-            intercept,
-        });
+        frame_geo.push(FrameGeo { ipp, iop, pixel_spacing, slope, intercept });
     }
     let slice_thickness = lookup(shared, tags::PIXEL_MEASURES_SEQUENCE, tags::SLICE_THICKNESS)
         .or_else(|| get_f64s(o, tags::SLICE_THICKNESS))
         .and_then(|v| v.first().copied())
         .filter(|v| v.is_finite() && *v > 0.0);
-    let spacing_between = lookup(
-        shared,
-        tags::PIXEL_MEASURES_SEQUENCE,
-        tags::SPACING_BETWEEN_SLICES,
-    )
-    .or_else(|| get_f64s(o, tags::SPACING_BETWEEN_SLICES))
-    .and_then(|v| v.first().copied())
-    .filter(|v| v.is_finite() && *v > 0.0);
+    let spacing_between = lookup(shared, tags::PIXEL_MEASURES_SEQUENCE, tags::SPACING_BETWEEN_SLICES)
+        .or_else(|| get_f64s(o, tags::SPACING_BETWEEN_SLICES))
+        .and_then(|v| v.first().copied())
+        .filter(|v| v.is_finite() && *v > 0.0);
     Ok(Some(FileHeader {
         path: path.to_path_buf(),
         ts,
@@ -336,20 +270,13 @@ fn scan_dir(dir: &Path) -> Result<Vec<FileHeader>> {
         }
     }
     if out.is_empty() {
-        return Err(Error::invalid(
-            dir,
-            "no DICOM CT or MR image files in the directory",
-        ));
+        return Err(Error::invalid(dir, "no DICOM CT or MR image files in the directory"));
     }
     Ok(out)
 }
 
 fn sop_name(uid: &str) -> String {
-    IMAGE_SOP_CLASSES
-        .iter()
-        .find(|(u, _)| *u == uid)
-        .map(|(_, n)| n.to_string())
-        .unwrap_or_else(|| uid.to_string())
+    IMAGE_SOP_CLASSES.iter().find(|(u, _)| *u == uid).map(|(_, n)| n.to_string()).unwrap_or_else(|| uid.to_string())
 }
 
 fn group(headers: &[FileHeader]) -> BTreeMap<String, Vec<usize>> {
@@ -377,10 +304,7 @@ fn series_info(headers: &[FileHeader], idx: &[usize]) -> SeriesInfo {
 /// The image series (CT/MR) in `dir`, by SeriesInstanceUID.
 pub fn list_series(dir: &Path) -> Result<Vec<SeriesInfo>> {
     let headers = scan_dir(dir)?;
-    Ok(group(&headers)
-        .values()
-        .map(|idx| series_info(&headers, idx))
-        .collect())
+    Ok(group(&headers).values().map(|idx| series_info(&headers, idx)).collect())
 }
 
 /// Where one plane's pixels are.
@@ -427,11 +351,7 @@ fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
+    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 }
 fn normalize(a: [f64; 3]) -> Option<[f64; 3]> {
     let n = dot(a, a).sqrt();
@@ -460,11 +380,7 @@ impl DicomReader {
                     dir,
                     format!(
                         "no DICOM series {uid}; the directory holds: {}",
-                        groups
-                            .values()
-                            .map(|i| describe(&series_info(&headers, i)))
-                            .collect::<Vec<_>>()
-                            .join("; ")
+                        groups.values().map(|i| describe(&series_info(&headers, i))).collect::<Vec<_>>().join("; ")
                     ),
                 )
             })?,
@@ -474,11 +390,7 @@ impl DicomReader {
                     format!(
                         "{} DICOM series in the directory, choose one by SeriesInstanceUID: {}",
                         groups.len(),
-                        groups
-                            .values()
-                            .map(|i| describe(&series_info(&headers, i)))
-                            .collect::<Vec<_>>()
-                            .join("; ")
+                        groups.values().map(|i| describe(&series_info(&headers, i))).collect::<Vec<_>>().join("; ")
                     ),
                 ))
             }
@@ -487,10 +399,7 @@ impl DicomReader {
         let chosen: Vec<FileHeader> = idx.iter().map(|&i| headers[i].clone()).collect();
         drop(headers);
         if chosen.len() > 1 && chosen.iter().any(|h| h.frames > 1) {
-            return Err(Error::unsupported(
-                dir,
-                "a series mixing several multi-frame files (open one file instead)",
-            ));
+            return Err(Error::unsupported(dir, "a series mixing several multi-frame files (open one file instead)"));
         }
         Self::build(dir, chosen)
     }
@@ -498,10 +407,7 @@ impl DicomReader {
     /// Opens one DICOM file (multi-frame, or a single slice).
     pub fn open_file(path: &Path) -> Result<DicomReader> {
         let h = read_header(path)?.ok_or_else(|| {
-            Error::unsupported(
-                path,
-                "DICOM object is not a CT or MR image (SOP class not supported)",
-            )
+            Error::unsupported(path, "DICOM object is not a CT or MR image (SOP class not supported)")
         })?;
         Self::build(path, vec![h])
     }
@@ -542,31 +448,22 @@ impl DicomReader {
             }
             for g in &h.frame_geo {
                 match (g.iop, g0.iop) {
-                    (Some(a), Some(b))
-                        if a.iter().zip(b.iter()).all(|(x, y)| (x - y).abs() < 1e-4) => {}
+                    (Some(a), Some(b)) if a.iter().zip(b.iter()).all(|(x, y)| (x - y).abs() < 1e-4) => {}
                     (None, None) => {}
                     (a, b) => {
                         return Err(dcm_err(
                             &h.path,
-                            format!(
-                                "ImageOrientationPatient {a:?} differs from {b:?} in {}",
-                                h0.path.display()
-                            ),
+                            format!("ImageOrientationPatient {a:?} differs from {b:?} in {}", h0.path.display()),
                         ))
                     }
                 }
                 match (g.pixel_spacing, g0.pixel_spacing) {
-                    (Some(a), Some(b))
-                        if (a[0] - b[0]).abs() <= 1e-6 * b[0]
-                            && (a[1] - b[1]).abs() <= 1e-6 * b[1] => {}
+                    (Some(a), Some(b)) if (a[0] - b[0]).abs() <= 1e-6 * b[0] && (a[1] - b[1]).abs() <= 1e-6 * b[1] => {}
                     (None, None) => {}
                     (a, b) => {
                         return Err(dcm_err(
                             &h.path,
-                            format!(
-                                "PixelSpacing {a:?} differs from {b:?} in {}",
-                                h0.path.display()
-                            ),
+                            format!("PixelSpacing {a:?} differs from {b:?} in {}", h0.path.display()),
                         ))
                     }
                 }
@@ -574,12 +471,7 @@ impl DicomReader {
         }
         let ps = match g0.pixel_spacing {
             Some(p) if p[0] > 0.0 && p[1] > 0.0 => p,
-            Some(p) => {
-                return Err(dcm_err(
-                    &h0.path,
-                    format!("PixelSpacing {p:?} is not positive"),
-                ))
-            }
+            Some(p) => return Err(dcm_err(&h0.path, format!("PixelSpacing {p:?} is not positive"))),
             None => [1.0, 1.0],
         };
         let (row_dir, col_dir) = match g0.iop {
@@ -591,9 +483,7 @@ impl DicomReader {
                     _ => {
                         return Err(dcm_err(
                             &h0.path,
-                            format!(
-                            "ImageOrientationPatient {iop:?} is not two orthogonal unit vectors"
-                        ),
+                            format!("ImageOrientationPatient {iop:?} is not two orthogonal unit vectors"),
                         ))
                     }
                 }
@@ -610,12 +500,7 @@ impl DicomReader {
         for (fi, h) in headers.iter().enumerate() {
             for (k, g) in h.frame_geo.iter().enumerate() {
                 items.push(Item {
-                    plane: PlaneRef {
-                        file: fi,
-                        frame: k as u32,
-                        slope: g.slope,
-                        intercept: g.intercept,
-                    },
+                    plane: PlaneRef { file: fi, frame: k as u32, slope: g.slope, intercept: g.intercept },
                     ipp: g.ipp,
                 });
             }
@@ -661,7 +546,10 @@ impl DicomReader {
                     } else {
                         format!(
                             "uneven slice spacing: {:.4} mm between {} and {}, the usual step is {:.4} mm",
-                            di, name(i), name(i + 1), median
+                            di,
+                            name(i),
+                            name(i + 1),
+                            median
                         )
                     };
                     return Err(dcm_err(source, what));
@@ -697,35 +585,18 @@ impl DicomReader {
         } else {
             sz = h0.spacing_between.or(h0.slice_thickness).unwrap_or(1.0);
         }
-        let dims = check_dims(
-            source,
-            [fmt.cols as u64, fmt.rows as u64, n as u64],
-            (fmt.bits_allocated / 8) as usize,
-        )?;
+        let dims = check_dims(source, [fmt.cols as u64, fmt.rows as u64, n as u64], (fmt.bits_allocated / 8) as usize)?;
         let origin = items[0].ipp.unwrap_or([0.0; 3]);
         let orientation = if g0.iop.is_some() {
-            Orientation {
-                axes: [row_dir, col_dir, normal],
-                origin,
-                source: OrientationSource::Dicom,
-            }
+            Orientation { axes: [row_dir, col_dir, normal], origin, source: OrientationSource::Dicom }
         } else {
             Orientation::assumed()
         };
         let planes: Vec<PlaneRef> = items.into_iter().map(|i| i.plane).collect();
         let files: Vec<PathBuf> = headers.iter().map(|h| h.path.clone()).collect();
-        let multi = if h0.frames > 1 {
-            Some(open_multiframe(h0, &fmt)?)
-        } else {
-            None
-        };
+        let multi = if h0.frames > 1 { Some(open_multiframe(h0, &fmt)?) } else { None };
         Ok(DicomReader {
-            meta: VolumeMeta {
-                dims,
-                spacing: [ps[1], ps[0], sz],
-                dtype: dtype_of(&fmt),
-                source: source.to_path_buf(),
-            },
+            meta: VolumeMeta { dims, spacing: [ps[1], ps[0], sz], dtype: dtype_of(&fmt), source: source.to_path_buf() },
             orientation,
             files,
             planes,
@@ -745,9 +616,7 @@ impl DicomReader {
     }
     /// File (and frame, 0-based) that plane `z` comes from.
     pub fn plane_source(&self, z: usize) -> Option<(&Path, u32)> {
-        self.planes
-            .get(z)
-            .map(|p| (self.files[p.file].as_path(), p.frame))
+        self.planes.get(z).map(|p| (self.files[p.file].as_path(), p.frame))
     }
 
     fn frame_bytes(&self) -> usize {
@@ -765,11 +634,7 @@ fn describe(s: &SeriesInfo) -> String {
         s.frames,
         s.columns,
         s.rows,
-        if s.description.is_empty() {
-            String::new()
-        } else {
-            format!(", \"{}\"", s.description)
-        }
+        if s.description.is_empty() { String::new() } else { format!(", \"{}\"", s.description) }
     )
 }
 
@@ -802,9 +667,7 @@ fn open_multiframe(h: &FileHeader, fmt: &PixelFormat) -> Result<MultiFrame> {
             }
         }
     }
-    let obj = OpenFileOptions::new()
-        .open_file(path)
-        .map_err(|e| dcm_err(path, format!("cannot read: {e}")))?;
+    let obj = OpenFileOptions::new().open_file(path).map_err(|e| dcm_err(path, format!("cannot read: {e}")))?;
     Ok(MultiFrame::Object(Box::new(obj)))
 }
 
@@ -812,18 +675,11 @@ fn open_multiframe(h: &FileHeader, fmt: &PixelFormat) -> Result<MultiFrame> {
 fn convert_pixels(fmt: &PixelFormat, data: &[u8], slope: f64, intercept: f64, out: &mut [f32]) {
     let shift = (fmt.high_bit + 1 - fmt.bits_stored) as u32;
     let bits = fmt.bits_stored as u32;
-    let mask: u64 = if bits >= 64 {
-        u64::MAX
-    } else {
-        (1u64 << bits) - 1
-    };
+    let mask: u64 = if bits >= 64 { u64::MAX } else { (1u64 << bits) - 1 };
     let conv = |raw: u64| -> f32 {
         let v = (raw >> shift) & mask;
-        let s = if fmt.signed && bits < 64 && (v >> (bits - 1)) & 1 == 1 {
-            v as i64 - (1i64 << bits)
-        } else {
-            v as i64
-        };
+        let s =
+            if fmt.signed && bits < 64 && (v >> (bits - 1)) & 1 == 1 { v as i64 - (1i64 << bits) } else { v as i64 };
         (s as f64 * slope + intercept) as f32
     };
     match fmt.bits_allocated {
@@ -845,12 +701,7 @@ fn convert_pixels(fmt: &PixelFormat, data: &[u8], slope: f64, intercept: f64, ou
     }
 }
 
-fn check_decoded(
-    path: &Path,
-    fmt: &PixelFormat,
-    d: &dicom_pixeldata::DecodedPixelData<'_>,
-    need: usize,
-) -> Result<()> {
+fn check_decoded(path: &Path, fmt: &PixelFormat, d: &dicom_pixeldata::DecodedPixelData<'_>, need: usize) -> Result<()> {
     if d.rows() != fmt.rows
         || d.columns() != fmt.cols
         || d.bits_allocated() != fmt.bits_allocated
@@ -873,10 +724,7 @@ fn check_decoded(
     if d.data().len() < need {
         return Err(dcm_err(
             path,
-            format!(
-                "pixel data has {} bytes, a frame needs {need} (truncated?)",
-                d.data().len()
-            ),
+            format!("pixel data has {} bytes, a frame needs {need} (truncated?)", d.data().len()),
         ));
     }
     Ok(())
@@ -894,9 +742,8 @@ impl PlaneReader for DicomReader {
         let fb = self.frame_bytes();
         match &mut self.multi {
             None => {
-                let obj = OpenFileOptions::new()
-                    .open_file(&path)
-                    .map_err(|e| dcm_err(&path, format!("cannot read: {e}")))?;
+                let obj =
+                    OpenFileOptions::new().open_file(&path).map_err(|e| dcm_err(&path, format!("cannot read: {e}")))?;
                 let d = obj
                     .decode_pixel_data_frame(0)
                     .map_err(|e| dcm_err(&path, format!("cannot decode pixel data: {e}")))?;
@@ -912,9 +759,9 @@ impl PlaneReader for DicomReader {
                 convert_pixels(&self.fmt, &self.buf, p.slope, p.intercept, out);
             }
             Some(MultiFrame::Object(obj)) => {
-                let d = obj.decode_pixel_data_frame(p.frame).map_err(|e| {
-                    dcm_err(&path, format!("cannot decode frame {}: {e}", p.frame + 1))
-                })?;
+                let d = obj
+                    .decode_pixel_data_frame(p.frame)
+                    .map_err(|e| dcm_err(&path, format!("cannot decode frame {}: {e}", p.frame + 1)))?;
                 check_decoded(&path, &self.fmt, &d, fb)?;
                 convert_pixels(&self.fmt, &d.data()[..fb], p.slope, p.intercept, out);
             }

@@ -77,16 +77,8 @@ impl Orientation {
     }
     /// Builds an orientation from a 3×4 voxel→world affine whose columns are spacing·direction,
     /// normalising the columns. `ras` converts from RAS (NIfTI) to LPS by negating x and y.
-    pub(crate) fn from_affine(
-        m: [[f64; 4]; 3],
-        ras: bool,
-        source: OrientationSource,
-    ) -> Option<Orientation> {
-        let sign = if ras {
-            [-1.0, -1.0, 1.0]
-        } else {
-            [1.0, 1.0, 1.0]
-        };
+    pub(crate) fn from_affine(m: [[f64; 4]; 3], ras: bool, source: OrientationSource) -> Option<Orientation> {
+        let sign = if ras { [-1.0, -1.0, 1.0] } else { [1.0, 1.0, 1.0] };
         let mut axes = [[0.0; 3]; 3];
         for (a, axis) in axes.iter_mut().enumerate() {
             let v = [m[0][a] * sign[0], m[1][a] * sign[1], m[2][a] * sign[2]];
@@ -100,11 +92,7 @@ impl Orientation {
         if origin.iter().any(|o| !o.is_finite()) {
             return None;
         }
-        Some(Orientation {
-            axes,
-            origin,
-            source,
-        })
+        Some(Orientation { axes, origin, source })
     }
 }
 
@@ -156,65 +144,40 @@ pub fn open_as(path: &Path, format: Format, opts: &FormatOptions) -> Result<Open
                 super::dicom::DicomReader::open_file(path)?
             };
             let orientation = r.orientation().clone();
-            Ok(Opened {
-                format,
-                reader: Box::new(r),
-                orientation,
-            })
+            Ok(Opened { format, reader: Box::new(r), orientation })
         }
         Format::Nifti => {
             let r = super::nifti::NiftiReader::open(path)?;
             let orientation = r.orientation().clone();
-            Ok(Opened {
-                format,
-                reader: Box::new(r),
-                orientation,
-            })
+            Ok(Opened { format, reader: Box::new(r), orientation })
         }
         Format::MetaImage => {
             let r = super::mhd::MetaImageReader::open(path)?;
             let orientation = r.orientation().clone();
-            Ok(Opened {
-                format,
-                reader: Box::new(r),
-                orientation,
-            })
+            Ok(Opened { format, reader: Box::new(r), orientation })
         }
         Format::Tiff => {
             let r = super::tiff::TiffReader::open(path)?;
             let orientation = r.orientation().clone();
-            Ok(Opened {
-                format,
-                reader: Box::new(r),
-                orientation,
-            })
+            Ok(Opened { format, reader: Box::new(r), orientation })
         }
         Format::OmeZarr => {
             let r = super::zarr::ZarrReader::open(path, opts.zarr_level)?;
             let orientation = r.orientation().clone();
-            Ok(Opened {
-                format,
-                reader: Box::new(r),
-                orientation,
-            })
+            Ok(Opened { format, reader: Box::new(r), orientation })
         }
     }
 }
 
 fn lower_name(path: &Path) -> String {
-    path.file_name()
-        .map(|n| n.to_string_lossy().to_lowercase())
-        .unwrap_or_default()
+    path.file_name().map(|n| n.to_string_lossy().to_lowercase()).unwrap_or_default()
 }
 
 /// Recognises a format by content first, extension second. `None` for anything else (including
 /// NRRD and raw, which `volume::open` handles).
 pub fn detect(path: &Path) -> Option<Format> {
     if path.is_dir() {
-        if path.join(".zattrs").is_file()
-            || path.join(".zgroup").is_file()
-            || path.join("zarr.json").is_file()
-        {
+        if path.join(".zattrs").is_file() || path.join(".zgroup").is_file() || path.join("zarr.json").is_file() {
             return Some(Format::OmeZarr);
         }
         let entries = super::tiff::list_dir_files(path).ok()?;
@@ -232,18 +195,12 @@ pub fn detect(path: &Path) -> Option<Format> {
     }
     let name = lower_name(path);
     let mut head = [0u8; 132];
-    let n = open_regular_nonblocking(path)
-        .and_then(|mut f| read_up_to(&mut f, &mut head))
-        .unwrap_or(0);
+    let n = open_regular_nonblocking(path).and_then(|mut f| read_up_to(&mut f, &mut head)).unwrap_or(0);
     let head = &head[..n];
     if n >= 132 && &head[128..132] == b"DICM" {
         return Some(Format::Dicom);
     }
-    if n >= 4
-        && (&head[..4] == b"II*\0"
-            || &head[..4] == b"MM\0*"
-            || &head[..4] == b"II+\0"
-            || &head[..4] == b"MM\0+")
+    if n >= 4 && (&head[..4] == b"II*\0" || &head[..4] == b"MM\0*" || &head[..4] == b"II+\0" || &head[..4] == b"MM\0+")
     {
         return Some(Format::Tiff);
     }
@@ -293,10 +250,7 @@ pub(crate) fn sniff_dicom(p: &Path) -> bool {
 /// whose handler only sets a flag); on a regular file the flag has no effect.
 pub(crate) fn open_regular_nonblocking(p: &Path) -> std::io::Result<File> {
     use std::os::unix::fs::OpenOptionsExt;
-    let f = std::fs::OpenOptions::new()
-        .read(true)
-        .custom_flags(libc::O_NONBLOCK)
-        .open(p)?;
+    let f = std::fs::OpenOptions::new().read(true).custom_flags(libc::O_NONBLOCK).open(p)?;
     if !f.metadata()?.is_file() {
         return Err(std::io::Error::new(
             std::io::ErrorKind::InvalidInput,
@@ -322,25 +276,14 @@ pub(crate) fn read_up_to(r: &mut impl Read, buf: &mut [u8]) -> std::io::Result<u
 
 /// Converts `out.len()` samples of `dtype` from `bytes` (which must hold exactly that many) to
 /// f32, as `value · slope + inter` (pass 1, 0 for no rescale).
-pub(crate) fn convert_samples(
-    bytes: &[u8],
-    dtype: Dtype,
-    big_endian: bool,
-    slope: f64,
-    inter: f64,
-    out: &mut [f32],
-) {
+pub(crate) fn convert_samples(bytes: &[u8], dtype: Dtype, big_endian: bool, slope: f64, inter: f64, out: &mut [f32]) {
     let sz = dtype.size();
     debug_assert_eq!(bytes.len(), out.len() * sz);
     macro_rules! conv {
         ($t:ty) => {{
             for (o, c) in out.iter_mut().zip(bytes.chunks_exact(sz)) {
                 let a: [u8; std::mem::size_of::<$t>()] = c.try_into().unwrap();
-                let v = if big_endian {
-                    <$t>::from_be_bytes(a)
-                } else {
-                    <$t>::from_le_bytes(a)
-                };
+                let v = if big_endian { <$t>::from_be_bytes(a) } else { <$t>::from_le_bytes(a) };
                 *o = v as f32;
             }
         }};
@@ -356,11 +299,7 @@ pub(crate) fn convert_samples(
         Dtype::F64 => {
             for (o, c) in out.iter_mut().zip(bytes.chunks_exact(8)) {
                 let a: [u8; 8] = c.try_into().unwrap();
-                let v = if big_endian {
-                    f64::from_be_bytes(a)
-                } else {
-                    f64::from_le_bytes(a)
-                };
+                let v = if big_endian { f64::from_be_bytes(a) } else { f64::from_le_bytes(a) };
                 // Rescale in f64 before narrowing.
                 *o = (v * slope + inter) as f32;
             }
@@ -374,11 +313,7 @@ pub(crate) fn convert_samples(
                 ($t:ty) => {{
                     for (o, c) in out.iter_mut().zip(bytes.chunks_exact(4)) {
                         let a: [u8; 4] = c.try_into().unwrap();
-                        let v = if big_endian {
-                            <$t>::from_be_bytes(a)
-                        } else {
-                            <$t>::from_le_bytes(a)
-                        };
+                        let v = if big_endian { <$t>::from_be_bytes(a) } else { <$t>::from_le_bytes(a) };
                         *o = (v as f64 * slope + inter) as f32;
                     }
                 }};
@@ -433,8 +368,7 @@ impl SeqStream {
 
     fn reopen(&mut self) -> Result<()> {
         let mut f = open_regular_nonblocking(&self.path).map_err(|e| Error::io(&self.path, e))?;
-        f.seek(SeekFrom::Start(self.file_offset))
-            .map_err(|e| Error::io(&self.path, e))?;
+        f.seek(SeekFrom::Start(self.file_offset)).map_err(|e| Error::io(&self.path, e))?;
         let b = BufReader::with_capacity(1 << 16, f);
         self.inner = Some(match self.compression {
             Compression::Gzip => Box::new(flate2::read::MultiGzDecoder::new(b)),
@@ -460,10 +394,7 @@ impl SeqStream {
                 ),
             )
         } else if self.compression != Compression::None {
-            Error::invalid(
-                &self.path,
-                format!("corrupt {what} at decoded offset {offset}: {e}"),
-            )
+            Error::invalid(&self.path, format!("corrupt {what} at decoded offset {offset}: {e}"))
         } else {
             Error::io(&self.path, e)
         }
@@ -476,9 +407,10 @@ impl SeqStream {
                 self.raw = Some(open_regular_nonblocking(&self.path).map_err(|e| Error::io(&self.path, e))?);
             }
             let f = self.raw.as_mut().unwrap();
-            let at = self.file_offset.checked_add(offset).ok_or_else(|| {
-                Error::invalid(&self.path, "data offset overflows 64 bits".to_string())
-            })?;
+            let at = self
+                .file_offset
+                .checked_add(offset)
+                .ok_or_else(|| Error::invalid(&self.path, "data offset overflows 64 bits".to_string()))?;
             let r = f.seek(SeekFrom::Start(at)).and_then(|_| f.read_exact(buf));
             return r.map_err(|e| self.stream_err(offset, buf.len(), e));
         }
@@ -542,27 +474,14 @@ pub(crate) fn check_dims(path: &Path, dims: [u64; 3], elem: usize) -> Result<[us
     if dims.iter().any(|&d| d == 0) {
         return Err(Error::invalid(path, format!("zero size in dims {dims:?}")));
     }
-    let total = crate::util::checked_product(
-        path,
-        "volume size",
-        &[dims[0], dims[1], dims[2], elem as u64],
-    )?;
+    let total = crate::util::checked_product(path, "volume size", &[dims[0], dims[1], dims[2], elem as u64])?;
     let _ = total;
     let plane = crate::util::checked_product(path, "plane size", &[dims[0], dims[1], elem as u64])?;
     // A plane buffer is allocated per read: refuse planes over 4 GiB (no real scan has them; a
     // corrupt header easily does).
     if plane > 1 << 32 {
-        return Err(Error::invalid(
-            path,
-            format!(
-                "plane of {}×{} voxels is implausibly large",
-                dims[0], dims[1]
-            ),
-        ));
+        return Err(Error::invalid(path, format!("plane of {}×{} voxels is implausibly large", dims[0], dims[1])));
     }
-    let to = |v: u64| {
-        usize::try_from(v)
-            .map_err(|_| Error::invalid(path, format!("size {v} does not fit in memory")))
-    };
+    let to = |v: u64| usize::try_from(v).map_err(|_| Error::invalid(path, format!("size {v} does not fit in memory")));
     Ok([to(dims[0])?, to(dims[1])?, to(dims[2])?])
 }

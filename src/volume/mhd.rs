@@ -4,8 +4,7 @@
 //! compressed data decodes sequentially.
 
 use super::formats::{
-    check_dims, check_plane_args, convert_samples, plane_offset, Compression, Orientation,
-    OrientationSource, SeqStream,
+    check_dims, check_plane_args, convert_samples, plane_offset, Compression, Orientation, OrientationSource, SeqStream,
 };
 use super::{Dtype, PlaneReader, VolumeMeta};
 use crate::{Error, Result};
@@ -38,9 +37,7 @@ fn parse_nums(path: &Path, key: &str, v: &str) -> Result<Vec<f64>> {
             t.parse::<f64>()
                 .ok()
                 .filter(|x| x.is_finite())
-                .ok_or_else(|| {
-                    Error::invalid(path, format!("MetaImage {key}: {t:?} is not a number"))
-                })
+                .ok_or_else(|| Error::invalid(path, format!("MetaImage {key}: {t:?} is not a number")))
         })
         .collect()
 }
@@ -59,18 +56,13 @@ impl MetaImageReader {
         let mut data_file = None;
         loop {
             line.clear();
-            let n = r
-                .read_until(b'\n', &mut line)
-                .map_err(|e| Error::io(path, e))?;
+            let n = r.read_until(b'\n', &mut line).map_err(|e| Error::io(path, e))?;
             if n == 0 {
                 break;
             }
             header_len += n as u64;
             if header_len > 1 << 20 {
-                return Err(Error::invalid(
-                    path,
-                    "MetaImage header longer than 1 MiB (no ElementDataFile line)",
-                ));
+                return Err(Error::invalid(path, "MetaImage header longer than 1 MiB (no ElementDataFile line)"));
             }
             let text = String::from_utf8_lossy(&line);
             let text = text.trim();
@@ -78,10 +70,7 @@ impl MetaImageReader {
                 continue;
             }
             let Some((k, v)) = text.split_once('=') else {
-                return Err(Error::invalid(
-                    path,
-                    format!("MetaImage header line without '=': {text:?}"),
-                ));
+                return Err(Error::invalid(path, format!("MetaImage header line without '=': {text:?}")));
             };
             let (k, v) = (k.trim().to_string(), v.trim().to_string());
             if k == "ElementDataFile" {
@@ -91,18 +80,12 @@ impl MetaImageReader {
             fields.insert(k, v);
         }
         let Some(data_file) = data_file else {
-            return Err(Error::invalid(
-                path,
-                "MetaImage header has no ElementDataFile line",
-            ));
+            return Err(Error::invalid(path, "MetaImage header has no ElementDataFile line"));
         };
         let get = |k: &str| fields.get(k).map(|s| s.as_str());
         if let Some(t) = get("ObjectType") {
             if !t.eq_ignore_ascii_case("Image") {
-                return Err(Error::unsupported(
-                    path,
-                    format!("MetaImage ObjectType {t} (only Image)"),
-                ));
+                return Err(Error::unsupported(path, format!("MetaImage ObjectType {t} (only Image)")));
             }
         }
         let ndims = get("NDims")
@@ -110,42 +93,26 @@ impl MetaImageReader {
             .parse::<usize>()
             .map_err(|_| Error::invalid(path, "MetaImage NDims is not an integer"))?;
         if !(1..=3).contains(&ndims) {
-            return Err(Error::unsupported(
-                path,
-                format!("MetaImage NDims = {ndims} (only 1 to 3)"),
-            ));
+            return Err(Error::unsupported(path, format!("MetaImage NDims = {ndims} (only 1 to 3)")));
         }
-        let ds = get("DimSize")
-            .ok_or_else(|| Error::invalid(path, "MetaImage header has no DimSize"))?;
+        let ds = get("DimSize").ok_or_else(|| Error::invalid(path, "MetaImage header has no DimSize"))?;
         let ds: Vec<u64> = ds
             .split_whitespace()
             .map(|t| {
-                t.parse::<u64>().map_err(|_| {
-                    Error::invalid(path, format!("MetaImage DimSize: {t:?} is not a size"))
-                })
+                t.parse::<u64>().map_err(|_| Error::invalid(path, format!("MetaImage DimSize: {t:?} is not a size")))
             })
             .collect::<Result<_>>()?;
         if ds.len() != ndims {
-            return Err(Error::invalid(
-                path,
-                format!(
-                    "MetaImage DimSize has {} values, NDims is {ndims}",
-                    ds.len()
-                ),
-            ));
+            return Err(Error::invalid(path, format!("MetaImage DimSize has {} values, NDims is {ndims}", ds.len())));
         }
         let mut dims = [1u64; 3];
         dims[..ndims].copy_from_slice(&ds);
         if let Some(c) = get("ElementNumberOfChannels") {
             if c.trim() != "1" {
-                return Err(Error::unsupported(
-                    path,
-                    format!("MetaImage ElementNumberOfChannels = {c} (only 1)"),
-                ));
+                return Err(Error::unsupported(path, format!("MetaImage ElementNumberOfChannels = {c} (only 1)")));
             }
         }
-        let et = get("ElementType")
-            .ok_or_else(|| Error::invalid(path, "MetaImage header has no ElementType"))?;
+        let et = get("ElementType").ok_or_else(|| Error::invalid(path, "MetaImage header has no ElementType"))?;
         let dtype = match et {
             "MET_UCHAR" => Dtype::U8,
             "MET_CHAR" => Dtype::I8,
@@ -155,12 +122,7 @@ impl MetaImageReader {
             "MET_INT" | "MET_LONG" => Dtype::I32,
             "MET_FLOAT" => Dtype::F32,
             "MET_DOUBLE" => Dtype::F64,
-            other => {
-                return Err(Error::unsupported(
-                    path,
-                    format!("MetaImage ElementType {other}"),
-                ))
-            }
+            other => return Err(Error::unsupported(path, format!("MetaImage ElementType {other}"))),
         };
         let dims = check_dims(path, dims, dtype.size())?;
         let mut spacing = [1.0f64; 3];
@@ -174,16 +136,11 @@ impl MetaImageReader {
             }
             spacing[..ndims].copy_from_slice(&s);
         }
-        let big_endian = get("ElementByteOrderMSB")
-            .or(get("BinaryDataByteOrderMSB"))
-            .map(parse_bool)
-            .unwrap_or(false);
+        let big_endian = get("ElementByteOrderMSB").or(get("BinaryDataByteOrderMSB")).map(parse_bool).unwrap_or(false);
         let compressed = get("CompressedData").map(parse_bool).unwrap_or(false);
         // Orientation: TransformMatrix (Rotation, Orientation) is row-major direction columns;
         // Offset (Position, Origin) is the first voxel centre. MetaImage is LPS by ITK convention.
-        let tm = get("TransformMatrix")
-            .or(get("Rotation"))
-            .or(get("Orientation"));
+        let tm = get("TransformMatrix").or(get("Rotation")).or(get("Orientation"));
         let off = get("Offset").or(get("Position")).or(get("Origin"));
         let orientation = if ndims == 3 && (tm.is_some() || off.is_some()) {
             let m = match tm {
@@ -195,25 +152,14 @@ impl MetaImageReader {
                 None => vec![0.0; 3],
             };
             if m.len() != 9 || o.len() != 3 {
-                return Err(Error::invalid(
-                    path,
-                    "MetaImage TransformMatrix needs 9 values and Offset 3",
-                ));
+                return Err(Error::invalid(path, "MetaImage TransformMatrix needs 9 values and Offset 3"));
             }
             // ITK writes the direction matrix D row by row with D's columns the axis directions:
             // the values are D[0][0] D[0][1] D[0][2] D[1][0] ... (MetaIO stores it transposed
             // for reading as columns: axis a's direction is (m[3a], m[3a+1], m[3a+2])).
-            let aff = [
-                [m[0], m[3], m[6], o[0]],
-                [m[1], m[4], m[7], o[1]],
-                [m[2], m[5], m[8], o[2]],
-            ];
-            Orientation::from_affine(aff, false, OrientationSource::MetaImage).ok_or_else(|| {
-                Error::invalid(
-                    path,
-                    "MetaImage TransformMatrix has a zero or non-finite axis",
-                )
-            })?
+            let aff = [[m[0], m[3], m[6], o[0]], [m[1], m[4], m[7], o[1]], [m[2], m[5], m[8], o[2]]];
+            Orientation::from_affine(aff, false, OrientationSource::MetaImage)
+                .ok_or_else(|| Error::invalid(path, "MetaImage TransformMatrix has a zero or non-finite axis"))?
         } else {
             Orientation::assumed()
         };
@@ -232,69 +178,54 @@ impl MetaImageReader {
         let total = crate::util::checked_product(
             path,
             "volume size",
-            &[
-                dims[0] as u64,
-                dims[1] as u64,
-                dims[2] as u64,
-                dtype.size() as u64,
-            ],
+            &[dims[0] as u64, dims[1] as u64, dims[2] as u64, dtype.size() as u64],
         )?;
-        let len = std::fs::metadata(&data_path)
-            .map_err(|e| Error::io(&data_path, e))?
-            .len();
+        let len = std::fs::metadata(&data_path).map_err(|e| Error::io(&data_path, e))?.len();
         let mut header_bytes = 0u64;
         if let Some(h) = get("HeaderSize") {
-            let h: i64 = h
-                .parse()
-                .map_err(|_| Error::invalid(path, "MetaImage HeaderSize is not an integer"))?;
+            let h: i64 = h.parse().map_err(|_| Error::invalid(path, "MetaImage HeaderSize is not an integer"))?;
             if h == -1 && !compressed {
                 // -1: the data is the last `total` bytes of the file.
-                header_bytes = len
-                    .checked_sub(file_offset.saturating_add(total))
-                    .ok_or_else(|| {
-                        Error::invalid(
-                            &data_path,
-                            format!("truncated MetaImage data: {len} bytes, need {total}"),
-                        )
-                    })?;
+                header_bytes = len.checked_sub(file_offset.saturating_add(total)).ok_or_else(|| {
+                    Error::invalid(&data_path, format!("truncated MetaImage data: {len} bytes, need {total}"))
+                })?;
             } else if h > 0 {
                 header_bytes = h as u64;
             }
         }
         let start = file_offset.saturating_add(header_bytes);
-        let compression = if compressed {
-            if let Some(cs) = get("CompressedDataSize") {
-                let cs: u64 = cs.parse().map_err(|_| {
-                    Error::invalid(path, "MetaImage CompressedDataSize is not an integer")
-                })?;
-                if len < start.saturating_add(cs) {
+        let compression =
+            if compressed {
+                if let Some(cs) = get("CompressedDataSize") {
+                    let cs: u64 = cs
+                        .parse()
+                        .map_err(|_| Error::invalid(path, "MetaImage CompressedDataSize is not an integer"))?;
+                    if len < start.saturating_add(cs) {
+                        return Err(Error::invalid(
+                            &data_path,
+                            format!(
+                                "truncated MetaImage data: CompressedDataSize {cs} but only {} bytes after the header",
+                                len.saturating_sub(start)
+                            ),
+                        ));
+                    }
+                }
+                Compression::Zlib
+            } else {
+                if len < start.saturating_add(total) {
                     return Err(Error::invalid(
                         &data_path,
-                        format!("truncated MetaImage data: CompressedDataSize {cs} but only {} bytes after the header", len.saturating_sub(start)),
-                    ));
-                }
-            }
-            Compression::Zlib
-        } else {
-            if len < start.saturating_add(total) {
-                return Err(Error::invalid(
-                    &data_path,
-                    format!(
+                        format!(
                         "truncated MetaImage data: {} bytes after offset {start}, header needs {total} ({}×{}×{}×{})",
                         len.saturating_sub(start),
                         dims[0], dims[1], dims[2], dtype.size()
                     ),
-                ));
-            }
-            Compression::None
-        };
+                    ));
+                }
+                Compression::None
+            };
         Ok(MetaImageReader {
-            meta: VolumeMeta {
-                dims,
-                spacing,
-                dtype,
-                source: path.to_path_buf(),
-            },
+            meta: VolumeMeta { dims, spacing, dtype, source: path.to_path_buf() },
             orientation,
             stream: SeqStream::new(&data_path, start, compression),
             big_endian,

@@ -33,9 +33,7 @@ impl Dtype {
     }
     pub fn from_code(c: u8) -> Option<Dtype> {
         use Dtype::*;
-        [U8, I8, U16, I16, U32, I32, F32, F64]
-            .get(c as usize)
-            .copied()
+        [U8, I8, U16, I16, U32, I32, F32, F64].get(c as usize).copied()
     }
     pub fn name(self) -> &'static str {
         match self {
@@ -142,14 +140,9 @@ pub fn detect(path: &Path) -> Result<Format> {
     let (file, _) = raw::open_regular(path)?;
     // Enough for every magic we know of (DICOM puts "DICM" at byte 128, NIfTI-1 its magic at 344).
     let mut magic = Vec::with_capacity(512);
-    file.take(512)
-        .read_to_end(&mut magic)
-        .map_err(|e| crate::Error::io(path, e))?;
+    file.take(512).read_to_end(&mut magic).map_err(|e| crate::Error::io(path, e))?;
     if magic.starts_with(b"NRRD000") {
         return Ok(Format::Nrrd);
     }
-    Err(crate::Error::unsupported(
-        path,
-        format!("unrecognised file format; supported formats: {SUPPORTED_FORMATS}"),
-    ))
+    Err(crate::Error::unsupported(path, format!("unrecognised file format; supported formats: {SUPPORTED_FORMATS}")))
 }

@@ -4,8 +4,8 @@
 //! `sizeof_hdr`); voxels stream sequentially, gzip included, without holding the volume.
 
 use super::formats::{
-    check_dims, check_plane_args, convert_samples, plane_offset, read_up_to, Compression,
-    Orientation, OrientationSource, SeqStream,
+    check_dims, check_plane_args, convert_samples, plane_offset, read_up_to, Compression, Orientation,
+    OrientationSource, SeqStream,
 };
 use super::{Dtype, PlaneReader, VolumeMeta};
 use crate::{Error, Result};
@@ -89,11 +89,7 @@ impl Rd<'_> {
     }
     fn f32(&self, o: usize) -> f64 {
         let a = self.b[o..o + 4].try_into().unwrap();
-        (if self.be {
-            f32::from_be_bytes(a)
-        } else {
-            f32::from_le_bytes(a)
-        }) as f64
+        (if self.be { f32::from_be_bytes(a) } else { f32::from_le_bytes(a) }) as f64
     }
     fn f64(&self, o: usize) -> f64 {
         let a = self.b[o..o + 8].try_into().unwrap();
@@ -121,17 +117,12 @@ impl NiftiHeader {
             _ => {
                 return Err(Error::invalid(
                     path,
-                    format!(
-                        "NIfTI sizeof_hdr is {le} (must be 348 for NIfTI-1 or 540 for NIfTI-2)"
-                    ),
+                    format!("NIfTI sizeof_hdr is {le} (must be 348 for NIfTI-1 or 540 for NIfTI-2)"),
                 ))
             }
         };
         if b.len() < size {
-            return Err(Error::invalid(
-                path,
-                format!("truncated NIfTI header: {} of {size} bytes", b.len()),
-            ));
+            return Err(Error::invalid(path, format!("truncated NIfTI header: {} of {size} bytes", b.len())));
         }
         let r = Rd { b, be: big_endian };
         let h = if size == 348 {
@@ -139,10 +130,7 @@ impl NiftiHeader {
             if magic != "n+1" && magic != "ni1" {
                 return Err(Error::invalid(
                     path,
-                    format!(
-                        "NIfTI-1 magic is {:?} (expected \"n+1\" or \"ni1\")",
-                        &b[344..348]
-                    ),
+                    format!("NIfTI-1 magic is {:?} (expected \"n+1\" or \"ni1\")", &b[344..348]),
                 ));
             }
             let mut dim = [0i64; 8];
@@ -183,10 +171,7 @@ impl NiftiHeader {
             if magic != "n+2" && magic != "ni2" {
                 return Err(Error::invalid(
                     path,
-                    format!(
-                        "NIfTI-2 magic is {:?} (expected \"n+2\" or \"ni2\")",
-                        &b[4..12]
-                    ),
+                    format!("NIfTI-2 magic is {:?} (expected \"n+2\" or \"ni2\")", &b[4..12]),
                 ));
             }
             let mut dim = [0i64; 8];
@@ -237,35 +222,30 @@ impl NiftiHeader {
             256 => (Dtype::I8, 8),
             512 => (Dtype::U16, 16),
             768 => (Dtype::U32, 32),
-            1 | 32 | 128 | 1024 | 1280 | 1536 | 1792 | 2048 | 2304 => {
-                return Err(Error::unsupported(
-                    path,
-                    format!(
-                        "NIfTI datatype {} ({}); supported: uint8, int8, int16, uint16, int32, uint32, float32, float64",
-                        self.datatype,
-                        match self.datatype {
-                            1 => "binary",
-                            32 => "complex64",
-                            128 => "rgb24",
-                            1024 => "int64",
-                            1280 => "uint64",
-                            1536 => "float128",
-                            1792 => "complex128",
-                            2048 => "complex256",
-                            _ => "rgba32",
-                        }
-                    ),
-                ))
-            }
+            1 | 32 | 128 | 1024 | 1280 | 1536 | 1792 | 2048 | 2304 => return Err(Error::unsupported(
+                path,
+                format!(
+                    "NIfTI datatype {} ({}); supported: uint8, int8, int16, uint16, int32, uint32, float32, float64",
+                    self.datatype,
+                    match self.datatype {
+                        1 => "binary",
+                        32 => "complex64",
+                        128 => "rgb24",
+                        1024 => "int64",
+                        1280 => "uint64",
+                        1536 => "float128",
+                        1792 => "complex128",
+                        2048 => "complex256",
+                        _ => "rgba32",
+                    }
+                ),
+            )),
             d => return Err(Error::invalid(path, format!("unknown NIfTI datatype code {d}"))),
         };
         if self.bitpix as i32 != bits {
             return Err(Error::invalid(
                 path,
-                format!(
-                    "NIfTI bitpix {} does not match datatype {} ({} bits)",
-                    self.bitpix, self.datatype, bits
-                ),
+                format!("NIfTI bitpix {} does not match datatype {} ({} bits)", self.bitpix, self.datatype, bits),
             ));
         }
         Ok(dt)
@@ -286,21 +266,9 @@ impl NiftiHeader {
             let qfac = if self.pixdim[0] < 0.0 { -1.0 } else { 1.0 };
             // Rotation matrix of the unit quaternion (NIfTI-1 header documentation, method 2).
             let r = [
-                [
-                    a * a + b * b - c * c - d * d,
-                    2.0 * (b * c - a * d),
-                    2.0 * (b * d + a * c),
-                ],
-                [
-                    2.0 * (b * c + a * d),
-                    a * a + c * c - b * b - d * d,
-                    2.0 * (c * d - a * b),
-                ],
-                [
-                    2.0 * (b * d - a * c),
-                    2.0 * (c * d + a * b),
-                    a * a + d * d - c * c - b * b,
-                ],
+                [a * a + b * b - c * c - d * d, 2.0 * (b * c - a * d), 2.0 * (b * d + a * c)],
+                [2.0 * (b * c + a * d), a * a + c * c - b * b - d * d, 2.0 * (c * d - a * b)],
+                [2.0 * (b * d - a * c), 2.0 * (c * d + a * b), a * a + d * d - c * c - b * b],
             ];
             let mut m = [[0.0; 4]; 3];
             for i in 0..3 {
@@ -337,12 +305,8 @@ fn read_header_bytes(path: &Path, gz: bool) -> Result<Vec<u8>> {
     let mut buf = vec![0u8; 540];
     let n = if gz {
         let mut d = flate2::read::MultiGzDecoder::new(BufReader::new(f));
-        read_up_to(&mut d, &mut buf).map_err(|e| {
-            Error::invalid(
-                path,
-                format!("corrupt gzip stream in the NIfTI header: {e}"),
-            )
-        })?
+        read_up_to(&mut d, &mut buf)
+            .map_err(|e| Error::invalid(path, format!("corrupt gzip stream in the NIfTI header: {e}")))?
     } else {
         read_up_to(&mut BufReader::new(f), &mut buf).map_err(|e| Error::io(path, e))?
     };
@@ -366,20 +330,14 @@ impl NiftiReader {
         let dtype = h.dtype(path)?;
         let nd = h.dim[0];
         if !(1..=7).contains(&nd) {
-            return Err(Error::invalid(
-                path,
-                format!("NIfTI dim[0] = {nd} (must be 1..7)"),
-            ));
+            return Err(Error::invalid(path, format!("NIfTI dim[0] = {nd} (must be 1..7)")));
         }
         let nd = nd as usize;
         let mut dims = [1u64; 3];
         for a in 0..nd.min(3) {
             let d = h.dim[a + 1];
             if d < 1 {
-                return Err(Error::invalid(
-                    path,
-                    format!("NIfTI dim[{}] = {d} (must be ≥ 1)", a + 1),
-                ));
+                return Err(Error::invalid(path, format!("NIfTI dim[{}] = {d} (must be ≥ 1)", a + 1)));
             }
             dims[a] = d as u64;
         }
@@ -403,11 +361,7 @@ impl NiftiReader {
                 if !(p.is_finite() && p > 0.0) {
                     return Err(Error::invalid(
                         path,
-                        format!(
-                            "NIfTI pixdim[{}] = {} (must be a positive spacing)",
-                            a + 1,
-                            h.pixdim[a + 1]
-                        ),
+                        format!("NIfTI pixdim[{}] = {} (must be a positive spacing)", a + 1, h.pixdim[a + 1]),
                     ));
                 }
                 spacing[a] = p;
@@ -434,37 +388,23 @@ impl NiftiReader {
             if !(h.vox_offset >= min - 4.0 && h.vox_offset.fract() == 0.0) {
                 return Err(Error::invalid(
                     path,
-                    format!(
-                        "NIfTI vox_offset {} is invalid (must be an integer ≥ {})",
-                        h.vox_offset,
-                        min as i64 - 4
-                    ),
+                    format!("NIfTI vox_offset {} is invalid (must be an integer ≥ {})", h.vox_offset, min as i64 - 4),
                 ));
             }
             (path.to_path_buf(), h.vox_offset, gz)
         };
         if !(data_offset >= 0.0 && data_offset.fract() == 0.0 && data_offset < 1e18) {
-            return Err(Error::invalid(
-                path,
-                format!("NIfTI vox_offset {data_offset} is invalid"),
-            ));
+            return Err(Error::invalid(path, format!("NIfTI vox_offset {data_offset} is invalid")));
         }
         let data_offset = data_offset as u64;
         let plane_bytes = dims[0] * dims[1] * dtype.size();
         let total = crate::util::checked_product(
             path,
             "volume size",
-            &[
-                dims[0] as u64,
-                dims[1] as u64,
-                dims[2] as u64,
-                dtype.size() as u64,
-            ],
+            &[dims[0] as u64, dims[1] as u64, dims[2] as u64, dtype.size() as u64],
         )?;
         if !data_gz {
-            let len = std::fs::metadata(&data_path)
-                .map_err(|e| Error::io(&data_path, e))?
-                .len();
+            let len = std::fs::metadata(&data_path).map_err(|e| Error::io(&data_path, e))?.len();
             let need = data_offset.checked_add(total).unwrap_or(u64::MAX);
             if len < need {
                 return Err(Error::invalid(
@@ -477,30 +417,14 @@ impl NiftiReader {
             }
         }
         let (slope, inter) = if h.scl_slope != 0.0 && h.scl_slope.is_finite() {
-            (
-                h.scl_slope,
-                if h.scl_inter.is_finite() {
-                    h.scl_inter
-                } else {
-                    0.0
-                },
-            )
+            (h.scl_slope, if h.scl_inter.is_finite() { h.scl_inter } else { 0.0 })
         } else {
             (1.0, 0.0)
         };
-        let compression = if data_gz {
-            Compression::Gzip
-        } else {
-            Compression::None
-        };
+        let compression = if data_gz { Compression::Gzip } else { Compression::None };
         let orientation = h.orientation();
         Ok(NiftiReader {
-            meta: VolumeMeta {
-                dims,
-                spacing,
-                dtype,
-                source: path.to_path_buf(),
-            },
+            meta: VolumeMeta { dims, spacing, dtype, source: path.to_path_buf() },
             stream: SeqStream::new(&data_path, 0, compression),
             header: h,
             orientation,
@@ -522,26 +446,15 @@ impl NiftiReader {
 }
 
 fn pair_image(hdr: &Path) -> Result<PathBuf> {
-    let name = hdr
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let stem = name
-        .strip_suffix(".gz")
-        .unwrap_or(&name)
-        .trim_end_matches(".hdr")
-        .trim_end_matches(".HDR")
-        .to_string();
+    let name = hdr.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let stem = name.strip_suffix(".gz").unwrap_or(&name).trim_end_matches(".hdr").trim_end_matches(".HDR").to_string();
     for ext in [".img", ".img.gz", ".IMG"] {
         let p = hdr.with_file_name(format!("{stem}{ext}"));
         if p.is_file() {
             return Ok(p);
         }
     }
-    Err(Error::invalid(
-        hdr,
-        format!("NIfTI header/image pair: {stem}.img not found beside the header"),
-    ))
+    Err(Error::invalid(hdr, format!("NIfTI header/image pair: {stem}.img not found beside the header")))
 }
 
 impl PlaneReader for NiftiReader {
@@ -553,14 +466,7 @@ impl PlaneReader for NiftiReader {
         let off = plane_offset(&self.meta.source, self.data_offset, z, self.plane_bytes)?;
         self.buf.resize(self.plane_bytes, 0);
         self.stream.read_at(off, &mut self.buf)?;
-        convert_samples(
-            &self.buf,
-            self.meta.dtype,
-            self.header.big_endian,
-            self.slope,
-            self.inter,
-            out,
-        );
+        convert_samples(&self.buf, self.meta.dtype, self.header.big_endian, self.slope, self.inter, out);
         Ok(())
     }
 }

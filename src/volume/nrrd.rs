@@ -9,9 +9,7 @@
 //! directory), `byte skip` (−1 for raw), `line skip`, comments and key/value pairs. Everything else
 //! that changes how bytes are read is refused with an `Unsupported` error naming it.
 
-use super::raw::{
-    check_plane_request, check_spacing, decode_samples, open_regular, volume_sizes, RawReader,
-};
+use super::raw::{check_plane_request, check_spacing, decode_samples, open_regular, volume_sizes, RawReader};
 use super::{Dtype, PlaneReader, VolumeMeta};
 use crate::{Error, Result};
 use std::fs::File;
@@ -64,17 +62,11 @@ fn bad(path: &Path, what: impl Into<String>) -> Error {
 }
 
 fn parse_dtype(path: &Path, s: &str) -> Result<Dtype> {
-    let norm = s
-        .split_whitespace()
-        .collect::<Vec<_>>()
-        .join(" ")
-        .to_ascii_lowercase();
+    let norm = s.split_whitespace().collect::<Vec<_>>().join(" ").to_ascii_lowercase();
     Ok(match norm.as_str() {
         "signed char" | "int8" | "int8_t" => Dtype::I8,
         "uchar" | "unsigned char" | "uint8" | "uint8_t" => Dtype::U8,
-        "short" | "short int" | "signed short" | "signed short int" | "int16" | "int16_t" => {
-            Dtype::I16
-        }
+        "short" | "short int" | "signed short" | "signed short int" | "int16" | "int16_t" => Dtype::I16,
         "ushort" | "unsigned short" | "unsigned short int" | "uint16" | "uint16_t" => Dtype::U16,
         "int" | "signed int" | "int32" | "int32_t" => Dtype::I32,
         "uint" | "unsigned int" | "uint32" | "uint32_t" => Dtype::U32,
@@ -91,12 +83,7 @@ fn parse_dtype(path: &Path, s: &str) -> Result<Dtype> {
         | "unsigned long long"
         | "unsigned long long int"
         | "uint64"
-        | "uint64_t" => {
-            return Err(Error::unsupported(
-                path,
-                format!("64-bit integer voxels (type: {s})"),
-            ))
-        }
+        | "uint64_t" => return Err(Error::unsupported(path, format!("64-bit integer voxels (type: {s})"))),
         "block" => return Err(Error::unsupported(path, "block voxels (type: block)")),
         _ => return Err(bad(path, format!("unknown NRRD type '{s}'"))),
     })
@@ -107,18 +94,14 @@ fn parse_encoding(path: &Path, s: &str) -> Result<Encoding> {
         "raw" => Ok(Encoding::Raw),
         "gzip" | "gz" => Ok(Encoding::Gzip),
         "ascii" | "text" | "txt" | "hex" | "bzip2" | "bz2" | "zstd" | "zrl" => {
-            Err(Error::unsupported(
-                path,
-                format!("NRRD encoding '{}' (fv reads raw and gzip)", s.trim()),
-            ))
+            Err(Error::unsupported(path, format!("NRRD encoding '{}' (fv reads raw and gzip)", s.trim())))
         }
         _ => Err(bad(path, format!("unknown NRRD encoding '{}'", s.trim()))),
     }
 }
 
 fn parse_num<T: std::str::FromStr>(path: &Path, field: &str, s: &str) -> Result<T> {
-    s.parse::<T>()
-        .map_err(|_| bad(path, format!("{field}: cannot parse '{s}'")))
+    s.parse::<T>().map_err(|_| bad(path, format!("{field}: cannot parse '{s}'")))
 }
 
 /// Parses a vector `(a,b,c)`; `none` gives `None`.
@@ -129,16 +112,8 @@ fn parse_vector(path: &Path, field: &str, s: &str) -> Result<Option<Vec<f64>>> {
     let inner = s
         .strip_prefix('(')
         .and_then(|t| t.strip_suffix(')'))
-        .ok_or_else(|| {
-            bad(
-                path,
-                format!("{field}: expected a vector like (1,0,0), found '{s}'"),
-            )
-        })?;
-    let v = inner
-        .split(',')
-        .map(|t| parse_num::<f64>(path, field, t.trim()))
-        .collect::<Result<Vec<_>>>()?;
+        .ok_or_else(|| bad(path, format!("{field}: expected a vector like (1,0,0), found '{s}'")))?;
+    let v = inner.split(',').map(|t| parse_num::<f64>(path, field, t.trim())).collect::<Result<Vec<_>>>()?;
     if v.iter().any(|x| !x.is_finite()) {
         return Err(bad(path, format!("{field}: non-finite component in '{s}'")));
     }
@@ -194,35 +169,23 @@ fn read_header_lines(path: &Path, file: &File, len: u64) -> Result<(Vec<String>,
     let mut buf = Vec::new();
     loop {
         buf.clear();
-        let n = r
-            .read_until(b'\n', &mut buf)
-            .map_err(|e| Error::io(path, e))?;
+        let n = r.read_until(b'\n', &mut buf).map_err(|e| Error::io(path, e))?;
         if n == 0 {
             if pos >= MAX_HEADER_BYTES {
-                return Err(bad(
-                    path,
-                    format!("NRRD header is longer than {MAX_HEADER_BYTES} bytes (no blank line)"),
-                ));
+                return Err(bad(path, format!("NRRD header is longer than {MAX_HEADER_BYTES} bytes (no blank line)")));
             }
             return Ok((lines, None));
         }
         pos += n as u64;
         let ended = buf.last() == Some(&b'\n');
-        let text = std::str::from_utf8(&buf).map_err(|_| {
-            bad(
-                path,
-                format!("NRRD header line {} is not text", lines.len() + 1),
-            )
-        })?;
+        let text = std::str::from_utf8(&buf)
+            .map_err(|_| bad(path, format!("NRRD header line {} is not text", lines.len() + 1)))?;
         let text = text.trim_end_matches(['\n', '\r']);
         if text.is_empty() && !lines.is_empty() {
             return Ok((lines, Some(pos)));
         }
         if !ended && pos >= MAX_HEADER_BYTES {
-            return Err(bad(
-                path,
-                format!("NRRD header is longer than {MAX_HEADER_BYTES} bytes (no blank line)"),
-            ));
+            return Err(bad(path, format!("NRRD header is longer than {MAX_HEADER_BYTES} bytes (no blank line)")));
         }
         lines.push(text.to_string());
     }
@@ -236,30 +199,20 @@ pub fn parse_header(path: &Path) -> Result<NrrdHeader> {
     let mut first = [0u8; 9];
     let n = {
         use std::os::unix::fs::FileExt;
-        file.read_at(&mut first, 0)
-            .map_err(|e| Error::io(path, e))?
+        file.read_at(&mut first, 0).map_err(|e| Error::io(path, e))?
     };
     let magic = String::from_utf8_lossy(&first[..n]);
     let magic = magic.trim_end_matches(['\n', '\r']);
-    let version = match magic
-        .strip_prefix("NRRD000")
-        .and_then(|v| v.parse::<u32>().ok())
-    {
+    let version = match magic.strip_prefix("NRRD000").and_then(|v| v.parse::<u32>().ok()) {
         Some(v @ 1..=5) => v,
         Some(v) => {
-            return Err(Error::unsupported(
-                path,
-                format!("NRRD format version {v} (fv reads NRRD0001..NRRD0005)"),
-            ))
+            return Err(Error::unsupported(path, format!("NRRD format version {v} (fv reads NRRD0001..NRRD0005)")))
         }
         None => return Err(bad(path, "not a NRRD file (missing NRRD000x magic)")),
     };
     let (lines, end) = read_header_lines(path, &file, len)?;
     if lines.first().map(String::as_str) != Some(magic) {
-        return Err(bad(
-            path,
-            "not a NRRD file (the first line must be exactly the NRRD000x magic)",
-        ));
+        return Err(bad(path, "not a NRRD file (the first line must be exactly the NRRD000x magic)"));
     }
 
     let mut dtype = None;
@@ -286,13 +239,7 @@ pub fn parse_header(path: &Path) -> Result<NrrdHeader> {
             }
         }
         let Some((field, desc)) = line.split_once(": ") else {
-            return Err(bad(
-                path,
-                format!(
-                    "NRRD header line {}: expected 'field: value', found '{line}'",
-                    no + 1
-                ),
-            ));
+            return Err(bad(path, format!("NRRD header line {}: expected 'field: value', found '{line}'", no + 1)));
         };
         let field = field.trim().to_ascii_lowercase();
         let desc = desc.trim();
@@ -304,18 +251,13 @@ pub fn parse_header(path: &Path) -> Result<NrrdHeader> {
             "dimension" => {
                 let d: usize = parse_num(path, "dimension", desc)?;
                 if !(d == 3 || d == 4) {
-                    return Err(bad(
-                        path,
-                        format!("dimension: fv reads 3D volumes, found dimension {d}"),
-                    ));
+                    return Err(bad(path, format!("dimension: fv reads 3D volumes, found dimension {d}")));
                 }
                 dimension = Some(d);
             }
             "sizes" => {
                 sizes = Some(
-                    desc.split_whitespace()
-                        .map(|t| parse_num::<u64>(path, "sizes", t))
-                        .collect::<Result<Vec<_>>>()?,
+                    desc.split_whitespace().map(|t| parse_num::<u64>(path, "sizes", t)).collect::<Result<Vec<_>>>()?,
                 )
             }
             "spacings" => {
@@ -340,32 +282,20 @@ pub fn parse_header(path: &Path) -> Result<NrrdHeader> {
                 )
             }
             "space origin" => {
-                origin = parse_vector(
-                    path,
-                    "space origin",
-                    &desc.split_whitespace().collect::<String>(),
-                )?;
+                origin = parse_vector(path, "space origin", &desc.split_whitespace().collect::<String>())?;
             }
             "endian" => {
                 endian = Some(match desc.to_ascii_lowercase().as_str() {
                     "little" => false,
                     "big" => true,
-                    _ => {
-                        return Err(bad(
-                            path,
-                            format!("endian: expected little or big, found '{desc}'"),
-                        ))
-                    }
+                    _ => return Err(bad(path, format!("endian: expected little or big, found '{desc}'"))),
                 })
             }
             "encoding" => encoding = Some(parse_encoding(path, desc)?),
             "data file" | "datafile" => {
                 let toks: Vec<&str> = desc.split_whitespace().collect();
                 if toks.first().is_some_and(|t| t.eq_ignore_ascii_case("list")) {
-                    return Err(Error::unsupported(
-                        path,
-                        "multi-file NRRD data (data file: LIST)",
-                    ));
+                    return Err(Error::unsupported(path, "multi-file NRRD data (data file: LIST)"));
                 }
                 if toks.len() > 1 && desc.contains('%') {
                     return Err(Error::unsupported(
@@ -382,10 +312,7 @@ pub fn parse_header(path: &Path) -> Result<NrrdHeader> {
             "byte skip" | "byteskip" => {
                 byte_skip = parse_num(path, "byte skip", desc)?;
                 if byte_skip < -1 {
-                    return Err(bad(
-                        path,
-                        format!("byte skip must be -1 or at least 0, found {byte_skip}"),
-                    ));
+                    return Err(bad(path, format!("byte skip must be -1 or at least 0, found {byte_skip}")));
                 }
             }
             "block size" | "blocksize" => {}
@@ -401,10 +328,7 @@ pub fn parse_header(path: &Path) -> Result<NrrdHeader> {
     if sizes.len() != dimension {
         return Err(bad(
             path,
-            format!(
-                "sizes: expected {dimension} sizes (dimension {dimension}), found {}",
-                sizes.len()
-            ),
+            format!("sizes: expected {dimension} sizes (dimension {dimension}), found {}", sizes.len()),
         ));
     }
     // A 4D volume is accepted only as a 3D volume with a leading axis of one sample (e.g. one
@@ -413,10 +337,7 @@ pub fn parse_header(path: &Path) -> Result<NrrdHeader> {
         if sizes[0] != 1 {
             return Err(Error::unsupported(
                 path,
-                format!(
-                    "4D NRRD with {} samples on axis 0 (fv reads scalar 3D volumes)",
-                    sizes[0]
-                ),
+                format!("4D NRRD with {} samples on axis 0 (fv reads scalar 3D volumes)", sizes[0]),
             ));
         }
         1
@@ -435,13 +356,7 @@ pub fn parse_header(path: &Path) -> Result<NrrdHeader> {
         Some(b) => b,
         None if dtype.size() == 1 => false,
         None => {
-            return Err(bad(
-                path,
-                format!(
-                    "NRRD header has no 'endian' field, required for {} data",
-                    dtype.name()
-                ),
-            ))
+            return Err(bad(path, format!("NRRD header has no 'endian' field, required for {} data", dtype.name())))
         }
     };
 
@@ -449,29 +364,17 @@ pub fn parse_header(path: &Path) -> Result<NrrdHeader> {
     let mut space_directions = None;
     if let Some(dirs) = &directions {
         if dirs.len() != dimension {
-            return Err(bad(
-                path,
-                format!(
-                    "space directions: expected {dimension} entries, found {}",
-                    dirs.len()
-                ),
-            ));
+            return Err(bad(path, format!("space directions: expected {dimension} entries, found {}", dirs.len())));
         }
         let mut m = [[0.0f64; 3]; 3];
         for a in 0..3 {
-            let v = dirs[first + a].as_ref().ok_or_else(|| {
-                bad(
-                    path,
-                    format!("space directions: spatial axis {a} is 'none'"),
-                )
-            })?;
+            let v = dirs[first + a]
+                .as_ref()
+                .ok_or_else(|| bad(path, format!("space directions: spatial axis {a} is 'none'")))?;
             if v.len() != 3 {
                 return Err(Error::unsupported(
                     path,
-                    format!(
-                        "space directions with {} components (fv reads 3D space)",
-                        v.len()
-                    ),
+                    format!("space directions with {} components (fv reads 3D space)", v.len()),
                 ));
             }
             m[a] = [v[0], v[1], v[2]];
@@ -480,10 +383,7 @@ pub fn parse_header(path: &Path) -> Result<NrrdHeader> {
         space_directions = Some(m);
     } else if let Some(sp) = &spacings {
         if sp.len() != dimension {
-            return Err(bad(
-                path,
-                format!("spacings: expected {dimension} values, found {}", sp.len()),
-            ));
+            return Err(bad(path, format!("spacings: expected {dimension} values, found {}", sp.len())));
         }
         for a in 0..3 {
             // A negative spacing only flips the axis direction; fv keeps index order.
@@ -493,12 +393,7 @@ pub fn parse_header(path: &Path) -> Result<NrrdHeader> {
     check_spacing(path, spacing)?;
     let space_origin = match origin {
         Some(o) if o.len() == 3 => Some([o[0], o[1], o[2]]),
-        Some(o) => {
-            return Err(Error::unsupported(
-                path,
-                format!("space origin with {} components", o.len()),
-            ))
-        }
+        Some(o) => return Err(Error::unsupported(path, format!("space origin with {} components", o.len()))),
         None => None,
     };
 
@@ -506,25 +401,20 @@ pub fn parse_header(path: &Path) -> Result<NrrdHeader> {
         return Err(bad(path, "byte skip -1 is only allowed with raw encoding"));
     }
 
-    let (data_path, data_start) =
-        match data_file {
-            Some(name) => {
-                let p = Path::new(&name);
-                let resolved = if p.is_absolute() {
-                    p.to_path_buf()
-                } else {
-                    path.parent().unwrap_or(Path::new(".")).join(p)
-                };
-                (resolved, 0)
+    let (data_path, data_start) = match data_file {
+        Some(name) => {
+            let p = Path::new(&name);
+            let resolved =
+                if p.is_absolute() { p.to_path_buf() } else { path.parent().unwrap_or(Path::new(".")).join(p) };
+            (resolved, 0)
+        }
+        None => match end {
+            Some(off) => (path.to_path_buf(), off),
+            None => {
+                return Err(bad(path, "NRRD header ends without a blank line and names no 'data file': no voxel data"))
             }
-            None => match end {
-                Some(off) => (path.to_path_buf(), off),
-                None => return Err(bad(
-                    path,
-                    "NRRD header ends without a blank line and names no 'data file': no voxel data",
-                )),
-            },
-        };
+        },
+    };
     let _ = total;
     Ok(NrrdHeader {
         version,
@@ -548,26 +438,16 @@ fn skip_lines(path: &Path, file: &File, start: u64, lines: u64) -> Result<u64> {
         return Ok(start);
     }
     let mut f = file;
-    f.seek(SeekFrom::Start(start))
-        .map_err(|e| Error::io(path, e))?;
+    f.seek(SeekFrom::Start(start)).map_err(|e| Error::io(path, e))?;
     let mut r = BufReader::new(f);
     let mut pos = start;
     let mut buf = Vec::new();
     for i in 0..lines {
         buf.clear();
         // Bounded line length: a binary file without newlines must not be read into memory whole.
-        let n = (&mut r)
-            .take(MAX_HEADER_BYTES)
-            .read_until(b'\n', &mut buf)
-            .map_err(|e| Error::io(path, e))?;
+        let n = (&mut r).take(MAX_HEADER_BYTES).read_until(b'\n', &mut buf).map_err(|e| Error::io(path, e))?;
         if n == 0 || buf.last() != Some(&b'\n') {
-            return Err(bad(
-                path,
-                format!(
-                    "line skip {lines}: data ends (or a line is too long) at line {}",
-                    i + 1
-                ),
-            ));
+            return Err(bad(path, format!("line skip {lines}: data ends (or a line is too long) at line {}", i + 1)));
         }
         pos += n as u64;
     }
@@ -583,13 +463,7 @@ struct GzipStream {
 
 enum Inner {
     Raw(RawReader),
-    Gzip {
-        stream: Option<GzipStream>,
-        buf: Vec<u8>,
-        gz_start: u64,
-        plane_bytes: usize,
-        total: u64,
-    },
+    Gzip { stream: Option<GzipStream>, buf: Vec<u8>, gz_start: u64, plane_bytes: usize, total: u64 },
 }
 
 /// A NRRD volume read plane by plane.
@@ -606,12 +480,8 @@ impl NrrdReader {
         let (file, len) = open_regular(&dp)?;
         let start = skip_lines(&dp, &file, header.data_start, header.line_skip)?;
         let (_, plane_bytes, total) = volume_sizes(path, header.dims, header.dtype)?;
-        let meta = VolumeMeta {
-            dims: header.dims,
-            spacing: header.spacing,
-            dtype: header.dtype,
-            source: path.to_path_buf(),
-        };
+        let meta =
+            VolumeMeta { dims: header.dims, spacing: header.spacing, dtype: header.dtype, source: path.to_path_buf() };
         let inner = match header.encoding {
             Encoding::Raw => {
                 let offset = if header.byte_skip == -1 {
@@ -620,9 +490,7 @@ impl NrrdReader {
                         bad(&dp, format!("byte skip -1: expected {total} bytes of {} data, the file has only {} after the header", header.dtype.name(), len.saturating_sub(start)))
                     })?
                 } else {
-                    start
-                        .checked_add(header.byte_skip as u64)
-                        .ok_or_else(|| bad(&dp, "byte skip overflows"))?
+                    start.checked_add(header.byte_skip as u64).ok_or_else(|| bad(&dp, "byte skip overflows"))?
                 };
                 Inner::Raw(RawReader::from_file(
                     path,
@@ -648,11 +516,7 @@ impl NrrdReader {
                 }
             }
         };
-        Ok(NrrdReader {
-            meta,
-            header,
-            inner,
-        })
+        Ok(NrrdReader { meta, header, inner })
     }
 
     pub fn header(&self) -> &NrrdHeader {
@@ -675,23 +539,14 @@ fn gzip_error(path: &Path, e: std::io::Error, got: u64, want: u64) -> Error {
 
 /// Opens a decoder at `start` and discards `skip` decompressed bytes (NRRD applies byte skip after
 /// decompression for compressed encodings).
-fn open_gzip(
-    path: &Path,
-    start: u64,
-    skip: u64,
-    total: u64,
-) -> Result<flate2::read::MultiGzDecoder<BufReader<File>>> {
+fn open_gzip(path: &Path, start: u64, skip: u64, total: u64) -> Result<flate2::read::MultiGzDecoder<BufReader<File>>> {
     let (mut file, _) = open_regular(path)?;
-    file.seek(SeekFrom::Start(start))
-        .map_err(|e| Error::io(path, e))?;
+    file.seek(SeekFrom::Start(start)).map_err(|e| Error::io(path, e))?;
     let mut dec = flate2::read::MultiGzDecoder::new(BufReader::with_capacity(1 << 16, file));
     let n = std::io::copy(&mut (&mut dec).take(skip), &mut std::io::sink())
         .map_err(|e| gzip_error(path, e, 0, skip + total))?;
     if n < skip {
-        return Err(bad(
-            path,
-            format!("gzip data ends after {n} bytes, inside the byte skip of {skip}"),
-        ));
+        return Err(bad(path, format!("gzip data ends after {n} bytes, inside the byte skip of {skip}")));
     }
     Ok(dec)
 }
@@ -703,14 +558,9 @@ fn check_gzip(path: &Path, file: &File, start: u64, len: u64, total: u64, skip: 
     use std::os::unix::fs::FileExt;
     let avail = len.saturating_sub(start);
     if avail < 18 {
-        return Err(bad(
-            path,
-            format!("gzip data is truncated: only {avail} bytes after the header"),
-        ));
+        return Err(bad(path, format!("gzip data is truncated: only {avail} bytes after the header")));
     }
-    let want = skip
-        .checked_add(total)
-        .ok_or_else(|| bad(path, "byte skip overflows"))?;
+    let want = skip.checked_add(total).ok_or_else(|| bad(path, "byte skip overflows"))?;
     if want / MAX_DEFLATE_RATIO > avail {
         return Err(bad(
             path,
@@ -718,17 +568,12 @@ fn check_gzip(path: &Path, file: &File, start: u64, len: u64, total: u64, skip: 
         ));
     }
     let mut magic = [0u8; 2];
-    file.read_exact_at(&mut magic, start)
-        .map_err(|e| Error::io(path, e))?;
+    file.read_exact_at(&mut magic, start).map_err(|e| Error::io(path, e))?;
     if magic != [0x1f, 0x8b] {
-        return Err(bad(
-            path,
-            "encoding is gzip but the data does not start with the gzip magic bytes",
-        ));
+        return Err(bad(path, "encoding is gzip but the data does not start with the gzip magic bytes"));
     }
     let mut foot = [0u8; 4];
-    file.read_exact_at(&mut foot, len - 4)
-        .map_err(|e| Error::io(path, e))?;
+    file.read_exact_at(&mut foot, len - 4).map_err(|e| Error::io(path, e))?;
     if u32::from_le_bytes(foot) as u64 == want & 0xffff_ffff {
         return Ok(());
     }
@@ -736,9 +581,7 @@ fn check_gzip(path: &Path, file: &File, start: u64, len: u64, total: u64, skip: 
     let mut got = 0u64;
     let mut buf = vec![0u8; 1 << 16];
     loop {
-        let n = dec
-            .read(&mut buf)
-            .map_err(|e| gzip_error(path, e, got, want))?;
+        let n = dec.read(&mut buf).map_err(|e| gzip_error(path, e, got, want))?;
         if n == 0 {
             break;
         }
@@ -748,11 +591,7 @@ fn check_gzip(path: &Path, file: &File, start: u64, len: u64, total: u64, skip: 
         }
     }
     if got != want {
-        let rel = if got < want {
-            "truncated or sizes too large"
-        } else {
-            "sizes too small"
-        };
+        let rel = if got < want { "truncated or sizes too large" } else { "sizes too small" };
         return Err(bad(
             path,
             format!(
@@ -776,25 +615,14 @@ impl PlaneReader for NrrdReader {
         let skip = self.header.byte_skip.max(0) as u64;
         match &mut self.inner {
             Inner::Raw(r) => r.read_plane(z, out),
-            Inner::Gzip {
-                stream,
-                buf,
-                gz_start,
-                plane_bytes,
-                total,
-            } => {
+            Inner::Gzip { stream, buf, gz_start, plane_bytes, total } => {
                 if stream.as_ref().map_or(true, |s| s.next_z > z) {
                     *stream = None;
-                    *stream = Some(GzipStream {
-                        decoder: open_gzip(dp, *gz_start, skip, *total)?,
-                        next_z: 0,
-                    });
+                    *stream = Some(GzipStream { decoder: open_gzip(dp, *gz_start, skip, *total)?, next_z: 0 });
                 }
                 let s = stream.as_mut().expect("stream just opened");
                 let nz = self.meta.dims[2];
-                if let Err(e) =
-                    advance_gzip(s, z, nz, buf, *plane_bytes, *total, dp, dtype, big, out)
-                {
+                if let Err(e) = advance_gzip(s, z, nz, buf, *plane_bytes, *total, dp, dtype, big, out) {
                     // A failed stream is in an unknown position: start over on the next request.
                     *stream = None;
                     return Err(e);
@@ -829,12 +657,7 @@ fn advance_gzip(
             read_full(&mut s.decoder, &mut chunk[..n])
                 .map_err(|(e, got)| gzip_error(dp, e, done + got as u64, total))?;
             if s.next_z == z {
-                decode_samples(
-                    dtype,
-                    big,
-                    &chunk[..n],
-                    &mut out[off / size..(off + n) / size],
-                );
+                decode_samples(dtype, big, &chunk[..n], &mut out[off / size..(off + n) / size]);
             }
             off += n;
         }
@@ -842,15 +665,9 @@ fn advance_gzip(
         if s.next_z == nz {
             // The stream must end exactly after the last plane.
             let mut one = [0u8; 1];
-            let extra = s
-                .decoder
-                .read(&mut one)
-                .map_err(|e| gzip_error(dp, e, total, total))?;
+            let extra = s.decoder.read(&mut one).map_err(|e| gzip_error(dp, e, total, total))?;
             if extra != 0 {
-                return Err(bad(
-                    dp,
-                    format!("gzip data holds more than the expected {total} bytes"),
-                ));
+                return Err(bad(dp, format!("gzip data holds more than the expected {total} bytes")));
             }
         }
     }
@@ -858,10 +675,7 @@ fn advance_gzip(
 }
 
 /// `read_exact` that reports how many bytes arrived before an error.
-fn read_full(
-    r: &mut impl Read,
-    buf: &mut [u8],
-) -> std::result::Result<(), (std::io::Error, usize)> {
+fn read_full(r: &mut impl Read, buf: &mut [u8]) -> std::result::Result<(), (std::io::Error, usize)> {
     let mut got = 0;
     while got < buf.len() {
         match r.read(&mut buf[got..]) {
@@ -901,18 +715,12 @@ pub fn write_header(
     }
     h.push_str(&format!("type: {t}\ndimension: 3\nspace dimension: 3\n"));
     h.push_str(&format!("sizes: {} {} {}\n", dims[0], dims[1], dims[2]));
-    h.push_str(&format!(
-        "space directions: ({},0,0) (0,{},0) (0,0,{})\n",
-        spacing[0], spacing[1], spacing[2]
-    ));
+    h.push_str(&format!("space directions: ({},0,0) (0,{},0) (0,0,{})\n", spacing[0], spacing[1], spacing[2]));
     h.push_str("kinds: domain domain domain\n");
     if dtype.size() > 1 {
         h.push_str("endian: little\n");
     }
     h.push_str("encoding: raw\n");
-    h.push_str(&format!(
-        "space origin: ({},{},{})\n\n",
-        origin[0], origin[1], origin[2]
-    ));
+    h.push_str(&format!("space origin: ({},{},{})\n\n", origin[0], origin[1], origin[2]));
     h
 }

@@ -53,20 +53,12 @@ fn check_regular(path: &Path, md: &std::fs::Metadata) -> Result<()> {
 /// Converts `bytes` (whole samples of `dtype`, in the given byte order) to f32 into `out`.
 /// `bytes.len()` must be `out.len() * dtype.size()`; callers size both from validated dims.
 pub fn decode_samples(dtype: Dtype, big_endian: bool, bytes: &[u8], out: &mut [f32]) {
-    assert_eq!(
-        bytes.len(),
-        out.len() * dtype.size(),
-        "decode_samples: length mismatch"
-    );
+    assert_eq!(bytes.len(), out.len() * dtype.size(), "decode_samples: length mismatch");
     macro_rules! conv {
         ($t:ty, $n:expr) => {
             for (o, c) in out.iter_mut().zip(bytes.chunks_exact($n)) {
                 let a: [u8; $n] = c.try_into().expect("chunk size");
-                let v = if big_endian {
-                    <$t>::from_be_bytes(a)
-                } else {
-                    <$t>::from_le_bytes(a)
-                };
+                let v = if big_endian { <$t>::from_be_bytes(a) } else { <$t>::from_le_bytes(a) };
                 *o = v as f32;
             }
         };
@@ -97,24 +89,16 @@ pub fn volume_sizes(path: &Path, dims: [usize; 3], dtype: Dtype) -> Result<(usiz
     if dims.contains(&0) {
         return Err(Error::invalid(
             path,
-            format!(
-                "every size must be positive, got {}x{}x{}",
-                dims[0], dims[1], dims[2]
-            ),
+            format!("every size must be positive, got {}x{}x{}", dims[0], dims[1], dims[2]),
         ));
     }
     let d: Vec<u64> = dims.iter().map(|&d| d as u64).collect();
     let plane = crate::util::checked_product(path, "plane size", &[d[0], d[1]])?;
-    let plane_bytes =
-        crate::util::checked_product(path, "plane size in bytes", &[plane, dtype.size() as u64])?;
+    let plane_bytes = crate::util::checked_product(path, "plane size in bytes", &[plane, dtype.size() as u64])?;
     let total = crate::util::checked_product(path, "volume size in bytes", &[plane_bytes, d[2]])?;
     let to_usize = |v: u64| {
-        usize::try_from(v).map_err(|_| {
-            Error::invalid(
-                path,
-                format!("plane of {v} voxels does not fit in memory addressing"),
-            )
-        })
+        usize::try_from(v)
+            .map_err(|_| Error::invalid(path, format!("plane of {v} voxels does not fit in memory addressing")))
     };
     Ok((to_usize(plane)?, to_usize(plane_bytes)?, total))
 }
@@ -123,10 +107,7 @@ pub fn volume_sizes(path: &Path, dims: [usize; 3], dtype: Dtype) -> Result<(usiz
 pub fn check_spacing(path: &Path, spacing: [f64; 3]) -> Result<()> {
     for (a, &s) in spacing.iter().enumerate() {
         if !(s.is_finite() && s > 0.0) {
-            return Err(Error::invalid(
-                path,
-                format!("spacing of axis {a} must be finite and positive, got {s}"),
-            ));
+            return Err(Error::invalid(path, format!("spacing of axis {a} must be finite and positive, got {s}")));
         }
     }
     Ok(())
@@ -147,28 +128,15 @@ impl RawReader {
     /// Opens a raw volume. `opts.dims` and `opts.dtype` are required; spacing defaults to 1,1,1.
     /// The file length must be exactly `header_bytes + voxels · dtype size`.
     pub fn open(path: &Path, opts: &RawOptions) -> Result<RawReader> {
-        let dims = opts.dims.ok_or_else(|| {
-            Error::usage("raw input needs its dimensions (e.g. --raw-dims 256,256,108)")
-        })?;
+        let dims =
+            opts.dims.ok_or_else(|| Error::usage("raw input needs its dimensions (e.g. --raw-dims 256,256,108)"))?;
         let dtype = opts.dtype.ok_or_else(|| {
-            Error::usage(
-                "raw input needs its voxel type (--raw-dtype u8|i8|u16|i16|u32|i32|f32|f64)",
-            )
+            Error::usage("raw input needs its voxel type (--raw-dtype u8|i8|u16|i16|u32|i32|f32|f64)")
         })?;
         let spacing = opts.spacing.unwrap_or([1.0; 3]);
         check_spacing(path, spacing)?;
         let (file, len) = open_regular(path)?;
-        Self::from_file(
-            path,
-            file,
-            len,
-            path,
-            dims,
-            dtype,
-            spacing,
-            opts.big_endian,
-            opts.header_bytes,
-        )
+        Self::from_file(path, file, len, path, dims, dtype, spacing, opts.big_endian, opts.header_bytes)
     }
 
     /// Builds a reader over an already opened data file whose voxels start at `offset`. `source` is
@@ -190,9 +158,7 @@ impl RawReader {
         if len < offset {
             return Err(Error::invalid(
                 data_path,
-                format!(
-                    "file is {len} bytes, shorter than the {offset}-byte header before the data"
-                ),
+                format!("file is {len} bytes, shorter than the {offset}-byte header before the data"),
             ));
         }
         let found = len - offset;
@@ -209,12 +175,7 @@ impl RawReader {
             ));
         }
         Ok(RawReader {
-            meta: VolumeMeta {
-                dims,
-                spacing,
-                dtype,
-                source: source.to_path_buf(),
-            },
+            meta: VolumeMeta { dims, spacing, dtype, source: source.to_path_buf() },
             file,
             data_path: data_path.to_path_buf(),
             big_endian,
@@ -265,10 +226,7 @@ impl PlaneReader for RawReader {
         let pos = self.offset + z as u64 * self.plane_bytes as u64;
         self.file.read_exact_at(&mut self.buf, pos).map_err(|e| {
             if e.kind() == std::io::ErrorKind::UnexpectedEof {
-                Error::invalid(
-                    &self.data_path,
-                    format!("file shrank while reading: plane {z} ends past its end"),
-                )
+                Error::invalid(&self.data_path, format!("file shrank while reading: plane {z} ends past its end"))
             } else {
                 Error::io(&self.data_path, e)
             }

@@ -70,18 +70,14 @@ fn terr(path: &Path, what: &str, e: tiff::TiffError) -> Error {
             Error::invalid(path, format!("truncated TIFF ({what})"))
         }
         tiff::TiffError::IoError(io) => Error::io(path, io),
-        tiff::TiffError::UnsupportedError(u) => {
-            Error::unsupported(path, format!("TIFF {what}: {u}"))
-        }
+        tiff::TiffError::UnsupportedError(u) => Error::unsupported(path, format!("TIFF {what}: {u}")),
         e => Error::invalid(path, format!("bad TIFF ({what}): {e}")),
     }
 }
 
 fn open_decoder(path: &Path) -> Result<Dec> {
     let f = File::open(path).map_err(|e| Error::io(path, e))?;
-    Ok(Decoder::new(BufReader::new(f))
-        .map_err(|e| terr(path, "header", e))?
-        .with_limits(Limits::unlimited()))
+    Ok(Decoder::new(BufReader::new(f)).map_err(|e| terr(path, "header", e))?.with_limits(Limits::unlimited()))
 }
 
 /// What one page declares.
@@ -98,20 +94,13 @@ fn page_info(path: &Path, d: &mut Dec, page: usize) -> Result<PageInfo> {
     let (width, height) = d.dimensions().map_err(|e| terr(path, &what, e))?;
     let colortype = d.colortype().map_err(|e| terr(path, &what, e))?;
     // One value per sample (a list for RGB): the first decides, mixed formats are refused by colortype.
-    let sample_format = match d
-        .find_tag(Tag::SampleFormat)
-        .map_err(|e| terr(path, &what, e))?
-    {
+    let sample_format = match d.find_tag(Tag::SampleFormat).map_err(|e| terr(path, &what, e))? {
         None => 1,
-        Some(v) => first_unsigned(&v)
-            .ok_or_else(|| Error::invalid(path, format!("TIFF {what}: bad SampleFormat {v:?}")))?,
+        Some(v) => {
+            first_unsigned(&v).ok_or_else(|| Error::invalid(path, format!("TIFF {what}: bad SampleFormat {v:?}")))?
+        }
     };
-    Ok(PageInfo {
-        width,
-        height,
-        colortype,
-        sample_format,
-    })
+    Ok(PageInfo { width, height, colortype, sample_format })
 }
 
 fn first_unsigned(v: &tiff::decoder::ifd::Value) -> Option<u16> {
@@ -149,11 +138,7 @@ fn page_dtype(path: &Path, p: &PageInfo) -> Result<Dtype> {
 
 /// ImageJ description fields (`key=value` lines).
 fn imagej_field(desc: &str, key: &str) -> Option<String> {
-    desc.lines().find_map(|l| {
-        l.strip_prefix(key)
-            .and_then(|r| r.strip_prefix('='))
-            .map(|v| v.trim().to_string())
-    })
+    desc.lines().find_map(|l| l.strip_prefix(key).and_then(|r| r.strip_prefix('=')).map(|v| v.trim().to_string()))
 }
 
 fn unit_to_mm(u: &str) -> Option<f64> {
@@ -181,18 +166,9 @@ fn page_spacing(path: &Path, d: &mut Dec) -> Result<([f64; 3], Option<u64>)> {
             _ => None,
         }
     };
-    let xr = d
-        .find_tag(Tag::XResolution)
-        .map_err(|e| terr(path, "XResolution", e))?
-        .and_then(rational);
-    let yr = d
-        .find_tag(Tag::YResolution)
-        .map_err(|e| terr(path, "YResolution", e))?
-        .and_then(rational);
-    let ru = d
-        .find_tag_unsigned::<u16>(Tag::ResolutionUnit)
-        .map_err(|e| terr(path, "ResolutionUnit", e))?
-        .unwrap_or(2);
+    let xr = d.find_tag(Tag::XResolution).map_err(|e| terr(path, "XResolution", e))?.and_then(rational);
+    let yr = d.find_tag(Tag::YResolution).map_err(|e| terr(path, "YResolution", e))?.and_then(rational);
+    let ru = d.find_tag_unsigned::<u16>(Tag::ResolutionUnit).map_err(|e| terr(path, "ResolutionUnit", e))?.unwrap_or(2);
     let desc = match d.find_tag(Tag::ImageDescription) {
         Ok(Some(v)) => v.into_string().unwrap_or_default(),
         _ => String::new(),
@@ -218,25 +194,16 @@ fn page_spacing(path: &Path, d: &mut Dec) -> Result<([f64; 3], Option<u64>)> {
                 if n > 1 {
                     return Err(Error::unsupported(
                         path,
-                        format!(
-                            "ImageJ hyperstack with {key}={n} (only one channel and time point)"
-                        ),
+                        format!("ImageJ hyperstack with {key}={n} (only one channel and time point)"),
                     ));
                 }
             }
         }
     }
-    let images = if imagej {
-        imagej_field(&desc, "images").and_then(|s| s.parse::<u64>().ok())
-    } else {
-        None
-    };
+    let images = if imagej { imagej_field(&desc, "images").and_then(|s| s.parse::<u64>().ok()) } else { None };
     for (a, s) in [sx, sy, sz].iter().enumerate() {
         if !(s.is_finite() && *s > 0.0) {
-            return Err(Error::invalid(
-                path,
-                format!("TIFF spacing along axis {a} is {s}"),
-            ));
+            return Err(Error::invalid(path, format!("TIFF spacing along axis {a} is {s}")));
         }
     }
     Ok(([sx, sy, sz], images))
@@ -246,11 +213,7 @@ enum Source {
     /// One file, page z is plane z.
     Pages { dec: Dec },
     /// ImageJ contiguous stack: raw planes from `offset` in the file's byte order.
-    Contiguous {
-        file: File,
-        offset: u64,
-        big_endian: bool,
-    },
+    Contiguous { file: File, offset: u64, big_endian: bool },
     /// One file per plane.
     Files { files: Vec<PathBuf> },
 }
@@ -276,8 +239,7 @@ impl TiffReader {
         let (spacing, images) = page_spacing(path, &mut dec)?;
         let mut pages = 1u64;
         while dec.more_images() {
-            dec.next_image()
-                .map_err(|e| terr(path, &format!("page {pages}"), e))?;
+            dec.next_image().map_err(|e| terr(path, &format!("page {pages}"), e))?;
             let p = page_info(path, &mut dec, pages as usize)?;
             if p != first {
                 return Err(Error::invalid(
@@ -290,11 +252,7 @@ impl TiffReader {
             }
             pages += 1;
         }
-        let dims = check_dims(
-            path,
-            [first.width as u64, first.height as u64, pages],
-            dtype.size(),
-        )?;
+        let dims = check_dims(path, [first.width as u64, first.height as u64, pages], dtype.size())?;
         let plane_bytes = (dims[0] * dims[1] * dtype.size()) as u64;
         let source = match images {
             Some(n) if n > 1 && pages == 1 => {
@@ -305,20 +263,11 @@ impl TiffReader {
                     .map_err(|e| terr(path, "Compression", e))?
                     .unwrap_or(1);
                 if comp != 1 {
-                    return Err(Error::unsupported(
-                        path,
-                        "compressed ImageJ contiguous stack",
-                    ));
+                    return Err(Error::unsupported(path, "compressed ImageJ contiguous stack"));
                 }
-                let offs = dec
-                    .get_tag_u64_vec(Tag::StripOffsets)
-                    .map_err(|e| terr(path, "StripOffsets", e))?;
-                let offset = *offs
-                    .first()
-                    .ok_or_else(|| Error::invalid(path, "TIFF without strip offsets"))?;
-                let len = std::fs::metadata(path)
-                    .map_err(|e| Error::io(path, e))?
-                    .len();
+                let offs = dec.get_tag_u64_vec(Tag::StripOffsets).map_err(|e| terr(path, "StripOffsets", e))?;
+                let offset = *offs.first().ok_or_else(|| Error::invalid(path, "TIFF without strip offsets"))?;
+                let len = std::fs::metadata(path).map_err(|e| Error::io(path, e))?.len();
                 let need = crate::util::checked_product(path, "stack size", &[plane_bytes, n])?
                     .checked_add(offset)
                     .unwrap_or(u64::MAX);
@@ -332,24 +281,11 @@ impl TiffReader {
                 let mut bo = [0u8; 2];
                 file.read_exact(&mut bo).map_err(|e| Error::io(path, e))?;
                 let big_endian = &bo == b"MM";
-                let dims = check_dims(
-                    path,
-                    [first.width as u64, first.height as u64, n],
-                    dtype.size(),
-                )?;
+                let dims = check_dims(path, [first.width as u64, first.height as u64, n], dtype.size())?;
                 return Ok(TiffReader {
-                    meta: VolumeMeta {
-                        dims,
-                        spacing,
-                        dtype,
-                        source: path.to_path_buf(),
-                    },
+                    meta: VolumeMeta { dims, spacing, dtype, source: path.to_path_buf() },
                     orientation: Orientation::assumed(),
-                    source: Source::Contiguous {
-                        file,
-                        offset,
-                        big_endian,
-                    },
+                    source: Source::Contiguous { file, offset, big_endian },
                     page: first,
                     buf: Vec::new(),
                 });
@@ -357,12 +293,7 @@ impl TiffReader {
             _ => Source::Pages { dec },
         };
         Ok(TiffReader {
-            meta: VolumeMeta {
-                dims,
-                spacing,
-                dtype,
-                source: path.to_path_buf(),
-            },
+            meta: VolumeMeta { dims, spacing, dtype, source: path.to_path_buf() },
             orientation: Orientation::assumed(),
             source,
             page: first,
@@ -372,18 +303,13 @@ impl TiffReader {
 
     /// Opens a directory of single-page TIFF slices, slice z = the z-th name in natural order.
     pub fn open_dir(dir: &Path) -> Result<TiffReader> {
-        let mut files: Vec<PathBuf> = list_dir_files(dir)?
-            .into_iter()
-            .filter(|p| super::formats::is_tiff_name(p))
-            .collect();
+        let mut files: Vec<PathBuf> =
+            list_dir_files(dir)?.into_iter().filter(|p| super::formats::is_tiff_name(p)).collect();
         if files.is_empty() {
             return Err(Error::invalid(dir, "no .tif/.tiff files in the directory"));
         }
         files.sort_by(|a, b| {
-            natural_cmp(
-                &a.file_name().unwrap().to_string_lossy(),
-                &b.file_name().unwrap().to_string_lossy(),
-            )
+            natural_cmp(&a.file_name().unwrap().to_string_lossy(), &b.file_name().unwrap().to_string_lossy())
         });
         let mut dec = open_decoder(&files[0])?;
         let first = page_info(&files[0], &mut dec, 0)?;
@@ -397,24 +323,22 @@ impl TiffReader {
                     f,
                     format!(
                         "slice is {}×{} {:?} (SampleFormat {}), {} is {}×{} {:?} (SampleFormat {}): inconsistent sizes",
-                        p.width, p.height, p.colortype, p.sample_format,
-                        files[0].display(), first.width, first.height, first.colortype, first.sample_format
+                        p.width,
+                        p.height,
+                        p.colortype,
+                        p.sample_format,
+                        files[0].display(),
+                        first.width,
+                        first.height,
+                        first.colortype,
+                        first.sample_format
                     ),
                 ));
             }
         }
-        let dims = check_dims(
-            dir,
-            [first.width as u64, first.height as u64, files.len() as u64],
-            dtype.size(),
-        )?;
+        let dims = check_dims(dir, [first.width as u64, first.height as u64, files.len() as u64], dtype.size())?;
         Ok(TiffReader {
-            meta: VolumeMeta {
-                dims,
-                spacing,
-                dtype,
-                source: dir.to_path_buf(),
-            },
+            meta: VolumeMeta { dims, spacing, dtype, source: dir.to_path_buf() },
             orientation: Orientation::assumed(),
             source: Source::Files { files },
             page: first,
@@ -434,11 +358,7 @@ fn copy_result(path: &Path, r: DecodingResult, out: &mut [f32]) -> Result<()> {
             if $v.len() != out.len() {
                 return Err(Error::invalid(
                     path,
-                    format!(
-                        "TIFF page decoded to {} samples, expected {}",
-                        $v.len(),
-                        out.len()
-                    ),
+                    format!("TIFF page decoded to {} samples, expected {}", $v.len(), out.len()),
                 ));
             }
             for (o, x) in out.iter_mut().zip($v.iter()) {
@@ -481,19 +401,12 @@ impl PlaneReader for TiffReader {
                 let mut dec = open_decoder(&f)?;
                 let p = page_info(&f, &mut dec, 0)?;
                 if p != self.page {
-                    return Err(Error::invalid(
-                        &f,
-                        "slice changed since the directory was opened",
-                    ));
+                    return Err(Error::invalid(&f, "slice changed since the directory was opened"));
                 }
                 let r = dec.read_image().map_err(|e| terr(&f, "page 0", e))?;
                 copy_result(&f, r, out)
             }
-            Source::Contiguous {
-                file,
-                offset,
-                big_endian,
-            } => {
+            Source::Contiguous { file, offset, big_endian } => {
                 let dt = self.meta.dtype;
                 let pb = self.meta.dims[0] * self.meta.dims[1] * dt.size();
                 let at = super::formats::plane_offset(&path, *offset, z, pb)?;

@@ -95,10 +95,7 @@ fn u64_list(path: &Path, v: Option<&Value>, what: &str) -> Result<Vec<u64>> {
     v.and_then(|v| v.as_array())
         .ok_or_else(|| jerr(path, format!("missing {what}")))?
         .iter()
-        .map(|x| {
-            x.as_u64()
-                .ok_or_else(|| jerr(path, format!("{what}: {x} is not a size")))
-        })
+        .map(|x| x.as_u64().ok_or_else(|| jerr(path, format!("{what}: {x} is not a size"))))
         .collect()
 }
 
@@ -120,10 +117,9 @@ fn v2_codec(path: &Path, c: &Value) -> Result<Codec> {
         Some("zstd") => Ok(Codec::Zstd),
         Some("gzip") => Ok(Codec::Gzip),
         Some("zlib") => Ok(Codec::Zlib),
-        Some(other) => Err(Error::unsupported(
-            path,
-            format!("Zarr compressor {other:?} (supported: none, zstd, gzip, zlib)"),
-        )),
+        Some(other) => {
+            Err(Error::unsupported(path, format!("Zarr compressor {other:?} (supported: none, zstd, gzip, zlib)")))
+        }
         None => Err(jerr(path, "Zarr compressor without an id")),
     }
 }
@@ -138,10 +134,7 @@ fn load_array(dir: &Path) -> Result<ArrayMeta> {
         }
         let shape = u64_list(p, j.get("shape"), "shape")?;
         let chunks = u64_list(p, j.get("chunks"), "chunks")?;
-        let ds = j
-            .get("dtype")
-            .and_then(|v| v.as_str())
-            .ok_or_else(|| jerr(p, "missing dtype"))?;
+        let ds = j.get("dtype").and_then(|v| v.as_str()).ok_or_else(|| jerr(p, "missing dtype"))?;
         let (dtype, big_endian) = parse_dtype(p, ds)?;
         if let Some(o) = j.get("order").and_then(|v| v.as_str()) {
             if o != "C" {
@@ -154,11 +147,7 @@ fn load_array(dir: &Path) -> Result<ArrayMeta> {
             Some(f) => return Err(Error::unsupported(p, format!("Zarr filters {f}"))),
         }
         let codec = v2_codec(p, j.get("compressor").unwrap_or(&Value::Null))?;
-        let sep = j
-            .get("dimension_separator")
-            .and_then(|v| v.as_str())
-            .unwrap_or(".")
-            .to_string();
+        let sep = j.get("dimension_separator").and_then(|v| v.as_str()).unwrap_or(".").to_string();
         return Ok(ArrayMeta {
             dir: dir.to_path_buf(),
             shape,
@@ -179,28 +168,16 @@ fn load_array(dir: &Path) -> Result<ArrayMeta> {
             return Err(jerr(p, "node_type is not \"array\""));
         }
         let shape = u64_list(p, j.get("shape"), "shape")?;
-        let grid = j
-            .get("chunk_grid")
-            .ok_or_else(|| jerr(p, "missing chunk_grid"))?;
+        let grid = j.get("chunk_grid").ok_or_else(|| jerr(p, "missing chunk_grid"))?;
         if grid.get("name").and_then(|v| v.as_str()) != Some("regular") {
             return Err(Error::unsupported(p, format!("Zarr chunk_grid {grid}")));
         }
-        let chunks = u64_list(
-            p,
-            grid.get("configuration").and_then(|c| c.get("chunk_shape")),
-            "chunk_shape",
-        )?;
-        let ds = j
-            .get("data_type")
-            .and_then(|v| v.as_str())
-            .ok_or_else(|| jerr(p, "missing data_type"))?;
+        let chunks = u64_list(p, grid.get("configuration").and_then(|c| c.get("chunk_shape")), "chunk_shape")?;
+        let ds = j.get("data_type").and_then(|v| v.as_str()).ok_or_else(|| jerr(p, "missing data_type"))?;
         let (dtype, _) = parse_dtype(p, ds)?;
         let mut big_endian = false;
         let mut codec = Codec::None;
-        let codecs = j
-            .get("codecs")
-            .and_then(|v| v.as_array())
-            .ok_or_else(|| jerr(p, "missing codecs"))?;
+        let codecs = j.get("codecs").and_then(|v| v.as_array()).ok_or_else(|| jerr(p, "missing codecs"))?;
         for (i, c) in codecs.iter().enumerate() {
             let name = c.get("name").and_then(|v| v.as_str()).unwrap_or("");
             let conf = c.get("configuration");
@@ -213,30 +190,25 @@ fn load_array(dir: &Path) -> Result<ArrayMeta> {
                 _ => {
                     return Err(Error::unsupported(
                         p,
-                        format!("Zarr v3 codec chain {} (supported: bytes, optionally followed by zstd or gzip)",
-                            codecs.iter().map(|c| c.get("name").and_then(|v| v.as_str()).unwrap_or("?")).collect::<Vec<_>>().join(", ")),
+                        format!(
+                            "Zarr v3 codec chain {} (supported: bytes, optionally followed by zstd or gzip)",
+                            codecs
+                                .iter()
+                                .map(|c| c.get("name").and_then(|v| v.as_str()).unwrap_or("?"))
+                                .collect::<Vec<_>>()
+                                .join(", ")
+                        ),
                     ))
                 }
             }
         }
         let cke = j.get("chunk_key_encoding");
-        let kind = cke
-            .and_then(|c| c.get("name"))
-            .and_then(|v| v.as_str())
-            .unwrap_or("default");
-        let sepc = cke
-            .and_then(|c| c.get("configuration"))
-            .and_then(|c| c.get("separator"))
-            .and_then(|v| v.as_str());
+        let kind = cke.and_then(|c| c.get("name")).and_then(|v| v.as_str()).unwrap_or("default");
+        let sepc = cke.and_then(|c| c.get("configuration")).and_then(|c| c.get("separator")).and_then(|v| v.as_str());
         let (v3, sep) = match kind {
             "default" => (true, sepc.unwrap_or("/").to_string()),
             "v2" => (false, sepc.unwrap_or(".").to_string()),
-            k => {
-                return Err(Error::unsupported(
-                    p,
-                    format!("Zarr chunk_key_encoding {k:?}"),
-                ))
-            }
+            k => return Err(Error::unsupported(p, format!("Zarr chunk_key_encoding {k:?}"))),
         };
         return Ok(ArrayMeta {
             dir: dir.to_path_buf(),
@@ -250,10 +222,7 @@ fn load_array(dir: &Path) -> Result<ArrayMeta> {
             sep,
         });
     }
-    Err(Error::invalid(
-        dir,
-        "no .zarray or zarr.json: not a Zarr array",
-    ))
+    Err(Error::invalid(dir, "no .zarray or zarr.json: not a Zarr array"))
 }
 
 /// Reads the multiscales metadata of an OME-Zarr image directory: the levels and which of the
@@ -274,28 +243,19 @@ fn multiscales(dir: &Path) -> Result<(Vec<ZarrLevel>, Vec<String>, PathBuf)> {
                 .or(a.and_then(|a| a.get("multiscales")));
             (zj, ms.cloned())
         } else {
-            return Err(Error::invalid(
-                dir,
-                "no .zattrs or zarr.json: not an OME-Zarr image",
-            ));
+            return Err(Error::invalid(dir, "no .zattrs or zarr.json: not an OME-Zarr image"));
         }
     };
     let p = attrs_path.as_path();
     let ms = ms.ok_or_else(|| jerr(p, "no \"multiscales\" attribute (not an OME-Zarr image)"))?;
-    let m0 = ms
-        .as_array()
-        .and_then(|a| a.first())
-        .ok_or_else(|| jerr(p, "\"multiscales\" is empty"))?;
+    let m0 = ms.as_array().and_then(|a| a.first()).ok_or_else(|| jerr(p, "\"multiscales\" is empty"))?;
     let axes: Vec<(String, Option<String>)> = match m0.get("axes") {
         Some(Value::Array(a)) => a
             .iter()
             .map(|x| match x {
                 Value::String(s) => Ok((s.clone(), None)),
                 Value::Object(o) => Ok((
-                    o.get("name")
-                        .and_then(|v| v.as_str())
-                        .unwrap_or("")
-                        .to_string(),
+                    o.get("name").and_then(|v| v.as_str()).unwrap_or("").to_string(),
                     o.get("unit").and_then(|v| v.as_str()).map(str::to_string),
                 )),
                 _ => Err(jerr(p, format!("bad axis {x}"))),
@@ -309,85 +269,44 @@ fn multiscales(dir: &Path) -> Result<(Vec<ZarrLevel>, Vec<String>, PathBuf)> {
     let spatial = match (n, tail.as_slice()) {
         (_, ["x", "y", "z", ..]) => 3,
         (_, ["x", "y", ..]) => 2,
-        _ => {
-            return Err(Error::unsupported(
-                p,
-                format!("OME-Zarr axes {names:?} (the last axes must be z, y, x)"),
-            ))
-        }
+        _ => return Err(Error::unsupported(p, format!("OME-Zarr axes {names:?} (the last axes must be z, y, x)"))),
     };
     let global_scale: Option<Vec<f64>> = m0
         .get("coordinateTransformations")
         .and_then(|t| t.as_array())
-        .and_then(|t| {
-            t.iter()
-                .find(|x| x.get("type").and_then(|v| v.as_str()) == Some("scale"))
-        })
+        .and_then(|t| t.iter().find(|x| x.get("type").and_then(|v| v.as_str()) == Some("scale")))
         .and_then(|x| x.get("scale"))
         .and_then(|s| s.as_array())
         .map(|s| s.iter().map(|v| v.as_f64().unwrap_or(1.0)).collect());
-    let ds = m0
-        .get("datasets")
-        .and_then(|d| d.as_array())
-        .ok_or_else(|| jerr(p, "multiscales without datasets"))?;
+    let ds = m0.get("datasets").and_then(|d| d.as_array()).ok_or_else(|| jerr(p, "multiscales without datasets"))?;
     let mut levels = Vec::new();
     for d in ds {
-        let path = d
-            .get("path")
-            .and_then(|v| v.as_str())
-            .ok_or_else(|| jerr(p, "dataset without path"))?
-            .to_string();
+        let path = d.get("path").and_then(|v| v.as_str()).ok_or_else(|| jerr(p, "dataset without path"))?.to_string();
         if path.contains("..") || path.starts_with('/') {
-            return Err(jerr(
-                p,
-                format!("dataset path {path:?} leaves the image directory"),
-            ));
+            return Err(jerr(p, format!("dataset path {path:?} leaves the image directory")));
         }
         let scale: Vec<f64> = d
             .get("coordinateTransformations")
             .and_then(|t| t.as_array())
-            .and_then(|t| {
-                t.iter()
-                    .find(|x| x.get("type").and_then(|v| v.as_str()) == Some("scale"))
-            })
+            .and_then(|t| t.iter().find(|x| x.get("type").and_then(|v| v.as_str()) == Some("scale")))
             .and_then(|x| x.get("scale"))
             .and_then(|s| s.as_array())
             .map(|s| s.iter().map(|v| v.as_f64().unwrap_or(f64::NAN)).collect())
             .unwrap_or_else(|| vec![1.0; n]);
         if scale.len() != n {
-            return Err(jerr(
-                p,
-                format!(
-                    "dataset {path}: scale has {} values for {n} axes",
-                    scale.len()
-                ),
-            ));
+            return Err(jerr(p, format!("dataset {path}: scale has {} values for {n} axes", scale.len())));
         }
         let mut spacing = [1.0f64; 3];
         for a in 0..spatial {
             let ax = n - 1 - a;
-            let g = global_scale
-                .as_ref()
-                .and_then(|g| g.get(ax))
-                .copied()
-                .unwrap_or(1.0);
+            let g = global_scale.as_ref().and_then(|g| g.get(ax)).copied().unwrap_or(1.0);
             let s = scale[ax] * g * unit_to_mm(axes[ax].1.as_deref());
             if !(s.is_finite() && s > 0.0) {
-                return Err(jerr(
-                    p,
-                    format!(
-                        "dataset {path}: scale of axis {} is {}",
-                        names[ax], scale[ax]
-                    ),
-                ));
+                return Err(jerr(p, format!("dataset {path}: scale of axis {} is {}", names[ax], scale[ax])));
             }
             spacing[a] = s;
         }
-        levels.push(ZarrLevel {
-            path,
-            shape: Vec::new(),
-            spacing,
-        });
+        levels.push(ZarrLevel { path, shape: Vec::new(), spacing });
     }
     if levels.is_empty() {
         return Err(jerr(p, "multiscales has no datasets"));
@@ -449,57 +368,30 @@ impl ZarrReader {
                 ),
             ));
         }
-        let spatial = if names.len() >= 3 && names[n - 3] == "z" {
-            3
-        } else {
-            2
-        };
+        let spatial = if names.len() >= 3 && names[n - 3] == "z" { 3 } else { 2 };
         let lead = n - spatial;
         for a in 0..lead {
             if arr.shape[a] != 1 {
                 return Err(Error::unsupported(
                     &apath,
-                    format!(
-                        "axis {} has size {} (only one channel/time point is read)",
-                        names[a], arr.shape[a]
-                    ),
+                    format!("axis {} has size {} (only one channel/time point is read)", names[a], arr.shape[a]),
                 ));
             }
         }
         if arr.chunks.iter().any(|&c| c == 0) {
-            return Err(Error::invalid(
-                &apath,
-                format!("zero chunk size in {:?}", arr.chunks),
-            ));
+            return Err(Error::invalid(&apath, format!("zero chunk size in {:?}", arr.chunks)));
         }
-        let (nz, cz) = if spatial == 3 {
-            (arr.shape[n - 3], arr.chunks[n - 3])
-        } else {
-            (1, 1)
-        };
+        let (nz, cz) = if spatial == 3 { (arr.shape[n - 3], arr.chunks[n - 3]) } else { (1, 1) };
         let (ny, cy) = (arr.shape[n - 2], arr.chunks[n - 2]);
         let (nx, cx) = (arr.shape[n - 1], arr.chunks[n - 1]);
         let dims = check_dims(&apath, [nx, ny, nz], arr.dtype.size())?;
-        let chunk_bytes = crate::util::checked_product(
-            &apath,
-            "chunk size",
-            &[cx, cy, cz, arr.dtype.size() as u64],
-        )?;
+        let chunk_bytes = crate::util::checked_product(&apath, "chunk size", &[cx, cy, cz, arr.dtype.size() as u64])?;
         if chunk_bytes > 1 << 32 {
-            return Err(Error::invalid(
-                &apath,
-                format!("chunk {cx}×{cy}×{cz} is implausibly large"),
-            ));
+            return Err(Error::invalid(&apath, format!("chunk {cx}×{cy}×{cz} is implausibly large")));
         }
         let (ncx, ncy) = (nx.div_ceil(cx), ny.div_ceil(cy));
-        let slab_bytes =
-            crate::util::checked_product(&apath, "chunk row", &[ncx, ncy, chunk_bytes])?;
-        let meta = VolumeMeta {
-            dims,
-            spacing: lv.spacing,
-            dtype: arr.dtype,
-            source: dir.to_path_buf(),
-        };
+        let slab_bytes = crate::util::checked_product(&apath, "chunk row", &[ncx, ncy, chunk_bytes])?;
+        let meta = VolumeMeta { dims, spacing: lv.spacing, dtype: arr.dtype, source: dir.to_path_buf() };
         Ok(ZarrReader {
             meta,
             orientation: Orientation::assumed(),
@@ -550,14 +442,11 @@ impl ZarrReader {
         let mut out = Vec::with_capacity(self.chunk_bytes);
         let res = match self.arr.codec {
             Codec::None => r.take(limit).read_to_end(&mut out),
-            Codec::Zstd => zstd::stream::read::Decoder::with_buffer(r)
-                .and_then(|d| d.take(limit).read_to_end(&mut out)),
-            Codec::Gzip => flate2::read::MultiGzDecoder::new(r)
-                .take(limit)
-                .read_to_end(&mut out),
-            Codec::Zlib => flate2::read::ZlibDecoder::new(r)
-                .take(limit)
-                .read_to_end(&mut out),
+            Codec::Zstd => {
+                zstd::stream::read::Decoder::with_buffer(r).and_then(|d| d.take(limit).read_to_end(&mut out))
+            }
+            Codec::Gzip => flate2::read::MultiGzDecoder::new(r).take(limit).read_to_end(&mut out),
+            Codec::Zlib => flate2::read::ZlibDecoder::new(r).take(limit).read_to_end(&mut out),
         };
         res.map_err(|e| Error::invalid(&p, format!("corrupt {:?} chunk: {e}", self.arr.codec)))?;
         if out.len() != self.chunk_bytes {
@@ -621,14 +510,7 @@ impl PlaneReader for ZarrReader {
                     match chunk {
                         Some(c) => {
                             let s = ((zin * self.cy + yy) * self.cx) * es;
-                            convert_samples(
-                                &c[s..s + w * es],
-                                self.arr.dtype,
-                                self.arr.big_endian,
-                                1.0,
-                                0.0,
-                                dst,
-                            );
+                            convert_samples(&c[s..s + w * es], self.arr.dtype, self.arr.big_endian, 1.0, 0.0, dst);
                         }
                         None => dst.fill(fill as f32),
                     }

@@ -233,3 +233,27 @@ pub fn tune_allocator() {
         libc::mallopt(libc::M_ARENA_MAX, 2);
     }
 }
+
+/// Parses the command line with clap, keeping the binaries' error contract: `--help`/`--version`
+/// print and return `Ok(None)`; any other clap error becomes one `Error::Usage` line (clap's own
+/// message spans several lines).
+pub fn parse_cli<T: clap::Parser>() -> Result<Option<T>> {
+    match T::try_parse() {
+        Ok(c) => Ok(Some(c)),
+        Err(e) => {
+            use clap::error::ErrorKind;
+            if matches!(e.kind(), ErrorKind::DisplayHelp | ErrorKind::DisplayVersion) {
+                let _ = e.print();
+                return Ok(None);
+            }
+            let msg = e.to_string();
+            let text: Vec<&str> = msg
+                .lines()
+                .take_while(|l| !l.starts_with("Usage:") && !l.starts_with("For more information"))
+                .map(|l| l.trim().trim_start_matches("error: "))
+                .filter(|l| !l.is_empty())
+                .collect();
+            Err(Error::usage(format!("{} (see --help)", text.join(" "))))
+        }
+    }
+}

@@ -228,24 +228,8 @@ fn orientation_note(o: &Orientation) -> Option<String> {
 }
 
 fn run() -> Result<()> {
-    let cli = match Cli::try_parse() {
-        Ok(c) => c,
-        Err(e) => {
-            use clap::error::ErrorKind;
-            if matches!(e.kind(), ErrorKind::DisplayHelp | ErrorKind::DisplayVersion) {
-                let _ = e.print();
-                return Ok(());
-            }
-            // clap's message spans several lines; keep its substance on one line.
-            let msg = e.to_string();
-            let text: Vec<&str> = msg
-                .lines()
-                .take_while(|l| !l.starts_with("Usage:") && !l.starts_with("For more information"))
-                .map(|l| l.trim().trim_start_matches("error: "))
-                .filter(|l| !l.is_empty())
-                .collect();
-            return Err(Error::usage(format!("{} (see --help)", text.join(" "))));
-        }
+    let Some(cli) = fv::util::parse_cli::<Cli>()? else {
+        return Ok(());
     };
     if cli.list {
         if cli.output.is_some() {

@@ -250,24 +250,8 @@ fn plan_text(f: &Frame, plan: &RenderPlan, bytes_read: Option<u64>, file_bytes: 
 fn run() -> Result<()> {
     fv::util::tune_allocator();
     fv::interrupt::install();
-    let args = match Args::try_parse() {
-        Ok(a) => a,
-        Err(e) => {
-            use clap::error::ErrorKind;
-            if matches!(e.kind(), ErrorKind::DisplayHelp | ErrorKind::DisplayVersion) {
-                let _ = e.print();
-                return Ok(());
-            }
-            // clap's message spans several lines; keep its substance on one line.
-            let msg = e.to_string();
-            let text: Vec<&str> = msg
-                .lines()
-                .take_while(|l| !l.starts_with("Usage:") && !l.starts_with("For more information"))
-                .map(|l| l.trim().trim_start_matches("error: "))
-                .filter(|l| !l.is_empty())
-                .collect();
-            return Err(Error::usage(format!("{} (see --help)", text.join(" "))));
-        }
+    let Some(args) = fv::util::parse_cli::<Args>()? else {
+        return Ok(());
     };
     let frames = frames(&args)?;
     let mut aov = [false, false];

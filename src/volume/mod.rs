@@ -83,6 +83,7 @@ pub struct RawOptions {
 
 pub mod dicom;
 pub mod formats;
+pub mod mem;
 pub mod mhd;
 pub mod nifti;
 pub mod nrrd;

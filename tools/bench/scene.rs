@@ -11,44 +11,17 @@ use fv::spectral::Window;
 use fv::store::Fvs;
 use fv::synth::Field;
 use fv::view::ViewSpec;
-use fv::volume::{Dtype, PlaneReader, VolumeMeta};
 use glam::DVec3;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
 
 pub const RESAMPLERS: [&str; 5] = ["fourier", "linear", "catmull-rom", "bspline", "cubic-4ef"];
 
-pub struct MemVolume {
-    pub meta: VolumeMeta,
-    pub data: Vec<f32>,
-}
-
-impl PlaneReader for MemVolume {
-    fn meta(&self) -> &VolumeMeta {
-        &self.meta
-    }
-    fn read_plane(&mut self, z: usize, out: &mut [f32]) -> fv::Result<()> {
-        let n = self.meta.dims[0] * self.meta.dims[1];
-        out.copy_from_slice(&self.data[z * n..(z + 1) * n]);
-        Ok(())
-    }
-}
+pub use fv::volume::mem::MemVolume;
 
 /// Samples a field at its integer voxels (f32, as fv-synth writes it).
 pub fn sample(field: &dyn Field) -> MemVolume {
-    let d = field.dims();
-    let mut data = Vec::with_capacity(d[0] * d[1] * d[2]);
-    for k in 0..d[2] {
-        for j in 0..d[1] {
-            for i in 0..d[0] {
-                data.push(field.value([i as f64, j as f64, k as f64]) as f32);
-            }
-        }
-    }
-    MemVolume {
-        meta: VolumeMeta { dims: d, spacing: field.spacing(), dtype: Dtype::F32, source: PathBuf::from("memory") },
-        data,
-    }
+    MemVolume::from_field(field)
 }
 
 /// A prepared volume.

@@ -222,9 +222,10 @@ impl NiftiHeader {
             256 => (Dtype::I8, 8),
             512 => (Dtype::U16, 16),
             768 => (Dtype::U32, 32),
-            1 | 32 | 128 | 1024 | 1280 | 1536 | 1792 | 2048 | 2304 => return Err(Error::unsupported(
-                path,
-                format!(
+            1 | 32 | 128 | 1024 | 1280 | 1536 | 1792 | 2048 | 2304 => {
+                return Err(Error::unsupported(
+                    path,
+                    format!(
                     "NIfTI datatype {} ({}); supported: uint8, int8, int16, uint16, int32, uint32, float32, float64",
                     self.datatype,
                     match self.datatype {
@@ -239,7 +240,8 @@ impl NiftiHeader {
                         _ => "rgba32",
                     }
                 ),
-            )),
+                ))
+            }
             d => return Err(Error::invalid(path, format!("unknown NIfTI datatype code {d}"))),
         };
         if self.bitpix as i32 != bits {

@@ -107,6 +107,19 @@ impl SliceSource for FourierSource<'_> {
     }
 }
 
+/// Zeroes `out` for `len` samples: the density always, the three derivative fields when `gradient`
+/// (the others are left empty, as `SlicePlan::execute` leaves fields it was not asked for).
+pub(crate) fn reset_fields(out: &mut SliceOut, len: usize, gradient: bool) {
+    for (v, wanted) in
+        [(&mut out.d, true), (&mut out.d_fast, gradient), (&mut out.d_slow, gradient), (&mut out.e, gradient)]
+    {
+        v.clear();
+        if wanted {
+            v.resize(len, 0.0);
+        }
+    }
+}
+
 /// The exact function and its exact gradient at every sample position (`--analytic`).
 pub struct AnalyticSource<'a> {
     pub field: &'a dyn Field,
@@ -132,15 +145,7 @@ impl SliceSource for AnalyticSource<'_> {
         let w = rp.m_i;
         let len = rows.len() * w;
         let grad = rp.need_gradient;
-        for v in [&mut out.d, &mut out.d_fast, &mut out.d_slow, &mut out.e] {
-            v.clear();
-        }
-        out.d.resize(len, 0.0);
-        if grad {
-            out.d_fast.resize(len, 0.0);
-            out.d_slow.resize(len, 0.0);
-            out.e.resize(len, 0.0);
-        }
+        reset_fields(out, len, grad);
         let perm = rp.perm;
         let kk = p.k - g.border[perm[2]] as f64;
         for (r, ms) in rows.clone().enumerate() {

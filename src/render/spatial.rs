@@ -6,7 +6,7 @@
 //! touches); produces the same per-slice fields as the Fourier source, on the same sample positions.
 
 use crate::plan::RenderPlan;
-use crate::render::slice::{Placement, SliceSource};
+use crate::render::slice::{reset_fields, Placement, SliceSource};
 use crate::render::slicestore::SliceStore;
 use crate::resample::Kernel;
 use crate::spectral::slice2d::{SliceFields as Wanted, SliceOut, SlicePlan, SliceSpec};
@@ -130,15 +130,7 @@ impl SliceSource for SpatialSource<'_> {
             ci0[c] = self.kernel.weights(i, &mut cwi[c * s2..(c + 1) * s2], Some(&mut cdwi[c * s2..(c + 1) * s2]));
         }
         let len = rows.len() * w;
-        for v in [&mut out.d, &mut out.d_fast, &mut out.d_slow, &mut out.e] {
-            v.clear();
-        }
-        out.d.resize(len, 0.0);
-        if grad {
-            out.d_fast.resize(len, 0.0);
-            out.d_slow.resize(len, 0.0);
-            out.e.resize(len, 0.0);
-        }
+        reset_fields(out, len, grad);
         let mut wj = vec![0.0f32; s2];
         let mut dwj = vec![0.0f32; s2];
         for (r, ms) in rows.enumerate() {

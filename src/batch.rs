@@ -103,18 +103,6 @@ fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 }
 
-/// The up vector the camera uses when none is given (as `view::Camera`): +z, or +y when the
-/// view is parallel to z.
-pub fn default_up(dir: [f64; 3]) -> [f64; 3] {
-    let n = norm(dir);
-    let c = cross([dir[0] / n, dir[1] / n, dir[2] / n], [0.0, 0.0, 1.0]);
-    if norm(c) < 1e-9 {
-        [0.0, 1.0, 0.0]
-    } else {
-        [0.0, 0.0, 1.0]
-    }
-}
-
 /// Rotates `v` by `angle` radians about the unit-normalised `axis` (right-handed, Rodrigues).
 pub fn rotate_about(v: [f64; 3], axis: [f64; 3], angle: f64) -> [f64; 3] {
     let n = norm(axis);
@@ -173,7 +161,7 @@ pub fn turntable(base: &Frame, n: usize, out: Option<&Path>) -> Result<Vec<Frame
     if !(base.dir.iter().all(|v| v.is_finite()) && norm(base.dir) > 1e-12) {
         return Err(Error::usage(format!("view direction {:?} must be a finite non-zero vector", base.dir)));
     }
-    let up = base.up.unwrap_or_else(|| default_up(base.dir));
+    let up = base.up.unwrap_or_else(|| crate::view::default_up(base.dir));
     if !(up.iter().all(|v| v.is_finite()) && norm(up) > 1e-12) {
         return Err(Error::usage(format!("--up {up:?} must be a finite non-zero vector")));
     }

@@ -174,8 +174,6 @@ pub struct RenderPlan {
     pub threads: usize,
     pub mem: u64,
     pub memory: MemoryPlan,
-    /// Bytes of spectrum the K stage reads from the file.
-    pub bytes_read: u64,
 }
 
 impl RenderPlan {
@@ -281,7 +279,6 @@ impl RenderPlan {
                 phases: vec![],
                 peak: 0,
             },
-            bytes_read: 0,
         };
         plan.memory = plan.plan_memory()?;
         Ok(plan)

@@ -62,6 +62,16 @@ impl ViewSpec {
     }
 }
 
+/// The documented default up vector for a view direction: +z, or +y when the view is parallel to z.
+pub fn default_up(dir: [f64; 3]) -> [f64; 3] {
+    let d = DVec3::from_array(dir).normalize_or_zero();
+    if d.cross(DVec3::Z).length() < 1e-9 {
+        [0.0, 1.0, 0.0]
+    } else {
+        [0.0, 0.0, 1.0]
+    }
+}
+
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Camera {
     /// Unit viewing direction d.
@@ -101,13 +111,7 @@ impl Camera {
                 }
                 u.normalize()
             }
-            None => {
-                if d.cross(DVec3::Z).length() < 1e-9 {
-                    DVec3::Y
-                } else {
-                    DVec3::Z
-                }
-            }
+            None => DVec3::from_array(default_up(d.to_array())),
         };
         let rc = d.cross(up);
         if rc.length() < 1e-9 {

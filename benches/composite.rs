@@ -47,6 +47,7 @@ fn bench(c: &mut Criterion) {
             gj: &gi,
             gk: &d,
             stride: plan.m_i,
+            col0: 0,
             row0: 0,
             rows: p.rows.end,
             off: p.off,

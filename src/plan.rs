@@ -64,6 +64,43 @@ pub const MAX_SLICES: usize = 1 << 20;
 /// Largest padded slice side (I′, J′).
 pub const MAX_SLICE_SIDE: usize = 1 << 16;
 
+/// The warp's reconstruction kernel (its support decides which intermediate pixels matter).
+pub const WARP_KERNEL: Kernel = Kernel::Cubic4ef;
+
+/// The part of the full intermediate image (the sheared, zoomed volume, `full` = [w, h]) that the
+/// warp reads for an `out_w × out_h` image under `a` (full intermediate pixels = a·(x, y, 1)): the
+/// bounding box of the output parallelogram widened by the kernel support `s` and one pixel,
+/// clipped to the full image. Returns (origin, size); an empty box becomes 1×1 at the origin.
+fn intermediate_window(
+    a: [[f64; 3]; 2],
+    out_w: usize,
+    out_h: usize,
+    full: [usize; 2],
+    s: usize,
+) -> ([i64; 2], [usize; 2]) {
+    let map = |x: f64, y: f64| [a[0][0] * x + a[0][1] * y + a[0][2], a[1][0] * x + a[1][1] * y + a[1][2]];
+    let (x0, x1, y0, y1) = (0.5, out_w as f64 - 0.5, 0.5, out_h as f64 - 0.5);
+    let corners = [map(x0, y0), map(x1, y0), map(x1, y1), map(x0, y1)];
+    let mut origin = [0i64; 2];
+    let mut size = [1usize; 2];
+    for t in 0..2 {
+        let lo = corners.iter().map(|c| c[t]).fold(f64::INFINITY, f64::min);
+        let hi = corners.iter().map(|c| c[t]).fold(f64::NEG_INFINITY, f64::max);
+        if !(lo.is_finite() && hi.is_finite()) {
+            size[t] = full[t];
+            continue;
+        }
+        let m = s as f64 + 1.0;
+        let a0 = (lo - m).floor().max(0.0).min(full[t] as f64);
+        let a1 = ((hi + m).ceil() + 1.0).min(full[t] as f64).max(0.0);
+        if a1 > a0 {
+            origin[t] = a0 as i64;
+            size[t] = (a1 - a0) as usize;
+        }
+    }
+    (origin, size)
+}
+
 /// Relative cost per point (per n·log₂n) of a complex FFT of smooth length n with rustfft on this
 /// kind of machine (AVX), from measurements of every smooth length 16..1200 (docs/BENCHMARKS.md):
 /// lengths whose factors 5 and 7 outnumber their factors 2 (450 = 2·3²·5², 490, 500) run 2–3× slower
@@ -154,9 +191,13 @@ pub struct RenderPlan {
     pub m_i: usize,
     pub m_j: usize,
     pub zeta: [f64; 2],
-    /// Intermediate image size (pixels).
+    /// Intermediate image size (pixels): the window of the sheared, zoomed volume the picture needs.
     pub inter_w: usize,
     pub inter_h: usize,
+    /// Position of the window's pixel (0, 0) in the full intermediate image (the zoomed volume's
+    /// extent, `inter_full`): a zoomed-in view keeps only what it shows.
+    pub inter_origin: [i64; 2],
+    pub inter_full: [usize; 2],
     /// Final image size.
     pub width: usize,
     pub height: usize,
@@ -229,13 +270,18 @@ impl RenderPlan {
         };
         let zeta = [m_i as f64 / n_i as f64, m_j as f64 / n_j as f64];
         let ext = fac.extent(geom);
-        let inter_w = (zeta[0] * ext[0] + 1e-9).floor() as usize + 1;
-        let inter_h = (zeta[1] * ext[1] + 1e-9).floor() as usize + 1;
+        let full_w = (zeta[0] * ext[0] + 1e-9).floor() as usize + 1;
+        let full_h = (zeta[1] * ext[1] + 1e-9).floor() as usize + 1;
         let a = fac.intermediate_from_image(&cam, geom);
-        let intermediate_from_image = [
+        let full_from_image = [
             [a[0][0] * zeta[0], a[0][1] * zeta[0], a[0][2] * zeta[0]],
             [a[1][0] * zeta[1], a[1][1] * zeta[1], a[1][2] * zeta[1]],
         ];
+        let (inter_origin, [inter_w, inter_h]) =
+            intermediate_window(full_from_image, cam.width, cam.height, [full_w, full_h], WARP_KERNEL.support());
+        let mut intermediate_from_image = full_from_image;
+        intermediate_from_image[0][2] -= inter_origin[0] as f64;
+        intermediate_from_image[1][2] -= inter_origin[1] as f64;
         let need_gradient = opts.shading || opts.aov_normal;
         let h_i = n_i / 2 + 1;
         let mut plan = RenderPlan {
@@ -259,6 +305,8 @@ impl RenderPlan {
             zeta,
             inter_w,
             inter_h,
+            inter_origin,
+            inter_full: [full_w, full_h],
             width: cam.width,
             height: cam.height,
             intermediate_from_image,
@@ -429,7 +477,7 @@ impl RenderPlan {
         );
         let _ = writeln!(
             s,
-            "slices: {}×{} stored → {}×{} padded (zoom {:.6}, {:.6}); intermediate {}×{}; image {}×{}",
+            "slices: {}×{} stored → {}×{} padded (zoom {:.6}, {:.6}); intermediate {}×{} at ({}, {}) of {}×{}; image {}×{}",
             self.n_i,
             self.n_j,
             self.m_i,
@@ -438,6 +486,10 @@ impl RenderPlan {
             self.zeta[1],
             self.inter_w,
             self.inter_h,
+            self.inter_origin[0],
+            self.inter_origin[1],
+            self.inter_full[0],
+            self.inter_full[1],
             self.width,
             self.height
         );

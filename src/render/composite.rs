@@ -15,14 +15,15 @@ use rayon::prelude::*;
 /// Accumulated opacity above which a pixel is finished (half an 8-bit LSB, NUMERICS §8).
 pub const OPAQUE: f32 = 1.0 - 1.0 / 510.0;
 
-/// The fields of one slice, as the slice sources produce them: `[row][m_i]` arrays for rows
-/// `row0..row0+rows` of the padded slice grid.
+/// The fields of one slice, as the slice sources produce them: `[row][stride]` arrays for rows
+/// `row0..row0+rows` of the padded slice grid, element `r·stride + (mf − col0)` for slice column mf.
 pub struct SliceFields<'a> {
     pub d: &'a [f32],
     pub gi: &'a [f32],
     pub gj: &'a [f32],
     pub gk: &'a [f32],
     pub stride: usize,
+    pub col0: usize,
     pub row0: usize,
     pub rows: usize,
     /// Slice pixel (mf, ms) lands on intermediate pixel (mf + off[0], ms + off[1]).
@@ -89,8 +90,11 @@ impl Compositor {
             nch += 1;
         }
         debug_assert_eq!(nch, plan.intermediate_channels());
-        // depth is affine in (u_pix, v_pix, k): evaluate at 4 points.
+        // depth is affine in (u_pix, v_pix, k): evaluate at 4 points (u_pix, v_pix in the window,
+        // whose pixel 0 is inter_origin of the full intermediate image).
+        let o = plan.inter_origin;
         let depth_at = |u: f64, v: f64, k: f64| {
+            let (u, v) = (u + o[0] as f64, v + o[1] as f64);
             let n = plan.fac.stored_from_uvk(g, [u / plan.zeta[0], v / plan.zeta[1]], k);
             plan.cam.depth(g.world_from_stored(n))
         };
@@ -164,7 +168,7 @@ impl Compositor {
             let ms = (v as i64 - f.off[1]) as usize;
             let r = ms - f.row0;
             // slice index of intermediate column u_lo; every per-row slice below is u_lo..u_hi
-            let s0 = r * f.stride + (u_lo as i64 - f.off[0]) as usize;
+            let s0 = r * f.stride + (u_lo as i64 - f.off[0]) as usize - f.col0;
             let s1 = s0 + (u_hi - u_lo);
             let drow = &mut drow[u_lo..u_hi];
             let px_row = &mut row[u_lo * nch..u_hi * nch];

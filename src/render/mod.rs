@@ -14,8 +14,7 @@ pub mod spatial;
 pub mod tf;
 pub mod warp;
 
-use crate::plan::{RenderPlan, Resampler};
-use crate::resample::Kernel;
+use crate::plan::{RenderPlan, Resampler, WARP_KERNEL};
 use crate::spectral::slice2d::SliceOut;
 use crate::store::Fvs;
 use crate::synth::Field;
@@ -36,9 +35,6 @@ pub struct Appearance {
     /// Surface colour of `--iso` hits (linear RGB).
     pub iso_rgb: [f32; 3],
 }
-
-/// The warp's reconstruction kernel (its support decides which intermediate pixels matter).
-const WARP_KERNEL: Kernel = Kernel::Cubic4ef;
 
 /// What a render did, for `fv-bench` and `-v` output.
 #[derive(Clone, Debug, Default, serde::Serialize)]
@@ -129,10 +125,6 @@ pub fn render_field(
     Ok((img, report))
 }
 
-fn empty_out() -> SliceOut {
-    SliceOut { d: Vec::new(), d_fast: Vec::new(), d_slow: Vec::new(), e: Vec::new() }
-}
-
 /// A slice to compute: its placement (columns narrowed to the unfinished ones), the rows to evaluate
 /// and which of them are needed.
 struct Job {
@@ -193,7 +185,7 @@ fn slice_stage(
     let pb = crate::util::progress(order.len() as u64, "slices", quiet);
     let batch = plan.memory.batch.max(1);
     // Output buffers reused across batches, one per slice in flight.
-    let mut outs: Vec<SliceOut> = (0..batch).map(|_| empty_out()).collect();
+    let mut outs: Vec<SliceOut> = (0..batch).map(|_| SliceOut::default()).collect();
     for (ci, chunk) in order.chunks(batch).enumerate() {
         interrupt::check()?;
         if cov.finished() {
@@ -224,7 +216,8 @@ fn slice_stage(
                 gi: &o.d_fast,
                 gj: &o.d_slow,
                 gk: &o.e,
-                stride: plan.m_i,
+                stride: o.stride,
+                col0: o.col0,
                 row0: j.rows.start,
                 rows: j.rows.len(),
                 off: j.p.off,

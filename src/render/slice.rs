@@ -40,7 +40,7 @@ pub fn placement(plan: &RenderPlan, m: usize) -> Placement {
         let big_a = z * c[t];
         let sd = big_a.floor();
         a[t] = big_a - sd;
-        off[t] = sd as i64;
+        off[t] = sd as i64 - plan.inter_origin[t];
         let b = g.border[ax] as f64;
         let lo = (z * b + a[t] - 1e-9).ceil().max(0.0);
         let hi = (z * (b + g.dims_orig[ax] as f64 - 1.0) + a[t] + 1e-9).floor();
@@ -53,8 +53,9 @@ pub fn placement(plan: &RenderPlan, m: usize) -> Placement {
     Placement { m, k, a, off, cols, rows }
 }
 
-/// Produces the fields of a slice: density and (when wanted) ∂I, ∂J, ∂K per stored sample, each
-/// `[rows][m_i]`, densities without the mean.
+/// Produces the fields of a slice: density and (when wanted) ∂I, ∂J, ∂K per stored sample, in the
+/// layout `out.stride` / `out.col0` declare (covering at least the columns `p.cols`), densities
+/// without the mean.
 pub trait SliceSource: Sync {
     /// Per-thread scratch, allocated once.
     fn scratch(&self) -> Vec<C32>;
@@ -107,9 +108,13 @@ impl SliceSource for FourierSource<'_> {
     }
 }
 
-/// Zeroes `out` for `len` samples: the density always, the three derivative fields when `gradient`
-/// (the others are left empty, as `SlicePlan::execute` leaves fields it was not asked for).
-pub(crate) fn reset_fields(out: &mut SliceOut, len: usize, gradient: bool) {
+/// Sets `out` to the windowed layout `[rows][cols]` and zeroes it: the density always, the three
+/// derivative fields when `gradient` (the others are left empty, as `SlicePlan::execute` leaves
+/// fields it was not asked for).
+pub(crate) fn reset_fields(out: &mut SliceOut, rows: usize, cols: Range<usize>, gradient: bool) {
+    out.stride = cols.len();
+    out.col0 = cols.start;
+    let len = rows * cols.len();
     for (v, wanted) in
         [(&mut out.d, true), (&mut out.d_fast, gradient), (&mut out.d_slow, gradient), (&mut out.e, gradient)]
     {
@@ -142,10 +147,9 @@ impl SliceSource for AnalyticSource<'_> {
     ) -> Result<()> {
         let rp = self.plan;
         let g = &rp.geom;
-        let w = rp.m_i;
-        let len = rows.len() * w;
+        let w = p.cols.len();
         let grad = rp.need_gradient;
-        reset_fields(out, len, grad);
+        reset_fields(out, rows.len(), p.cols.clone(), grad);
         let perm = rp.perm;
         let kk = p.k - g.border[perm[2]] as f64;
         for (r, ms) in rows.clone().enumerate() {
@@ -159,7 +163,7 @@ impl SliceSource for AnalyticSource<'_> {
                 idx[perm[0]] = i;
                 idx[perm[1]] = j;
                 idx[perm[2]] = kk;
-                let o = r * w + mf;
+                let o = r * w + (mf - p.cols.start);
                 out.d[o] = (self.field.value(idx) - self.mean) as f32;
                 if grad {
                     let gr = self.field.gradient(idx);

@@ -68,7 +68,7 @@ impl<'a> SpatialSource<'a> {
         }
         let mut buf = Vec::new();
         let spec = self.store.slice(n, &mut buf)?;
-        let mut out = SliceOut { d: Vec::new(), d_fast: Vec::new(), d_slow: Vec::new(), e: Vec::new() };
+        let mut out = SliceOut::default();
         self.native.execute(spec, None, 0.0, 0.0, 0..self.plan.n_j, self.scale, &mut out, scratch)?;
         let s = Arc::new(out.d);
         let mut c = self.cache.lock().expect("cache lock");
@@ -120,8 +120,8 @@ impl SliceSource for SpatialSource<'_> {
             }
         }
         // 2. Per column: the I taps (same for every row).
-        let w = rp.m_i;
         let cols = p.cols.clone();
+        let w = cols.len();
         let mut ci0 = vec![0i64; cols.len()];
         let mut cwi = vec![0.0f32; cols.len() * s2];
         let mut cdwi = vec![0.0f32; cols.len() * s2];
@@ -129,8 +129,7 @@ impl SliceSource for SpatialSource<'_> {
             let i = (mf as f64 - p.a[0]) / rp.zeta[0];
             ci0[c] = self.kernel.weights(i, &mut cwi[c * s2..(c + 1) * s2], Some(&mut cdwi[c * s2..(c + 1) * s2]));
         }
-        let len = rows.len() * w;
-        reset_fields(out, len, grad);
+        reset_fields(out, rows.len(), cols.clone(), grad);
         let mut wj = vec![0.0f32; s2];
         let mut dwj = vec![0.0f32; s2];
         for (r, ms) in rows.enumerate() {
@@ -146,7 +145,7 @@ impl SliceSource for SpatialSource<'_> {
                 }
                 let row = &slab[jj as usize * ni..(jj as usize + 1) * ni];
                 let row_k = if grad { &slab_k[jj as usize * ni..(jj as usize + 1) * ni] } else { &[][..] };
-                for (c, mf) in cols.clone().enumerate() {
+                for c in 0..cols.len() {
                     let (mut hv, mut hd, mut hk) = (0.0f32, 0.0f32, 0.0f32);
                     for q in 0..s2 {
                         let ii = ci0[c] + q as i64;
@@ -160,7 +159,7 @@ impl SliceSource for SpatialSource<'_> {
                             hk += cwi[c * s2 + q] * row_k[ii as usize];
                         }
                     }
-                    let o = r * w + mf;
+                    let o = r * w + c;
                     out.d[o] += wj[t] * hv;
                     if grad {
                         out.d_fast[o] += wj[t] * hd;

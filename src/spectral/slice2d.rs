@@ -51,13 +51,17 @@ pub struct SliceFields {
     pub e: bool,
 }
 
-/// Output rows of [`SlicePlan::execute`], each `[rows.len()][m_fast]`; fields not requested are empty.
+/// Output rows of a slice evaluation, each field `[rows.len()][stride]`, element `r·stride + (m − col0)`
+/// holding output column m (for [`SlicePlan::execute`]: stride = m_fast, col0 = 0; windowed
+/// evaluations keep only their columns); fields not requested are empty.
 #[derive(Clone, Debug, Default)]
 pub struct SliceOut {
     pub d: Vec<f32>,
     pub d_fast: Vec<f32>,
     pub d_slow: Vec<f32>,
     pub e: Vec<f32>,
+    pub stride: usize,
+    pub col0: usize,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
@@ -265,7 +269,9 @@ impl SlicePlan {
         let n_rows = rows.len();
         // n_rows ≤ m_slow ≤ MAX_AXIS_LEN, so this cannot overflow on 64-bit, but stay checked
         let out_len = n_rows.checked_mul(sp.m_fast).ok_or_else(|| bad("output size overflows"))?;
-        let SliceOut { d, d_fast, d_slow, e } = out;
+        out.stride = sp.m_fast;
+        out.col0 = 0;
+        let SliceOut { d, d_fast, d_slow, e, .. } = out;
         let mut outs: [&mut Vec<f32>; 4] = [d, d_fast, d_slow, e];
         let wanted = [self.fields.d, self.fields.d_fast, self.fields.d_slow, self.fields.e];
         for (o, &w) in outs.iter_mut().zip(&wanted) {
@@ -576,7 +582,13 @@ mod tests {
         let plan = SlicePlan::new(SliceSpec { n_fast: nf, n_slow: ns, m_fast: mf, m_slow: ms }, fields).unwrap();
         // dirty scratch and dirty outputs: nothing may rely on zeroed buffers
         let mut scratch = vec![C32::new(f32::NAN, 1e30); plan.scratch_len()];
-        let mut out = SliceOut { d: vec![7.0; 3], d_fast: vec![f32::NAN; 100], d_slow: vec![], e: vec![1.0] };
+        let mut out = SliceOut {
+            d: vec![7.0; 3],
+            d_fast: vec![f32::NAN; 100],
+            d_slow: vec![],
+            e: vec![1.0],
+            ..Default::default()
+        };
         let scale = 1.0 / (nf * ns) as f32;
         plan.execute(&half_d, Some(&half_e), af, a_s, rows.clone(), scale, &mut out, &mut scratch).unwrap();
         let data_max = 1.0f64;
@@ -777,6 +789,7 @@ mod tests {
                 d_fast: vec![sentinel; n * mf],
                 d_slow: vec![sentinel; n * mf],
                 e: vec![sentinel; n * mf],
+                ..Default::default()
             };
             plan.execute_masked(&half, Some(&half), 0.4, -0.6, 2..ms, Some(&mask), 1.0, &mut part, &mut s).unwrap();
             for (got, want) in

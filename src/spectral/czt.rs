@@ -11,7 +11,7 @@
 //! `a_j = c_j e^{2πi j t0/N}`, `W = e^{2πiΔ/N}`. All phases are formed in f64 from exact integers
 //! (j², j·…) and reduced before exp; f32 chirp phases would cost ~1000× the data rounding.
 
-use super::{next_smooth, signed_freq};
+use super::next_smooth;
 use crate::{Error, Result, C32, C64};
 use rustfft::{Fft, FftPlanner};
 use std::f64::consts::PI;
@@ -19,25 +19,6 @@ use std::sync::Arc;
 
 /// Largest accepted input or output length.
 pub const MAX_CZT_LEN: usize = 1 << 24;
-
-/// A chirp-z evaluation plan for fixed (n, m, t0, Δ).
-pub struct CztPlan {
-    n: usize,
-    m: usize,
-    /// (source bin, coefficient index j, weight) of the kept signed terms
-    terms: Vec<(usize, usize, f32)>,
-    len_l: usize,
-    p: usize,
-    /// e^{2πi j t0/N}·W^{j²/2}, j < L
-    pre: Vec<C32>,
-    /// FFT of the kernel W^{−n²/2}, n = −(L−1)..M−1 (circular), length P
-    kernel: Vec<C32>,
-    /// W^{m²/2}·e^{2πi k_min t_m/N}/(N·P), m < M
-    post: Vec<C32>,
-    fwd: Arc<dyn Fft<f32>>,
-    inv: Arc<dyn Fft<f32>>,
-    fft_scratch: usize,
-}
 
 fn bad(what: impl Into<String>) -> Error {
     Error::invalid("<chirp-z>", what)
@@ -50,6 +31,133 @@ fn cis_pi(ph: f64) -> C64 {
 
 fn to32(z: C64) -> C32 {
     C32::new(z.re as f32, z.im as f32)
+}
+
+/// The Bluestein core shared by every line of a view: `y[m] = Σ_{j<L} c_j e^{2πi (k_min+j) t_m/N}`,
+/// t_m = t0 + m·Δ, m < M ≤ `m_max`, for fixed (N, k_min, L, m_max, Δ) and any t0 (per call).
+/// The kernel FFT is computed once; the t0-dependent factors ([`ChirpAxis::factors`]) once per t0
+/// and shared by all lines with that t0. No normalisation: the caller's `scale` goes into `post`.
+pub struct ChirpAxis {
+    n: usize,
+    kmin: i64,
+    len_l: usize,
+    m_max: usize,
+    delta: f64,
+    p: usize,
+    /// FFT of the kernel W^{−n²/2}, n = −(L−1)..m_max−1 (circular), divided by P
+    kernel: Vec<C32>,
+    fwd: Arc<dyn Fft<f32>>,
+    inv: Arc<dyn Fft<f32>>,
+    fft_scratch: usize,
+}
+
+impl ChirpAxis {
+    /// Errors on zero or too large lengths and a non-finite Δ.
+    pub fn new(n: usize, kmin: i64, len_l: usize, m_max: usize, delta: f64) -> Result<Self> {
+        for (name, v) in [("n", n), ("terms", len_l), ("outputs", m_max)] {
+            if v == 0 || v > MAX_CZT_LEN {
+                return Err(bad(format!("{name} = {v} must be in 1..={MAX_CZT_LEN}")));
+            }
+        }
+        if !delta.is_finite() {
+            return Err(bad(format!("delta = {delta} must be finite")));
+        }
+        let p = next_smooth(len_l + m_max - 1);
+        let mut planner = FftPlanner::<f32>::new();
+        let fwd = planner.plan_fft_forward(p);
+        let inv = planner.plan_fft_inverse(p);
+        let fft_scratch = fwd.get_inplace_scratch_len().max(inv.get_inplace_scratch_len());
+        let chirp = |j: usize| chirp(delta, n, j);
+        let mut kernel = vec![C64::new(0.0, 0.0); p];
+        for (i, v) in kernel.iter_mut().enumerate().take(m_max) {
+            *v = chirp(i).conj();
+        }
+        for i in 1..len_l {
+            kernel[p - i] = chirp(i).conj();
+        }
+        // the kernel's FFT in f64 (once per view), 1/P folded in
+        let mut k64 = kernel;
+        FftPlanner::<f64>::new().plan_fft_forward(p).process(&mut k64);
+        let kernel = k64.iter().map(|&z| to32(z / p as f64)).collect();
+        Ok(ChirpAxis { n, kmin, len_l, m_max, delta, p, kernel, fwd, inv, fft_scratch })
+    }
+
+    /// The convolution length P (smooth, ≥ L + m_max − 1): each line occupies P values.
+    pub fn fft_len(&self) -> usize {
+        self.p
+    }
+
+    pub fn terms(&self) -> usize {
+        self.len_l
+    }
+
+    pub fn max_outputs(&self) -> usize {
+        self.m_max
+    }
+
+    /// Scratch of the FFTs (elements of C32) that [`ChirpAxis::convolve`] needs.
+    pub fn fft_scratch_len(&self) -> usize {
+        self.fft_scratch
+    }
+
+    /// The factors for grids starting at t0 with `m` ≤ m_max outputs: `pre[j] = e^{2πi j t0/N}·W^{j²/2}`
+    /// (j < L), `post[i] = scale·W^{i²/2}·e^{2πi k_min t_i/N}` (i < m). Phases in f64, reduced before exp.
+    pub fn factors(&self, t0: f64, m: usize, scale: f64, pre: &mut [C32], post: &mut [C32]) -> Result<()> {
+        if !t0.is_finite() || m > self.m_max || pre.len() < self.len_l || post.len() < m {
+            return Err(bad(format!(
+                "factors for t0 = {t0}, {m} outputs (max {}), buffers {} / {}",
+                self.m_max,
+                pre.len(),
+                post.len()
+            )));
+        }
+        let nf = self.n as f64;
+        let t0r = t0.rem_euclid(nf);
+        for (j, v) in pre[..self.len_l].iter_mut().enumerate() {
+            // e^{2πi j t0/N}: j·t0 reduced mod N
+            let off = cis_pi(2.0 * (j as f64 * t0r).rem_euclid(nf) / nf);
+            *v = to32(off * chirp(self.delta, self.n, j));
+        }
+        for (i, v) in post[..m].iter_mut().enumerate() {
+            // t_i reduced mod N before multiplying by the integer k_min
+            let ti = (t0 + i as f64 * self.delta).rem_euclid(nf);
+            let ph = 2.0 * (self.kmin as f64 * ti).rem_euclid(nf) / nf;
+            *v = to32(chirp(self.delta, self.n, i) * cis_pi(ph) * scale);
+        }
+        Ok(())
+    }
+
+    /// In place on every line of `u` (`u.len()` a multiple of P): line values 0..L must hold
+    /// `c_j·pre[j]` and L..P zeros; afterwards value i < m of each line times `post[i]` is y[i].
+    pub fn convolve(&self, u: &mut [C32], fft_scratch: &mut [C32]) {
+        debug_assert_eq!(u.len() % self.p, 0);
+        let fs = &mut fft_scratch[..self.fft_scratch];
+        self.fwd.process_with_scratch(u, fs);
+        for line in u.chunks_exact_mut(self.p) {
+            for (x, &k) in line.iter_mut().zip(&self.kernel) {
+                *x *= k;
+            }
+        }
+        self.inv.process_with_scratch(u, fs);
+    }
+}
+
+/// W^{j²/2} = e^{iπΔ j²/N}: j² exact in u64 → f64, phase reduced mod 2 (units of π).
+fn chirp(delta: f64, n: usize, j: usize) -> C64 {
+    cis_pi(delta * ((j as u64 * j as u64) as f64) / n as f64)
+}
+
+/// A chirp-z evaluation plan for fixed (n, m, t0, Δ).
+pub struct CztPlan {
+    n: usize,
+    m: usize,
+    /// (source bin, coefficient index j, weight) of the kept signed terms
+    terms: Vec<(usize, usize, f32)>,
+    axis: ChirpAxis,
+    /// e^{2πi j t0/N}·W^{j²/2}, j < L
+    pre: Vec<C32>,
+    /// W^{m²/2}·e^{2πi k_min t_m/N}/N, m < M
+    post: Vec<C32>,
 }
 
 impl CztPlan {
@@ -65,57 +173,17 @@ impl CztPlan {
         let nf = n as f64;
         // signed terms (Nyquist split), band-limited for minification
         let keep = |k: i64| delta.abs() <= 1.0 || (2 * k.unsigned_abs()) as f64 * delta.abs() < nf;
-        let mut raw: Vec<(usize, i64, f32)> = Vec::with_capacity(n + 1);
-        for b in 0..n {
-            let k = signed_freq(b, n);
-            if 2 * b == n {
-                raw.push((b, k, 0.5));
-                raw.push((b, -k, 0.5));
-            } else {
-                raw.push((b, k, 1.0));
-            }
-        }
-        raw.retain(|&(_, k, _)| keep(k));
+        let raw: Vec<(usize, i64, f32)> = super::full_terms(n).filter(|&(_, k, _)| keep(k)).collect();
         // k = 0 is always kept, so raw is non-empty
         let kmin = raw.iter().map(|t| t.1).min().unwrap_or(0);
         let kmax = raw.iter().map(|t| t.1).max().unwrap_or(0);
         let len_l = (kmax - kmin) as usize + 1;
         let terms: Vec<(usize, usize, f32)> = raw.iter().map(|&(b, k, w)| (b, (k - kmin) as usize, w)).collect();
-        let p = next_smooth(len_l + m - 1);
-
-        // chirp W^{j²/2} = e^{iπΔ j²/N}: j² exact in u64 → f64, phase reduced mod 2 (units of π)
-        let chirp = |j: usize| cis_pi(delta * ((j as u64 * j as u64) as f64) / nf);
-        let t0r = t0.rem_euclid(nf);
-        let pre: Vec<C32> = (0..len_l)
-            .map(|j| {
-                // e^{2πi j t0/N}: j·t0 reduced mod N (= e^{iπ·2(j t0 mod N)/N})
-                let off = cis_pi(2.0 * (j as f64 * t0r).rem_euclid(nf) / nf);
-                to32(off * chirp(j))
-            })
-            .collect();
-        let mut planner = FftPlanner::<f32>::new();
-        let fwd = planner.plan_fft_forward(p);
-        let inv = planner.plan_fft_inverse(p);
-        let fft_scratch = fwd.get_inplace_scratch_len().max(inv.get_inplace_scratch_len());
-        let mut kernel = vec![C32::new(0.0, 0.0); p];
-        for (i, v) in kernel.iter_mut().enumerate().take(m) {
-            *v = to32(chirp(i).conj());
-        }
-        for i in 1..len_l {
-            kernel[p - i] = to32(chirp(i).conj());
-        }
-        let mut s = vec![C32::new(0.0, 0.0); fft_scratch];
-        fwd.process_with_scratch(&mut kernel, &mut s);
-        let norm = 1.0 / (nf * p as f64);
-        let post: Vec<C32> = (0..m)
-            .map(|i| {
-                // t_m reduced mod N before multiplying by the integer k_min
-                let tm = (t0 + i as f64 * delta).rem_euclid(nf);
-                let ph = 2.0 * (kmin as f64 * tm).rem_euclid(nf) / nf;
-                to32(chirp(i) * cis_pi(ph) * norm)
-            })
-            .collect();
-        Ok(CztPlan { n, m, terms, len_l, p, pre, kernel, post, fwd, inv, fft_scratch })
+        let axis = ChirpAxis::new(n, kmin, len_l, m, delta)?;
+        let mut pre = vec![C32::new(0.0, 0.0); len_l];
+        let mut post = vec![C32::new(0.0, 0.0); m];
+        axis.factors(t0, m, 1.0 / nf, &mut pre, &mut post)?;
+        Ok(CztPlan { n, m, terms, axis, pre, post })
     }
 
     /// Input length N.
@@ -130,12 +198,12 @@ impl CztPlan {
 
     /// The convolution length P (smooth, ≥ L + M − 1).
     pub fn fft_len(&self) -> usize {
-        self.p
+        self.axis.fft_len()
     }
 
     /// Scratch (elements of C32) that [`CztPlan::eval`] needs.
     pub fn scratch_len(&self) -> usize {
-        self.p + self.fft_scratch
+        self.axis.fft_len() + self.axis.fft_scratch_len()
     }
 
     /// `out[m] = x(t0 + m·Δ)` from the full N-point spectrum `spec_full` (band-limited for |Δ| > 1).
@@ -150,20 +218,13 @@ impl CztPlan {
         if scratch.len() < self.scratch_len() {
             return Err(bad(format!("scratch has {} values, needs {}", scratch.len(), self.scratch_len())));
         }
-        let (u, rest) = scratch.split_at_mut(self.p);
-        let fs = &mut rest[..self.fft_scratch];
+        let (u, fs) = scratch.split_at_mut(self.axis.fft_len());
         u.fill(C32::new(0.0, 0.0));
+        // each coefficient index is hit by exactly one term
         for &(b, j, w) in &self.terms {
-            u[j] += spec_full[b] * w;
+            u[j] = spec_full[b] * w * self.pre[j];
         }
-        for (x, &p) in u[..self.len_l].iter_mut().zip(&self.pre) {
-            *x *= p;
-        }
-        self.fwd.process_with_scratch(u, fs);
-        for (x, &k) in u.iter_mut().zip(&self.kernel) {
-            *x *= k;
-        }
-        self.inv.process_with_scratch(u, fs);
+        self.axis.convolve(u, fs);
         for ((o, &x), &q) in out.iter_mut().zip(u.iter()).zip(&self.post) {
             *o = x * q;
         }
@@ -174,7 +235,7 @@ impl CztPlan {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::spectral::{apply_map, axis_map_full, naive};
+    use crate::spectral::{apply_map, axis_map_full, naive, signed_freq};
     use rand::{Rng, SeedableRng};
 
     fn random_spec(n: usize, seed: u64) -> (Vec<C64>, Vec<C32>) {

@@ -6,6 +6,7 @@
 pub mod czt;
 pub mod naive;
 pub mod slice2d;
+pub mod window2d;
 
 use crate::{C32, C64};
 
@@ -89,7 +90,7 @@ pub fn nearest_smooth(n: usize) -> usize {
 
 /// The source terms of a full axis of length `n`: (bin, signed k, weight), the even-`n` Nyquist bin
 /// split into two half-weight terms at ±n/2 (the symmetric interpolant, NUMERICS.md §0).
-fn full_terms(n: usize) -> impl Iterator<Item = (usize, i64, f32)> {
+pub(crate) fn full_terms(n: usize) -> impl Iterator<Item = (usize, i64, f32)> {
     (0..n).flat_map(move |b| {
         let nyq = 2 * b == n;
         let k = signed_freq(b, n);

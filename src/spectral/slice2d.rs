@@ -65,7 +65,7 @@ pub struct SliceOut {
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
-enum Field {
+pub(crate) enum Field {
     D = 0,
     DFast = 1,
     DSlow = 2,
@@ -103,6 +103,25 @@ fn bad(what: impl Into<String>) -> Error {
     Error::invalid("<slice transform>", what)
 }
 
+/// The requested fields in output order (pairs share one complex transform), and their count.
+/// Errors when none is requested.
+pub(crate) fn field_order(fields: SliceFields) -> Result<([Field; 4], usize)> {
+    let mut order = [Field::D; 4];
+    let mut n_fields = 0;
+    for (on, f) in
+        [(fields.d, Field::D), (fields.d_fast, Field::DFast), (fields.d_slow, Field::DSlow), (fields.e, Field::E)]
+    {
+        if on {
+            order[n_fields] = f;
+            n_fields += 1;
+        }
+    }
+    if n_fields == 0 {
+        return Err(bad("no output field requested"));
+    }
+    Ok((order, n_fields))
+}
+
 impl SlicePlan {
     /// Builds the maps and FFT plans. Errors on zero or too large (> [`MAX_AXIS_LEN`]) lengths and
     /// when no field is requested.
@@ -114,19 +133,7 @@ impl SlicePlan {
                 return Err(bad(format!("{name} = {v} must be in 1..={MAX_AXIS_LEN}")));
             }
         }
-        let mut order = [Field::D; 4];
-        let mut n_fields = 0;
-        for (on, f) in
-            [(fields.d, Field::D), (fields.d_fast, Field::DFast), (fields.d_slow, Field::DSlow), (fields.e, Field::E)]
-        {
-            if on {
-                order[n_fields] = f;
-                n_fields += 1;
-            }
-        }
-        if n_fields == 0 {
-            return Err(bad("no output field requested"));
-        }
+        let (order, n_fields) = field_order(fields)?;
         let hf = spec.n_fast / 2 + 1;
         let cf = spec.n_fast.min(spec.m_fast) / 2 + 1;
         let map_fast = axis_map_half(spec.n_fast, spec.m_fast);

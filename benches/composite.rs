@@ -4,7 +4,7 @@
 //! shading at low opacity (each iteration starts from a fresh image).
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
 use fv::factor::StoredGeom;
-use fv::plan::{RenderOptions, RenderPlan, Resampler, ZoomIn};
+use fv::plan::{RenderOptions, RenderPlan, Resampler, SliceEval, ZoomIn};
 use fv::render::composite::{Compositor, SliceFields};
 use fv::render::coverage::Coverage;
 use fv::render::shade::Shading;
@@ -26,6 +26,7 @@ fn bench(c: &mut Criterion) {
             aov_depth: false,
             resampler: Resampler::Fourier,
             zoom_in: ZoomIn::Slices,
+            slice_eval: SliceEval::Auto,
             mem: 1 << 30,
             threads: 0,
         };

@@ -41,6 +41,61 @@ pub enum ZoomIn {
     Warp,
 }
 
+/// How the Fourier slice stage evaluates each slice on the zoomed grid.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+pub enum SliceEval {
+    /// The cheaper of the two by the plan's FLOP estimate (the default).
+    Auto,
+    /// Zero padding to the whole zoomed slice, inverse FFTs (thesis §4.4.3).
+    ZeroPad,
+    /// Chirp-z on only the window the picture shows (NUMERICS §5); magnification only.
+    ChirpZ,
+}
+
+impl SliceEval {
+    pub fn from_name(s: &str) -> Option<SliceEval> {
+        match s {
+            "auto" => Some(SliceEval::Auto),
+            "zero-pad" => Some(SliceEval::ZeroPad),
+            "chirp-z" => Some(SliceEval::ChirpZ),
+            _ => None,
+        }
+    }
+    pub fn name(&self) -> &'static str {
+        match self {
+            SliceEval::Auto => "auto",
+            SliceEval::ZeroPad => "zero-pad",
+            SliceEval::ChirpZ => "chirp-z",
+        }
+    }
+}
+
+/// FLOP estimates per slice of the two slice evaluations (NUMERICS §7 convention: 5 n log₂ n per
+/// complex FFT of length n, weighted by [`fft_cost_factor`], plus the gathers), for `nfields`
+/// output fields (1 or 4), stored n_i × n_j, padded m_i × m_j, a window of `cols × rows`.
+pub fn slice_eval_costs(n: [usize; 2], m: [usize; 2], window: [usize; 2], nfields: usize) -> [f64; 2] {
+    let fft = |len: usize| 5.0 * len as f64 * (len.max(2) as f64).log2() * fft_cost_factor(len);
+    let (ni, nj) = (n[0], n[1]);
+    let (cols, rows) = (window[0] as f64, window[1] as f64);
+    let pairs = (nfields / 2) as f64;
+    let single = (nfields % 2) as f64;
+    // zero padding: a full-length column FFT per nonzero fast column and field, then a fast FFT
+    // per wanted row and field pair (a c2r costs about half)
+    let cf = (ni.min(m[0]) / 2 + 1) as f64;
+    let pad = nfields as f64 * cf * (fft(m[1]) + 8.0 * m[1] as f64)
+        + rows * (pairs + 0.5 * single) * (fft(m[0]) + 8.0 * m[0] as f64);
+    // chirp-z: two FFTs of P per line; slow transforms: density, ∂slow and e (∂fast is a scalar)
+    let hf = (ni / 2 + 1) as f64;
+    let slow_fields = if nfields >= 4 { 3.0 } else { 1.0 };
+    let p_s = next_smooth(nj + 1 + window[1].max(1) - 1);
+    let p_f2 = next_smooth(ni + 1 + window[0].max(1) - 1);
+    let p_f1 = next_smooth(ni / 2 + 1 + window[0].max(1) - 1);
+    let czt = slow_fields * hf * (2.0 * fft(p_s) + 12.0 * p_s as f64)
+        + rows * (pairs * (2.0 * fft(p_f2) + 12.0 * p_f2 as f64) + single * (2.0 * fft(p_f1) + 12.0 * p_f1 as f64))
+        + 0.0 * cols;
+    [pad, czt]
+}
+
 #[derive(Clone, Debug, PartialEq)]
 pub struct RenderOptions {
     pub view: ViewSpec,
@@ -53,6 +108,8 @@ pub struct RenderOptions {
     pub aov_depth: bool,
     pub resampler: Resampler,
     pub zoom_in: ZoomIn,
+    /// How the Fourier slice stage evaluates slices (ignored by the spatial resamplers).
+    pub slice_eval: SliceEval,
     /// Peak resident memory budget of the whole process, bytes.
     pub mem: u64,
     /// Worker threads (0 = all cores). Never changes the output.
@@ -198,6 +255,12 @@ pub struct RenderPlan {
     /// extent, `inter_full`): a zoomed-in view keeps only what it shows.
     pub inter_origin: [i64; 2],
     pub inter_full: [usize; 2],
+    /// The Fourier slice evaluation chosen for this view (ZeroPad or ChirpZ, never Auto), and the
+    /// largest window (columns, rows) of a slice it is asked for.
+    pub slice_eval: SliceEval,
+    pub slice_window: [usize; 2],
+    /// Estimated FLOPs per slice of [zero padding, chirp-z] (see [`slice_eval_costs`]).
+    pub slice_eval_flops: [f64; 2],
     /// Final image size.
     pub width: usize,
     pub height: usize,
@@ -284,6 +347,22 @@ impl RenderPlan {
         intermediate_from_image[1][2] -= inter_origin[1] as f64;
         let need_gradient = opts.shading || opts.aov_normal;
         let h_i = n_i / 2 + 1;
+        // The window of any slice: inside the slice grid and inside the intermediate window.
+        let slice_window = [m_i.min(inter_w), m_j.min(inter_h)];
+        let nfields = if need_gradient { 4 } else { 1 };
+        let slice_eval_flops = slice_eval_costs([n_i, n_j], [m_i, m_j], slice_window, nfields);
+        let magnified = zeta[0] >= 1.0 && zeta[1] >= 1.0;
+        let slice_eval = match (opts.resampler, opts.slice_eval) {
+            (Resampler::Spatial(_), _) | (_, SliceEval::ZeroPad) => SliceEval::ZeroPad,
+            (_, SliceEval::ChirpZ) if !magnified => return Err(Error::usage(format!(
+                "--slice-eval chirp-z magnifies only; this view has slice zooms {:.4} × {:.4} (use auto or zero-pad)",
+                zeta[0], zeta[1]
+            ))),
+            (_, SliceEval::ChirpZ) => SliceEval::ChirpZ,
+            // the chirp-z must win clearly: zero padding is exact on its grid and has no kernel set-up
+            (_, SliceEval::Auto) if magnified && slice_eval_flops[1] < 0.8 * slice_eval_flops[0] => SliceEval::ChirpZ,
+            (_, SliceEval::Auto) => SliceEval::ZeroPad,
+        };
         let mut plan = RenderPlan {
             geom: *geom,
             cam,
@@ -307,6 +386,9 @@ impl RenderPlan {
             inter_h,
             inter_origin,
             inter_full: [full_w, full_h],
+            slice_eval,
+            slice_window,
+            slice_eval_flops,
             width: cam.width,
             height: cam.height,
             intermediate_from_image,
@@ -393,9 +475,23 @@ impl RenderPlan {
         let nfields = if self.need_gradient { 4u64 } else { 1 };
         // Per slice in flight: its spectra, the real fields, and the transform's scratch (a padded
         // half-spectrum of I′/2+1 × J′ complex values is the largest piece).
+        let [win_c, win_r] = self.slice_window.map(|v| v as u64);
         let per_slice = slice_spec * nvol
-            + bytes(&[nfields, self.m_i as u64, self.m_j as u64, 4])
-            + bytes(&[(self.m_i / 2 + 1) as u64, self.m_j.max(self.n_j) as u64, c, 2]);
+            + match self.slice_eval {
+                SliceEval::ChirpZ => {
+                    // windowed fields, the slow stage's column values, lines and factors
+                    let (ni, nj) = (self.n_i as u64, self.n_j as u64);
+                    let line = next_smooth((ni + win_c).max(nj + win_r) as usize) as u64;
+                    let slow_fields = if self.need_gradient { 3 } else { 1 };
+                    bytes(&[nfields, win_r, win_c, 4])
+                        + bytes(&[slow_fields, self.h_i as u64, win_r, c])
+                        + bytes(&[18 * line + 3 * (nj + 1) + 2 * (ni + 1) + win_r + 2 * win_c, c])
+                }
+                _ => {
+                    bytes(&[nfields, win_r, self.m_i as u64, 4])
+                        + bytes(&[(self.m_i / 2 + 1) as u64, self.m_j.max(self.n_j) as u64, c, 2])
+                }
+            };
         let slice_stage = per_slice.saturating_mul(batch);
         let inter = bytes(&[self.inter_w as u64, self.inter_h as u64, self.intermediate_channels() as u64, 4]);
         let out = bytes(&[self.width as u64, self.height as u64, self.output_channels() as u64, 4]);
@@ -492,6 +588,18 @@ impl RenderPlan {
             self.inter_full[1],
             self.width,
             self.height
+        );
+        let _ = writeln!(
+            s,
+            "slice evaluation: {} (window ≤ {}×{}; est. {:.2} MFLOP/slice zero-pad, {:.2} chirp-z)",
+            match self.slice_eval {
+                SliceEval::ChirpZ => "chirp-z on the window",
+                _ => "zero padding",
+            },
+            self.slice_window[0],
+            self.slice_window[1],
+            self.slice_eval_flops[0] / 1e6,
+            self.slice_eval_flops[1] / 1e6
         );
         let _ = writeln!(
             s,

@@ -169,7 +169,7 @@ fn quick_tiny_suite_structure_and_known_bounds() {
 /// The plan now puts a slice exactly on a one-sample axis, and an empty slice range renders empty.
 #[test]
 fn small_dimension_with_border_renders() {
-    use fv::plan::{RenderOptions, RenderPlan, Resampler, ZoomIn};
+    use fv::plan::{RenderOptions, RenderPlan, Resampler, SliceEval, ZoomIn};
     use fv::synth::Field;
     let field = fv::synth::Bandlimited::new([12, 10, 1], 4);
     let d = field.dims();
@@ -204,6 +204,7 @@ fn small_dimension_with_border_renders() {
         aov_depth: true,
         resampler: Resampler::Fourier,
         zoom_in: ZoomIn::Slices,
+        slice_eval: SliceEval::Auto,
         mem: 1 << 30,
         threads: 0,
     };

@@ -4,7 +4,7 @@
 //! function (`--analytic` path, iso mode, depth AOV) must put the surface at the same depth.
 
 use fv::factor::StoredGeom;
-use fv::plan::{RenderOptions, RenderPlan, Resampler, ZoomIn};
+use fv::plan::{RenderOptions, RenderPlan, Resampler, SliceEval, ZoomIn};
 use fv::render::{self, tf::TransferFunction, Appearance};
 use fv::synth::Field;
 use fv::view::{Camera, ViewSpec};
@@ -97,6 +97,7 @@ fn iso_depth_matches_an_independent_ray_caster() {
             aov_depth: true,
             resampler: Resampler::Fourier,
             zoom_in: ZoomIn::Slices,
+            slice_eval: SliceEval::Auto,
             mem: 1 << 30,
             threads: 0,
         };

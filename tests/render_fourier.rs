@@ -6,7 +6,7 @@
 
 mod common;
 use fv::factor::StoredGeom;
-use fv::plan::{RenderOptions, RenderPlan, Resampler, ZoomIn};
+use fv::plan::{RenderOptions, RenderPlan, Resampler, SliceEval, ZoomIn};
 use fv::render::{self, film::Planes, shade::Shading, tf::TransferFunction, Appearance};
 use fv::synth::Bandlimited;
 use fv::view::ViewSpec;
@@ -21,6 +21,7 @@ fn opts(dir: [f64; 3], zoom: f64, step: f64) -> RenderOptions {
         aov_depth: false,
         resampler: Resampler::Fourier,
         zoom_in: ZoomIn::Slices,
+        slice_eval: SliceEval::Auto,
         mem: 1 << 30,
         threads: 0,
     }
@@ -98,10 +99,16 @@ fn prep_bandlimited(dims: [usize; 3], seed: u64, dir: &std::path::Path) -> (fv::
 fn identical_for_any_threads_and_memory() {
     let dir = tempfile::tempdir().unwrap();
     let (fvs, geom, range) = prep_bandlimited([21, 17, 19], 3, dir.path());
-    for v in [[0.4, -0.3, 1.0], [1.0, 0.7, 0.2], [-0.2, 1.0, -0.6]] {
+    for (v, eval) in [
+        ([0.4, -0.3, 1.0], SliceEval::Auto),
+        ([1.0, 0.7, 0.2], SliceEval::Auto),
+        ([-0.2, 1.0, -0.6], SliceEval::Auto),
+        ([1.0, 0.7, 0.2], SliceEval::ChirpZ),
+    ] {
         let mut results = Vec::new();
         for (threads, mem) in [(1usize, 1u64 << 30), (2, 1 << 30), (3, 1 << 30), (2, 26 << 20)] {
             let mut o = opts(v, 1.5, 0.5);
+            o.slice_eval = eval;
             o.threads = threads;
             o.mem = mem;
             let mut plan = RenderPlan::new(&geom, &o).unwrap();
@@ -186,4 +193,98 @@ fn continuous_across_principal_axis_switch() {
     // and with the finer step the two sides converge
     let d_fine = mean_diff(&af, &bf);
     assert!(d_fine < 0.5 * d_switch, "finer step: {d_fine} vs {d_switch}");
+}
+
+/// A zoomed-in window (`--zoom 6`, a 40×36 picture off the centre) evaluated by chirp-z on the
+/// window only equals the exact function at the same sample positions, and equals the zero-padding
+/// evaluation of the whole zoomed slices, on every K case (including the halved axis) and oblique
+/// views; the window's pixels also equal the same pixels of a larger picture.
+#[test]
+fn zoomed_window_by_chirp_z_matches_exact_and_zero_padding() {
+    let dir = tempfile::tempdir().unwrap();
+    // smooth sizes and no border: the stored volume is exactly the periodic band-limited signal
+    for (dims, seed) in [([12usize, 10, 9], 7u64), ([15, 14, 16], 3)] {
+        let field = Bandlimited::new(dims, seed);
+        let path = dir.path().join(format!("w-{seed}.fvs"));
+        let mut vol = common::sample(&field);
+        common::prep(&mut vol, 0, &path);
+        let fvs = fv::store::Fvs::open(&path).unwrap();
+        let h = fvs.header();
+        assert_eq!(h.dims, dims);
+        let geom = StoredGeom { dims_orig: h.dims_orig, border: h.border, dims: h.dims, spacing: h.spacing };
+        let range = [h.value_min, h.value_max];
+        let l = look(range);
+        let c = [0.45 * dims[0] as f64, 0.55 * dims[1] as f64, 0.5 * dims[2] as f64];
+        for v in [
+            [1.0, 0.0, 0.0],
+            [0.0, -1.0, 0.0],
+            [0.0, 0.0, 1.0],
+            [1.0, 0.3, -0.2],
+            [-0.25, 0.9, 0.4],
+            [0.3, -0.45, -0.8],
+        ] {
+            let run = |eval: SliceEval, size: [usize; 2]| {
+                let mut o = opts(v, 6.0, 0.6);
+                o.view.size = Some(size);
+                o.view.center = Some(c);
+                o.slice_eval = eval;
+                let plan = RenderPlan::new(&geom, &o).unwrap();
+                let (img, _) = render::render_file(&fvs, &plan, &l, dir.path(), true).unwrap();
+                (plan, img)
+            };
+            let (plan, czt) = run(SliceEval::ChirpZ, [40, 36]);
+            assert_eq!(plan.slice_eval, SliceEval::ChirpZ);
+            assert!(
+                plan.inter_w < plan.inter_full[0] && plan.inter_h < plan.inter_full[1],
+                "view {v:?}: the intermediate image is a window"
+            );
+            let (_, pad) = run(SliceEval::ZeroPad, [40, 36]);
+            let (exact, _) = render::render_field(&field, &plan, &l, range, true).unwrap();
+            let alpha: f32 = exact.ch[3].iter().sum();
+            assert!(alpha > 1.0, "view {v:?}: the exact render is not empty");
+            if std::env::var("FV_DEBUG").is_ok() {
+                eprintln!(
+                    "{v:?} {dims:?}: czt-exact {} pad-exact {} czt-pad {}",
+                    max_diff(&czt, &exact, 0),
+                    max_diff(&pad, &exact, 0),
+                    max_diff(&czt, &pad, 0)
+                );
+                continue;
+            }
+            for ch in 0..4 {
+                let d = max_diff(&czt, &exact, ch);
+                assert!(d < 1e-5, "view {v:?} dims {dims:?}: chirp-z vs exact, channel {ch} differs by {d}");
+                let d = max_diff(&czt, &pad, ch);
+                assert!(d < 1e-5, "view {v:?} dims {dims:?}: chirp-z vs zero padding, channel {ch} differs by {d}");
+            }
+            // the same pixels in a picture twice the size (same centre): crop offset (20, 18)
+            let (_, big) = run(SliceEval::ChirpZ, [80, 72]);
+            for ch in 0..4 {
+                for y in 0..36 {
+                    for x in 0..40 {
+                        let (p, q) = (czt.ch[ch][y * 40 + x], big.ch[ch][(y + 18) * 80 + x + 20]);
+                        assert!((p - q).abs() < 1e-5, "view {v:?}: window pixel ({x},{y}) ch {ch}: {p} vs {q}");
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The plan picks the chirp-z for a small window into a strongly zoomed large volume and zero
+/// padding for a whole-volume view; it refuses the chirp-z for a minified slice.
+#[test]
+fn plan_chooses_the_slice_evaluation_by_cost() {
+    let geom = StoredGeom { dims_orig: [512; 3], border: [0; 3], dims: [512; 3], spacing: [1.0; 3] };
+    let mut o = opts([1.0, 0.7, 0.5], 8.0, 1.0);
+    o.view.size = Some([256, 256]);
+    let p = RenderPlan::new(&geom, &o).unwrap();
+    assert_eq!(p.slice_eval, SliceEval::ChirpZ, "{}", p.describe());
+    assert!(p.inter_w < 600 && p.inter_h < 600, "window {}×{}", p.inter_w, p.inter_h);
+    let o1 = opts([1.0, 0.7, 0.5], 1.0, 1.0);
+    let p1 = RenderPlan::new(&geom, &o1).unwrap();
+    assert_eq!(p1.slice_eval, SliceEval::ZeroPad, "{}", p1.describe());
+    let mut o2 = opts([1.0, 0.7, 0.5], 0.5, 1.0);
+    o2.slice_eval = SliceEval::ChirpZ;
+    assert!(RenderPlan::new(&geom, &o2).is_err());
 }

@@ -4,7 +4,7 @@
 //! iso-surface, in `fv-demo-out/` (or the directory given as the only argument).
 
 use fv::factor::StoredGeom;
-use fv::plan::{RenderOptions, RenderPlan, Resampler, ZoomIn};
+use fv::plan::{RenderOptions, RenderPlan, Resampler, SliceEval, ZoomIn};
 use fv::prep::{PrepOptions, PrepPlan};
 use fv::render::{self, shade::Shading, tf::TfPoint, tf::TransferFunction, Appearance};
 use fv::synth::Phantom;
@@ -77,6 +77,7 @@ fn run() -> fv::Result<()> {
             aov_depth: false,
             resampler: Resampler::Fourier,
             zoom_in: ZoomIn::Slices,
+            slice_eval: SliceEval::Auto,
             mem: 512 << 20,
             threads: 0,
         };

@@ -6,7 +6,7 @@
 use clap::Parser;
 use fv::batch::{self, Frame, SheetLayout};
 use fv::factor::StoredGeom;
-use fv::plan::{RenderOptions, RenderPlan, Resampler, ZoomIn};
+use fv::plan::{RenderOptions, RenderPlan, Resampler, SliceEval, ZoomIn};
 use fv::render::{self, shade::Shading, tf::TransferFunction, Appearance};
 use fv::view::ViewSpec;
 use fv::{Error, Result};
@@ -99,6 +99,10 @@ struct Args {
     /// Where the zoom happens: on the slices (zero padding) or in the warp.
     #[arg(long, default_value = "slices", value_parser = ["slices", "warp"])]
     zoom_in: String,
+    /// How the Fourier slices are evaluated: auto (the cheaper by the plan's estimate), zero-pad
+    /// (the whole zoomed slice by inverse FFTs) or chirp-z (only the visible window; magnification).
+    #[arg(long, default_value = "auto", value_parser = ["auto", "zero-pad", "chirp-z"])]
+    slice_eval: String,
     /// 16-bit PNG output.
     #[arg(long)]
     png16: bool,
@@ -202,6 +206,7 @@ fn render_options(args: &Args, f: &Frame, mem: u64, aov: [bool; 2], resampler: R
         aov_depth: aov[1],
         resampler,
         zoom_in: if args.zoom_in == "warp" { ZoomIn::Warp } else { ZoomIn::Slices },
+        slice_eval: SliceEval::from_name(&args.slice_eval).unwrap_or(SliceEval::Auto),
         mem,
         threads: args.threads,
     }

@@ -1,13 +1,15 @@
 //! Slice stage. Consumes the plan and, per resampled slice m, a source of its fields; produces the
 //! placement of the slice in the intermediate image and the real fields on its padded grid for
 //! `render::composite`. Sources: [`FourierSource`] (zero padding, fractional shear as a phase ramp,
-//! ∂I and ∂J by the derivative theorem, inverse 2D: `spectral::slice2d`), [`AnalyticSource`] (the
+//! ∂I and ∂J by the derivative theorem, inverse 2D: `spectral::slice2d`; or, when the plan chose
+//! it, the chirp-z evaluation of only the visible window: `spectral::window2d`), [`AnalyticSource`] (the
 //! exact function at the same sample positions: the ground truth) and the spatial-kernel baselines in
 //! `render::spatial`.
 
-use crate::plan::RenderPlan;
+use crate::plan::{RenderPlan, SliceEval};
 use crate::render::slicestore::SliceStore;
 use crate::spectral::slice2d::{SliceFields as Wanted, SliceOut, SlicePlan, SliceSpec};
+use crate::spectral::window2d::{WindowPlan, WindowSpec};
 use crate::synth::Field;
 use crate::{Result, C32};
 use std::ops::Range;
@@ -71,26 +73,57 @@ pub trait SliceSource: Sync {
     ) -> Result<()>;
 }
 
+/// The Fourier slice evaluation of the plan: zero padding of the whole slice, or chirp-z on the window.
+enum Transform {
+    Pad(SlicePlan),
+    Window(WindowPlan),
+}
+
 pub struct FourierSource<'a> {
     store: &'a SliceStore,
-    plan: SlicePlan,
+    transform: Transform,
     scale: f32,
     gradient: bool,
 }
 
 impl<'a> FourierSource<'a> {
     pub fn new(rp: &RenderPlan, store: &'a SliceStore) -> Result<Self> {
-        let spec = SliceSpec { n_fast: rp.n_i, n_slow: rp.n_j, m_fast: rp.m_i, m_slow: rp.m_j };
         let g = rp.need_gradient;
-        let plan = SlicePlan::new(spec, Wanted { d: true, d_fast: g, d_slow: g, e: g })?;
+        let fields = Wanted { d: true, d_fast: g, d_slow: g, e: g };
+        let transform = match rp.slice_eval {
+            SliceEval::ChirpZ => {
+                let spec = WindowSpec {
+                    n_fast: rp.n_i,
+                    n_slow: rp.n_j,
+                    zeta_fast: rp.zeta[0],
+                    zeta_slow: rp.zeta[1],
+                    max_cols: rp.slice_window[0].max(1),
+                    max_rows: rp.slice_window[1].max(1),
+                };
+                Transform::Window(WindowPlan::new(spec, fields)?)
+            }
+            _ => {
+                let spec = SliceSpec { n_fast: rp.n_i, n_slow: rp.n_j, m_fast: rp.m_i, m_slow: rp.m_j };
+                Transform::Pad(SlicePlan::new(spec, fields)?)
+            }
+        };
         let n = rp.geom.dims;
-        Ok(FourierSource { store, plan, scale: (1.0 / (n[0] as f64 * n[1] as f64 * n[2] as f64)) as f32, gradient: g })
+        Ok(FourierSource {
+            store,
+            transform,
+            scale: (1.0 / (n[0] as f64 * n[1] as f64 * n[2] as f64)) as f32,
+            gradient: g,
+        })
     }
 }
 
 impl SliceSource for FourierSource<'_> {
     fn scratch(&self) -> Vec<C32> {
-        vec![C32::new(0.0, 0.0); self.plan.scratch_len()]
+        let len = match &self.transform {
+            Transform::Pad(p) => p.scratch_len(),
+            Transform::Window(w) => w.scratch_len(),
+        };
+        vec![C32::new(0.0, 0.0); len]
     }
     fn fields(
         &self,
@@ -104,7 +137,12 @@ impl SliceSource for FourierSource<'_> {
         let spec = self.store.slice(p.m, &mut buf)?;
         let n = self.store.slice_elems();
         let (d, e) = if self.gradient { (&spec[..n], Some(&spec[n..2 * n])) } else { (&spec[..n], None) };
-        self.plan.execute_masked(d, e, p.a[0], p.a[1], rows, mask, self.scale, out, scratch)
+        match &self.transform {
+            Transform::Pad(sp) => sp.execute_masked(d, e, p.a[0], p.a[1], rows, mask, self.scale, out, scratch),
+            Transform::Window(wp) => {
+                wp.execute(d, e, p.a[0], p.a[1], rows, p.cols.clone(), mask, self.scale, out, scratch)
+            }
+        }
     }
 }
 

@@ -4,7 +4,7 @@
 //! against the analytic gradient at the render's own hit point (from the depth AOV).
 
 use fv::factor::StoredGeom;
-use fv::plan::{RenderOptions, RenderPlan, Resampler, ZoomIn};
+use fv::plan::{RenderOptions, RenderPlan, Resampler, SliceEval, ZoomIn};
 use fv::prep::{PrepOptions, PrepPlan};
 use fv::render::{self, film::Planes, shade::Shading, tf::TfPoint, tf::TransferFunction, Appearance, RenderReport};
 use fv::spectral::Window;
@@ -100,6 +100,7 @@ impl View {
             aov_depth: true,
             resampler,
             zoom_in: self.zoom_in,
+            slice_eval: SliceEval::Auto,
             mem: 4 << 30,
             threads: self.threads,
         }

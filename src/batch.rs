@@ -497,7 +497,6 @@ impl SheetLayout {
 pub fn predicted_bytes_read(fvs: &Fvs, plan: &RenderPlan) -> u64 {
     let h = fvs.header();
     let half = h.half_dims();
-    let (ny, nz) = (h.dims[1], h.dims[2]);
     let tile = h.tile;
     let box_bytes = |lo: [usize; 3], hi: [usize; 3]| -> u64 {
         if (0..3).any(|a| hi[a] <= lo[a]) {
@@ -515,34 +514,15 @@ pub fn predicted_bytes_read(fvs: &Fvs, plan: &RenderPlan) -> u64 {
         }
         sum
     };
-    let rows_bytes = |rows: &[usize]| -> u64 {
-        let mut sum = 0;
-        let mut i = 0;
-        while i < rows.len() {
-            let mut j = i + 1;
-            while j < rows.len() && rows[j] == rows[j - 1] + 1 {
-                j += 1;
-            }
-            sum += box_bytes([0, 0, rows[i]], [half[0], ny, rows[j - 1] + 1]);
-            i = j;
-        }
-        sum
-    };
     let band = plan.memory.k_band.max(1);
     let mut total = 0;
     for j0 in (0..plan.n_j).step_by(band) {
         let j1 = (j0 + band).min(plan.n_j);
-        total += match plan.k_axis {
-            2 => box_bytes([0, j0, 0], [half[0], j1, nz]),
-            1 => box_bytes([0, 0, j0], [half[0], ny, j1]),
-            _ => {
-                let rows: Vec<usize> = (j0..j1).collect();
-                let mut mirror: Vec<usize> = (j0..j1).map(|q| (nz - q) % nz).collect();
-                mirror.sort_unstable();
-                mirror.dedup();
-                rows_bytes(&rows) + rows_bytes(&mirror)
-            }
-        };
+        // the very boxes the K stage reads (one function for both)
+        total += crate::render::kpencil::band_boxes(plan, half, tile, j0, j1)
+            .iter()
+            .map(|(_, lo, hi)| box_bytes(*lo, *hi))
+            .sum::<u64>();
     }
     total
 }

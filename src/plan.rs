@@ -354,10 +354,12 @@ impl RenderPlan {
         let magnified = zeta[0] >= 1.0 && zeta[1] >= 1.0;
         let slice_eval = match (opts.resampler, opts.slice_eval) {
             (Resampler::Spatial(_), _) | (_, SliceEval::ZeroPad) => SliceEval::ZeroPad,
-            (_, SliceEval::ChirpZ) if !magnified => return Err(Error::usage(format!(
+            (_, SliceEval::ChirpZ) if !magnified => {
+                return Err(Error::usage(format!(
                 "--slice-eval chirp-z magnifies only; this view has slice zooms {:.4} × {:.4} (use auto or zero-pad)",
                 zeta[0], zeta[1]
-            ))),
+            )))
+            }
             (_, SliceEval::ChirpZ) => SliceEval::ChirpZ,
             // the chirp-z must win clearly: zero padding is exact on its grid and has no kernel set-up
             (_, SliceEval::Auto) if magnified && slice_eval_flops[1] < 0.8 * slice_eval_flops[0] => SliceEval::ChirpZ,
@@ -452,7 +454,7 @@ impl RenderPlan {
         4 + if self.aov_normal { 3 } else { 0 } + if self.aov_depth { 1 } else { 0 }
     }
 
-    /// Bytes of the K-stage box read for one band of `band` J-rows (K = x reads a mirror box too).
+    /// Bytes of the K-stage boxes read for one band of `band` J-rows (K = x reads a mirror box too).
     fn k_box_bytes(&self, band: usize) -> u64 {
         let g = &self.geom;
         let hx = (g.dims[0] / 2 + 1) as u64;
@@ -460,7 +462,8 @@ impl RenderPlan {
         match self.k_axis {
             2 => bytes(&[hx, band as u64, g.dims[2] as u64, c]),
             1 => bytes(&[hx, g.dims[1] as u64, band as u64, c]),
-            _ => bytes(&[2, hx, g.dims[1] as u64, band as u64, c]),
+            // direct rows y < h_i, mirrored rows y = 0 and the h_i − 1 upper partners
+            _ => bytes(&[hx, 2 * self.h_i as u64, band as u64, c]),
         }
     }
 

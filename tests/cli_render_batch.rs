@@ -145,7 +145,10 @@ fn print_plan_predicts_bytes_read_from_the_tile_index() {
     let field = fv::render::analytic::by_name("bandlimited:20,18,17:5").unwrap();
     let mut vol = common::sample(field.as_ref());
     let fvs = tmp.path().join("v.fvs");
-    common::prep(&mut vol, 1, &fvs);
+    // small tiles, so that the K = x reads can skip tile rows
+    let opts = fv::prep::plan::PrepOptions { border: 1, tile: Some([4, 5, 4]), ..Default::default() };
+    let pp = fv::prep::plan::PrepPlan::new(&vol.meta, &opts).unwrap();
+    fv::prep::run(&mut vol, &pp, &fvs, true).unwrap();
     let f = fv::store::Fvs::open(&fvs).unwrap();
     let counts = f.header().tile_counts();
     let mut total = 0;
@@ -160,12 +163,29 @@ fn print_plan_predicts_bytes_read_from_the_tile_index() {
         serde_json::from_str(&ok(&[s(&fvs), "--print-plan", "--json", "--view-dir", dir, "--mem", "1G"])).unwrap()
     };
     // With a 1G budget the K stage reads the whole spectrum in one band: each tile once along
-    // z or y; along x the Hermitian rebuild reads every z-row twice (direct and mirrored).
-    for (dir, k, times) in [("0,0.1,1", 2, 1), ("0.1,1,0", 1, 1), ("1,0.1,0.2", 0, 2)] {
+    // z or y; along x the Hermitian rebuild reads the tiles holding y < N_y/2 + 1 (direct) and
+    // those holding y = 0 or y ≥ N_y − N_y/2 (mirrored).
+    let h = f.header();
+    let (ny, ty) = (h.dims[1], h.tile[1]);
+    let tile_rows = |y0: usize, y1: usize| -> u64 {
+        let mut sum = 0;
+        for x in 0..counts[0] {
+            for y in y0 / ty..=(y1 - 1) / ty {
+                for z in 0..counts[2] {
+                    sum += f.tile_entry([x, y, z]).unwrap().len;
+                }
+            }
+        }
+        sum
+    };
+    let hi = ny / 2 + 1;
+    let along_x = tile_rows(0, hi) + tile_rows(ny - hi + 1, ny) + tile_rows(0, 1);
+    assert!(counts[1] >= 4 && along_x < 2 * total, "K = x reads less than every tile twice");
+    for (dir, k, want) in [("0,0.1,1", 2, total), ("0.1,1,0", 1, total), ("1,0.1,0.2", 0, along_x)] {
         let p = plan(dir);
         assert_eq!(p["k_axis"].as_u64(), Some(k), "{dir}");
         assert_eq!(p["memory"]["k_band"].as_u64(), p["n_j"].as_u64(), "{dir}: one band");
-        assert_eq!(p["bytes_read"].as_u64(), Some(times * total), "{dir}");
+        assert_eq!(p["bytes_read"].as_u64(), Some(want), "{dir}");
     }
     // The text form says it too.
     let text = ok(&[s(&fvs), "--print-plan", "--view-dir", "0,0.1,1"]);

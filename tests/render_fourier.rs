@@ -288,3 +288,46 @@ fn plan_chooses_the_slice_evaluation_by_cost() {
     o2.slice_eval = SliceEval::ChirpZ;
     assert!(RenderPlan::new(&geom, &o2).is_err());
 }
+
+/// K = x with small tiles: the K stage then reads only the half of y it needs, direct and mirrored
+/// (y = 0 in its own box). On full-band data (noise added, so every bin matters, the Nyquist rows
+/// included) the picture equals the one from a file with one tile row, which reads whole planes.
+#[test]
+fn halved_axis_with_small_tiles_reads_what_it_needs() {
+    let dims = [12, 10, 9];
+    let field = Bandlimited::new(dims, 11);
+    let dir = tempfile::tempdir().unwrap();
+    let mut vol = common::sample(&field);
+    let mut x = 12345u64;
+    for v in vol.data.iter_mut() {
+        x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        *v += 0.3 * ((x >> 40) as f32 / (1u64 << 24) as f32 - 0.5);
+    }
+    let open = |tile: Option<[usize; 3]>, name: &str, vol: &mut common::MemVolume| {
+        let path = dir.path().join(name);
+        let po = fv::prep::PrepOptions { border: 0, tile, ..Default::default() };
+        let pp = fv::prep::PrepPlan::new(&vol.meta, &po).unwrap();
+        fv::prep::run(vol, &pp, &path, true).unwrap();
+        fv::store::Fvs::open(&path).unwrap()
+    };
+    let small = open(Some([3, 3, 2]), "small.fvs", &mut vol);
+    let whole = open(None, "whole.fvs", &mut vol);
+    let h = small.header();
+    assert_eq!(h.tile, [3, 3, 2]);
+    assert_eq!(whole.header().tile_counts()[1], 1);
+    let geom = StoredGeom { dims_orig: h.dims_orig, border: h.border, dims: h.dims, spacing: h.spacing };
+    let range = [h.value_min, h.value_max];
+    for v in [[1.0, 0.2, 0.1], [-1.0, 0.3, -0.4], [1.0, -0.5, 0.6]] {
+        let plan = RenderPlan::new(&geom, &opts(v, 2.0, 0.7)).unwrap();
+        assert_eq!(plan.k_axis, 0);
+        assert!(fv::render::kpencil::mirror_y0(10, plan.h_i, 3) > 0, "the split read is exercised");
+        let l = look(range);
+        let (a, _) = render::render_file(&small, &plan, &l, dir.path(), true).unwrap();
+        let (b, _) = render::render_file(&whole, &plan, &l, dir.path(), true).unwrap();
+        assert!(b.ch[3].iter().sum::<f32>() > 1.0);
+        for c in 0..7 {
+            let d = max_diff(&a, &b, c);
+            assert!(d < 1e-6, "view {v:?}: channel {c} differs by {d}");
+        }
+    }
+}

@@ -1,6 +1,6 @@
 //! K stage. Consumes the memory-mapped half-spectrum (`store::Fvs`) and the plan; produces the
 //! [`SliceStore`]: for every used resampled slice m the (I/2+1)×J half-spectrum of the density and of
-//! ∂/∂K. Each pencil along K is read once (twice for the self-paired planes when K = x), resampled
+//! ∂/∂K. Each pencil along K is read once (K = x: the half of y it needs, direct and mirrored), resampled
 //! N_K → K′ by the unified rule (Nyquist split) with the derivative factor 2πik/N_K for ∂K, and
 //! inverse-transformed along K. Next stage: `render::slice` via the slice sources.
 //!
@@ -19,24 +19,79 @@ use std::sync::Arc;
 
 const ZERO: C32 = C32 { re: 0.0, im: 0.0 };
 
-/// Reads the spectrum box for z-rows `rows` (sorted, unique) as runs, into one buffer of
-/// [row][y][x] with full x (0..Hx) and full y; returns the buffer and the row list.
-fn read_z_rows(fvs: &Fvs, rows: &[usize], buf: &mut Vec<C32>) -> Result<()> {
-    let h = fvs.header();
-    let hx = h.dims[0] / 2 + 1;
-    let ny = h.dims[1];
-    let plane = hx * ny;
-    buf.resize(plane * rows.len(), ZERO);
+/// Which buffer of the K stage a box read goes to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BoxPart {
+    /// The band's own rows (all three K cases).
+    Direct,
+    /// K = x only: the mirrored z-rows at y = N_y − (h_i − 1) .. N_y (the partners of y = 1..h_i).
+    MirrorHigh,
+    /// K = x only: the mirrored z-rows at y = 0.
+    MirrorZero,
+}
+
+/// The half-spectrum boxes `[lo, hi)` the K stage reads for the band of J-rows `j0..j1`, in order;
+/// boxes of the same part are laid out one after another in that part's buffer. K = z or y: one
+/// box. K = x (the Hermitian rebuild): of the band's z-rows only y < h_i = N_y/2 + 1, and of the
+/// mirrored rows (N_z − q) mod N_z only the partners y = 0 and y ≥ [`mirror_y0`] — so each tile is
+/// read about once, not twice.
+pub fn band_boxes(
+    plan: &RenderPlan,
+    half: [usize; 3],
+    tile: [usize; 3],
+    j0: usize,
+    j1: usize,
+) -> Vec<(BoxPart, [usize; 3], [usize; 3])> {
+    let [hx, ny, nz] = half;
+    match plan.k_axis {
+        2 => vec![(BoxPart::Direct, [0, j0, 0], [hx, j1, nz])],
+        1 => vec![(BoxPart::Direct, [0, 0, j0], [hx, ny, j1])],
+        _ => {
+            let y0 = mirror_y0(ny, plan.h_i, tile[1]);
+            let runs = runs(&mirror_rows(nz, j0, j1));
+            let mut v = vec![(BoxPart::Direct, [0, 0, j0], [hx, plan.h_i, j1])];
+            v.extend(runs.iter().map(|&(a, b)| (BoxPart::MirrorHigh, [0, y0, a], [hx, ny, b])));
+            if y0 > 0 {
+                v.extend(runs.iter().map(|&(a, b)| (BoxPart::MirrorZero, [0, 0, a], [hx, 1, b])));
+            }
+            v
+        }
+    }
+}
+
+/// First y of the K = x mirror box: the partners N_y − i of i = 1..h_i start at N_y − h_i + 1; when
+/// that lies in the first tile row anyway, the box starts at 0 and also holds y = 0 (a separate
+/// y = 0 box would read that tile row twice).
+pub fn mirror_y0(ny: usize, h_i: usize, tile_y: usize) -> usize {
+    let y0 = ny + 1 - h_i;
+    if y0 / tile_y.max(1) == 0 {
+        0
+    } else {
+        y0
+    }
+}
+
+/// Maximal runs [a, b) of consecutive values in a sorted list.
+fn runs(v: &[usize]) -> Vec<(usize, usize)> {
+    let mut out = Vec::new();
     let mut i = 0;
-    while i < rows.len() {
+    while i < v.len() {
         let mut j = i + 1;
-        while j < rows.len() && rows[j] == rows[j - 1] + 1 {
+        while j < v.len() && v[j] == v[j - 1] + 1 {
             j += 1;
         }
-        fvs.read_box([0, 0, rows[i]], [hx, ny, rows[j - 1] + 1], &mut buf[i * plane..j * plane])?;
+        out.push((v[i], v[j - 1] + 1));
         i = j;
     }
-    Ok(())
+    out
+}
+
+/// The mirrored z-rows of a band (sorted, unique) — the row order of the mirror buffers.
+fn mirror_rows(nz: usize, j0: usize, j1: usize) -> Vec<usize> {
+    let mut m: Vec<usize> = (j0..j1).map(|q| (nz - q) % nz).collect();
+    m.sort_unstable();
+    m.dedup();
+    m
 }
 
 /// One K pencil: the resampling rule `map` (N_K → K′) into `dens` and, when `der` is given, with the
@@ -97,9 +152,10 @@ pub fn run(
         .collect();
     let ifft: Arc<dyn Fft<f32>> = FftPlanner::new().plan_fft_inverse(k_pad);
     let band = plan.memory.k_band.max(1);
-    let mut boxbuf: Vec<C32> = Vec::new();
-    let mut mirror: Vec<C32> = Vec::new();
-    let mut mirror_rows: Vec<usize> = Vec::new();
+    let half = h.half_dims();
+    // [Direct, MirrorHigh, MirrorZero] buffers
+    let mut bufs: [Vec<C32>; 3] = [Vec::new(), Vec::new(), Vec::new()];
+    let mut mrows: Vec<usize> = Vec::new();
     // Band output, [row][vol][m][i].
     let mut out: Vec<C32> = Vec::new();
     let mut gather: Vec<C32> = Vec::new();
@@ -110,29 +166,28 @@ pub fn run(
         interrupt::check()?;
         let j1 = (j0 + band).min(n_j);
         let nb = j1 - j0;
-        match plan.k_axis {
-            2 => {
-                boxbuf.resize(hx * nb * nz, ZERO);
-                fvs.read_box([0, j0, 0], [hx, j1, nz], &mut boxbuf)?;
-            }
-            1 => {
-                boxbuf.resize(hx * ny * nb, ZERO);
-                fvs.read_box([0, 0, j0], [hx, ny, j1], &mut boxbuf)?;
-            }
-            _ => {
-                let rows: Vec<usize> = (j0..j1).collect();
-                read_z_rows(fvs, &rows, &mut boxbuf)?;
-                mirror_rows = (j0..j1).map(|q| (nz - q) % nz).collect();
-                mirror_rows.sort_unstable();
-                mirror_rows.dedup();
-                read_z_rows(fvs, &mirror_rows, &mut mirror)?;
+        let boxes = band_boxes(plan, half, h.tile, j0, j1);
+        let part_len = |p: BoxPart| -> usize {
+            boxes.iter().filter(|b| b.0 == p).map(|(_, lo, hi)| (0..3).map(|a| hi[a] - lo[a]).product::<usize>()).sum()
+        };
+        for (pi, p) in [BoxPart::Direct, BoxPart::MirrorHigh, BoxPart::MirrorZero].into_iter().enumerate() {
+            let buf = &mut bufs[pi];
+            buf.resize(part_len(p), ZERO);
+            let mut at = 0;
+            for (_, lo, hi) in boxes.iter().filter(|b| b.0 == p) {
+                let n: usize = (0..3).map(|a| hi[a] - lo[a]).product();
+                fvs.read_box(*lo, *hi, &mut buf[at..at + n])?;
+                at += n;
             }
         }
+        if plan.k_axis == 0 {
+            mrows = mirror_rows(nz, j0, j1);
+        }
+        let [boxbuf, mhigh, mzero] = &bufs;
+        let my0 = mirror_y0(ny, h_i, h.tile[1]);
+        let mrows = &mrows;
         let row_len = nvol * used * h_i;
         out.resize(row_len * nb, ZERO);
-        let boxbuf = &boxbuf;
-        let mirror = &mirror;
-        let mirror_rows = &mirror_rows;
         out.par_chunks_mut(row_len).enumerate().for_each_init(
             || (vec![ZERO; n_k], vec![ZERO; k_pad], vec![ZERO; k_pad], vec![ZERO; ifft.get_inplace_scratch_len()]),
             |(pencil, dens, der, scratch), (r, orow)| {
@@ -151,11 +206,16 @@ pub fn run(
                             }
                         }
                         _ => {
-                            let direct = &boxbuf[(r * ny + i) * hx..(r * ny + i) * hx + hx];
+                            let direct = &boxbuf[(r * h_i + i) * hx..(r * h_i + i) * hx + hx];
                             let qm = (nz - j) % nz;
-                            let mr = mirror_rows.binary_search(&qm).expect("mirror row was read");
+                            let mr = mrows.binary_search(&qm).expect("mirror row was read");
                             let pm = (ny - i) % ny;
-                            let mrow = &mirror[(mr * ny + pm) * hx..(mr * ny + pm) * hx + hx];
+                            let mrow = if pm >= my0 {
+                                let s = mr * (ny - my0) + (pm - my0);
+                                &mhigh[s * hx..(s + 1) * hx]
+                            } else {
+                                &mzero[mr * hx..(mr + 1) * hx]
+                            };
                             for (k, p) in pencil.iter_mut().enumerate() {
                                 *p = if k < hx { direct[k] } else { mrow[nx - k].conj() };
                             }

@@ -56,8 +56,9 @@ pub struct WindowPlan {
     slow_terms: Vec<SlowTerm>,
     /// Slow transforms needed: [density (d, ∂fast), ∂slow, e].
     slow_need: [bool; 3],
-    /// 2πic/n_fast for the stored fast columns c < hf.
+    /// 2πic/n_fast for the stored fast columns c < hf, and ones (the multiplier of other fields).
     dfast: Vec<C32>,
+    ones: Vec<C32>,
     /// Two-sided fast CZT (field pairs) and one-sided (a leftover single field).
     fast2: Option<ChirpAxis>,
     fast1: Option<ChirpAxis>,
@@ -144,6 +145,7 @@ impl WindowPlan {
             slow_terms,
             slow_need,
             dfast,
+            ones: vec![C32::new(1.0, 0.0); hf],
             fast2,
             fast1,
             line,
@@ -311,14 +313,12 @@ impl WindowPlan {
                 s += 1;
             }
         }
-        let col = |f: Field, c: usize, i: usize| -> C32 {
+        // field → (its column values [c][row], the per-column multiplier: 2πic/N for ∂fast, else 1)
+        let ones = &self.ones;
+        let source = |f: Field| -> (&[C32], &[C32]) {
             let (si, dfa) = field_source(f);
-            let v = cols_buf[slot_of[si] * hf * sp.max_rows + c * n_rows + i];
-            if dfa {
-                v * self.dfast[c]
-            } else {
-                v
-            }
+            let base = slot_of[si] * hf * sp.max_rows;
+            (&cols_buf[base..base + hf * n_rows], if dfa { &self.dfast } else { ones })
         };
 
         // 2. Along fast, per wanted row: the window's columns.
@@ -327,9 +327,19 @@ impl WindowPlan {
         let t0_f = (cols.start as f64 - shift_fast) / sp.zeta_fast;
         if let Some(a) = &self.fast2 {
             a.factors(t0_f, n_cols, scale as f64, pre_f, post_f)?;
+            if even {
+                // the split Nyquist: half of it at ±N/2
+                pre_f[0] *= 0.5;
+                pre_f[nf] *= 0.5;
+            }
         }
         if let Some(a) = &self.fast1 {
             a.factors(t0_f, n_cols, scale as f64, pre_f1, post_f1)?;
+            for (c, p) in pre_f1[..hf].iter_mut().enumerate() {
+                if !(c == 0 || (even && 2 * c == nf)) {
+                    *p *= 2.0;
+                }
+            }
         }
         let SliceOut { d, d_fast, d_slow, e, .. } = out;
         let mut outs: [&mut Vec<f32>; 4] = [d, d_fast, d_slow, e];
@@ -358,27 +368,36 @@ impl WindowPlan {
                     continue;
                 }
                 let u = &mut lines[..nb * p_f];
-                for (l, &ri) in u.chunks_exact_mut(p_f).zip(&sel[..nb]) {
+                for l in u.chunks_exact_mut(p_f) {
                     l[len_l..].fill(C32::new(0.0, 0.0));
-                    if let [fa, fb] = *group {
-                        // two-sided coefficients of A + iB; index j = k + nf/2
-                        let h = nf / 2;
-                        for c in 0..hf {
-                            let (ua, ub) = (col(fa, c, ri), col(fb, c, ri));
-                            if c == 0 {
-                                l[h] = C32::new(ua.re, ub.re) * pre[h];
-                                continue;
-                            }
-                            let (pos, neg) = (ua + C32::new(-ub.im, ub.re), ua.conj() + C32::new(ub.im, ub.re));
-                            let half = if even && 2 * c == nf { 0.5 } else { 1.0 };
-                            l[h + c] = pos * half * pre[h + c];
-                            l[h - c] = neg * half * pre[h - c];
+                }
+                let sel = &sel[..nb];
+                if let [fa, fb] = *group {
+                    // two-sided coefficients of A + iB, index j = k + nf/2 (the ½ of a split
+                    // Nyquist is in pre)
+                    let ((ca, ma), (cb, mb)) = (source(fa), source(fb));
+                    let h = nf / 2;
+                    for (li, &ri) in sel.iter().enumerate() {
+                        let (ua, ub) = (ca[ri] * ma[0], cb[ri] * mb[0]);
+                        u[li * p_f + h] = C32::new(ua.re, ub.re) * pre[h];
+                    }
+                    for c in 1..hf {
+                        let (pp, pn) = (pre[h + c], pre[h - c]);
+                        let (xa, xb) = (&ca[c * n_rows..(c + 1) * n_rows], &cb[c * n_rows..(c + 1) * n_rows]);
+                        for (li, &ri) in sel.iter().enumerate() {
+                            let (ua, ub) = (xa[ri] * ma[c], xb[ri] * mb[c]);
+                            let l = &mut u[li * p_f..(li + 1) * p_f];
+                            l[h + c] = (ua + C32::new(-ub.im, ub.re)) * pp;
+                            l[h - c] = (ua.conj() + C32::new(ub.im, ub.re)) * pn;
                         }
-                    } else {
-                        let fa = group[0];
-                        for c in 0..hf {
-                            let w = if c == 0 || (even && 2 * c == nf) { 1.0 } else { 2.0 };
-                            l[c] = col(fa, c, ri) * w * pre[c];
+                    }
+                } else {
+                    // one-sided, weights 1, 2, …, 2, 1 in pre
+                    let (ca, ma) = source(group[0]);
+                    for c in 0..hf {
+                        let xa = &ca[c * n_rows..(c + 1) * n_rows];
+                        for (li, &ri) in sel.iter().enumerate() {
+                            u[li * p_f + c] = xa[ri] * ma[c] * pre[c];
                         }
                     }
                 }

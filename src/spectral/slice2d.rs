@@ -103,6 +103,42 @@ fn bad(what: impl Into<String>) -> Error {
     Error::invalid("<slice transform>", what)
 }
 
+/// The input checks shared by the slice evaluations (zero padding and windowed): spectrum lengths,
+/// the e spectrum iff requested, mask length, scratch size, finite shifts. Returns whether the e
+/// spectrum is used, or the message of the first failed check.
+pub(crate) fn check_inputs(
+    want_e: bool,
+    spec_len: usize,
+    [d, e]: [&[C32]; 2],
+    have_e: bool,
+    mask: Option<(usize, usize)>,
+    (scratch, need): (usize, usize),
+    shifts: [f64; 2],
+) -> std::result::Result<bool, String> {
+    if d.len() != spec_len {
+        return Err(format!("d spectrum has {} values, expected {spec_len}", d.len()));
+    }
+    match (want_e, have_e) {
+        (true, true) if e.len() != spec_len => {
+            return Err(format!("e spectrum has {} values, expected {spec_len}", e.len()))
+        }
+        (true, false) => return Err("field e requested but no e spectrum given".into()),
+        _ => {}
+    }
+    if let Some((m, r)) = mask {
+        if m != r {
+            return Err(format!("row mask has {m} entries for {r} rows"));
+        }
+    }
+    if scratch < need {
+        return Err(format!("scratch has {scratch} values, needs {need}"));
+    }
+    if !shifts.iter().all(|v| v.is_finite()) {
+        return Err("non-finite shift".into());
+    }
+    Ok(want_e)
+}
+
 /// The requested fields in output order (pairs share one complex transform), and their count.
 /// Errors when none is requested.
 pub(crate) fn field_order(fields: SliceFields) -> Result<([Field; 4], usize)> {
@@ -248,30 +284,20 @@ impl SlicePlan {
         out: &mut SliceOut,
         scratch: &mut [C32],
     ) -> Result<()> {
-        if let Some(mk) = mask {
-            if mk.len() != rows.len() {
-                return Err(bad(format!("row mask has {} entries for {} rows", mk.len(), rows.len())));
-            }
-        }
         let sp = self.spec;
-        let spec_len = self.spec_len();
-        if d_spec.len() != spec_len {
-            return Err(bad(format!("d spectrum has {} values, expected {spec_len}", d_spec.len())));
-        }
-        let e_spec = match (self.fields.e, e_spec) {
-            (true, Some(e)) if e.len() == spec_len => Some(e),
-            (true, Some(e)) => return Err(bad(format!("e spectrum has {} values, expected {spec_len}", e.len()))),
-            (true, None) => return Err(bad("field e requested but no e spectrum given")),
-            (false, _) => None,
-        };
+        let e_spec = check_inputs(
+            self.fields.e,
+            self.spec_len(),
+            [d_spec, e_spec.unwrap_or(&[])],
+            e_spec.is_some(),
+            mask.map(|m| (m.len(), rows.len())),
+            (scratch.len(), self.scratch_len),
+            [shift_fast, shift_slow],
+        )
+        .map_err(bad)?
+        .then_some(e_spec.unwrap_or(&[]));
         if rows.start > rows.end || rows.end > sp.m_slow {
             return Err(bad(format!("rows {rows:?} outside 0..{}", sp.m_slow)));
-        }
-        if scratch.len() < self.scratch_len {
-            return Err(bad(format!("scratch has {} values, needs {}", scratch.len(), self.scratch_len)));
-        }
-        if !(shift_fast.is_finite() && shift_slow.is_finite()) {
-            return Err(bad("non-finite shift"));
         }
         let n_rows = rows.len();
         // n_rows ≤ m_slow ≤ MAX_AXIS_LEN, so this cannot overflow on 64-bit, but stay checked

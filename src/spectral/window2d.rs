@@ -16,7 +16,7 @@
 //! P_s ≥ n_slow + 1 + rows − 1, P_f ≥ n_fast + 1 + cols − 1 (packed) — independent of ζ.
 
 use super::czt::{ChirpAxis, MAX_CZT_LEN};
-use super::slice2d::{field_order, Field, SliceFields, SliceOut};
+use super::slice2d::{check_inputs, field_order, Field, SliceFields, SliceOut};
 use super::{deriv_factor, full_terms};
 use crate::{Error, Result, C32, C64};
 use std::ops::Range;
@@ -154,14 +154,6 @@ impl WindowPlan {
         })
     }
 
-    pub fn spec(&self) -> WindowSpec {
-        self.spec
-    }
-
-    pub fn fields(&self) -> SliceFields {
-        self.fields
-    }
-
     /// Per-thread scratch (elements of C32) the caller allocates once.
     pub fn scratch_len(&self) -> usize {
         self.scratch_len
@@ -170,15 +162,6 @@ impl WindowPlan {
     /// Length of one input spectrum: n_slow · (n_fast/2+1).
     pub fn spec_len(&self) -> usize {
         self.spec.n_slow * self.hf
-    }
-
-    /// FFT lengths of the slow CZT and the fast CZTs (pairs, single) — for cost estimates.
-    pub fn fft_lens(&self) -> [usize; 3] {
-        [
-            self.slow.fft_len(),
-            self.fast2.as_ref().map_or(0, |a| a.fft_len()),
-            self.fast1.as_ref().map_or(0, |a| a.fft_len()),
-        ]
     }
 
     /// Evaluates the window `rows × cols` (output pixel indices of the zoomed grid, any
@@ -201,32 +184,22 @@ impl WindowPlan {
         scratch: &mut [C32],
     ) -> Result<()> {
         let sp = self.spec;
-        let spec_len = self.spec_len();
-        if d_spec.len() != spec_len {
-            return Err(bad(format!("d spectrum has {} values, expected {spec_len}", d_spec.len())));
-        }
-        let e_spec = match (self.fields.e, e_spec) {
-            (true, Some(e)) if e.len() == spec_len => e,
-            (true, Some(e)) => return Err(bad(format!("e spectrum has {} values, expected {spec_len}", e.len()))),
-            (true, None) => return Err(bad("field e requested but no e spectrum given")),
-            (false, _) => d_spec,
-        };
+        let use_e = check_inputs(
+            self.fields.e,
+            self.spec_len(),
+            [d_spec, e_spec.unwrap_or(&[])],
+            e_spec.is_some(),
+            mask.map(|m| (m.len(), rows.len())),
+            (scratch.len(), self.scratch_len),
+            [shift_fast, shift_slow],
+        )
+        .map_err(bad)?;
+        let e_spec = if use_e { e_spec.unwrap_or(d_spec) } else { d_spec };
         if rows.start > rows.end || cols.start > cols.end || rows.len() > sp.max_rows || cols.len() > sp.max_cols {
             return Err(bad(format!(
                 "window rows {rows:?} × cols {cols:?} exceeds the planned {} × {}",
                 sp.max_rows, sp.max_cols
             )));
-        }
-        if let Some(mk) = mask {
-            if mk.len() != rows.len() {
-                return Err(bad(format!("row mask has {} entries for {} rows", mk.len(), rows.len())));
-            }
-        }
-        if scratch.len() < self.scratch_len {
-            return Err(bad(format!("scratch has {} values, needs {}", scratch.len(), self.scratch_len)));
-        }
-        if !(shift_fast.is_finite() && shift_slow.is_finite()) {
-            return Err(bad("non-finite shift"));
         }
         let (n_rows, n_cols) = (rows.len(), cols.len());
         out.stride = n_cols;

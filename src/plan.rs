@@ -244,7 +244,9 @@ pub struct RenderPlan {
     pub n_j: usize,
     /// Half bins along I: n_i/2 + 1.
     pub h_i: usize,
-    /// Padded slice sizes I′, J′ and the exact zooms ζ = I′/N_I, J′/N_J.
+    /// Padded slice sizes I′, J′ and the exact zooms ζ = I′/N_I, J′/N_J (zero padding; the warp
+    /// compensates ζ against the requested zoom). With the chirp-z, ζ is the requested zoom itself
+    /// and I′ = ⌈ζ·N_I⌉ only the extent of the slice grid.
     pub m_i: usize,
     pub m_j: usize,
     pub zeta: [f64; 2],
@@ -331,24 +333,30 @@ impl RenderPlan {
                 (target(n_i, perm[0])?, target(n_j, perm[1])?)
             }
         };
-        let zeta = [m_i as f64 / n_i as f64, m_j as f64 / n_j as f64];
         let ext = fac.extent(geom);
-        let full_w = (zeta[0] * ext[0] + 1e-9).floor() as usize + 1;
-        let full_h = (zeta[1] * ext[1] + 1e-9).floor() as usize + 1;
         let a = fac.intermediate_from_image(&cam, geom);
-        let full_from_image = [
-            [a[0][0] * zeta[0], a[0][1] * zeta[0], a[0][2] * zeta[0]],
-            [a[1][0] * zeta[1], a[1][1] * zeta[1], a[1][2] * zeta[1]],
-        ];
-        let (inter_origin, [inter_w, inter_h]) =
-            intermediate_window(full_from_image, cam.width, cam.height, [full_w, full_h], WARP_KERNEL.support());
-        let mut intermediate_from_image = full_from_image;
-        intermediate_from_image[0][2] -= inter_origin[0] as f64;
-        intermediate_from_image[1][2] -= inter_origin[1] as f64;
+        // The intermediate image for slice zooms ζ: the full extent, the window the picture needs
+        // (origin, size) and the map from image to window pixels.
+        let layout = |zeta: [f64; 2]| {
+            let full = [(zeta[0] * ext[0] + 1e-9).floor() as usize + 1, (zeta[1] * ext[1] + 1e-9).floor() as usize + 1];
+            let full_from_image = [
+                [a[0][0] * zeta[0], a[0][1] * zeta[0], a[0][2] * zeta[0]],
+                [a[1][0] * zeta[1], a[1][1] * zeta[1], a[1][2] * zeta[1]],
+            ];
+            let (origin, size) =
+                intermediate_window(full_from_image, cam.width, cam.height, full, WARP_KERNEL.support());
+            let mut m = full_from_image;
+            m[0][2] -= origin[0] as f64;
+            m[1][2] -= origin[1] as f64;
+            (full, origin, size, m)
+        };
+        let mut zeta = [m_i as f64 / n_i as f64, m_j as f64 / n_j as f64];
+        let (mut m_i, mut m_j) = (m_i, m_j);
+        let (mut inter_full, mut inter_origin, [mut inter_w, mut inter_h], mut intermediate_from_image) = layout(zeta);
         let need_gradient = opts.shading || opts.aov_normal;
         let h_i = n_i / 2 + 1;
         // The window of any slice: inside the slice grid and inside the intermediate window.
-        let slice_window = [m_i.min(inter_w), m_j.min(inter_h)];
+        let mut slice_window = [m_i.min(inter_w), m_j.min(inter_h)];
         let nfields = if need_gradient { 4 } else { 1 };
         let slice_eval_flops = slice_eval_costs([n_i, n_j], [m_i, m_j], slice_window, nfields);
         let magnified = zeta[0] >= 1.0 && zeta[1] >= 1.0;
@@ -365,6 +373,16 @@ impl RenderPlan {
             (_, SliceEval::Auto) if magnified && slice_eval_flops[1] < 0.8 * slice_eval_flops[0] => SliceEval::ChirpZ,
             (_, SliceEval::Auto) => SliceEval::ZeroPad,
         };
+        // The chirp-z evaluates any grid: use the requested zoom itself instead of the FFT-friendly
+        // padded length (m = ⌈ζN⌉ is then only the extent of the slice grid).
+        let exact = [0, 1].map(|t| opts.view.zoom * geom.spacing[perm[t]] / cam.s);
+        if slice_eval == SliceEval::ChirpZ && opts.zoom_in == ZoomIn::Slices && exact.iter().all(|&z| z >= 1.0) {
+            zeta = exact;
+            m_i = ((zeta[0] * n_i as f64) - 1e-9).ceil().max(1.0) as usize;
+            m_j = ((zeta[1] * n_j as f64) - 1e-9).ceil().max(1.0) as usize;
+            (inter_full, inter_origin, [inter_w, inter_h], intermediate_from_image) = layout(zeta);
+            slice_window = [m_i.min(inter_w), m_j.min(inter_h)];
+        }
         let mut plan = RenderPlan {
             geom: *geom,
             cam,
@@ -387,7 +405,7 @@ impl RenderPlan {
             inter_w,
             inter_h,
             inter_origin,
-            inter_full: [full_w, full_h],
+            inter_full,
             slice_eval,
             slice_window,
             slice_eval_flops,

@@ -331,3 +331,37 @@ fn halved_axis_with_small_tiles_reads_what_it_needs() {
         }
     }
 }
+
+/// With the chirp-z the slices are evaluated at the requested zoom itself (no FFT-friendly
+/// rounding of the padded length), and still equal the exact function.
+#[test]
+fn chirp_z_uses_the_exact_zoom() {
+    let dims = [12usize, 10, 9];
+    let field = Bandlimited::new(dims, 4);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("bl.fvs");
+    let mut vol = common::sample(&field);
+    common::prep(&mut vol, 0, &path);
+    let fvs = fv::store::Fvs::open(&path).unwrap();
+    let h = fvs.header();
+    let geom = StoredGeom { dims_orig: h.dims_orig, border: h.border, dims: h.dims, spacing: h.spacing };
+    let range = [h.value_min, h.value_max];
+    let l = look(range);
+    for v in [[0.2, 1.0, -0.3], [1.0, 0.4, 0.3]] {
+        let mut o = opts(v, 5.3, 0.6);
+        o.view.size = Some([30, 28]);
+        o.slice_eval = SliceEval::ChirpZ;
+        let plan = RenderPlan::new(&geom, &o).unwrap();
+        assert_eq!(plan.zeta, [5.3, 5.3], "{}", plan.describe());
+        o.slice_eval = SliceEval::ZeroPad;
+        let pad = RenderPlan::new(&geom, &o).unwrap();
+        assert_ne!(pad.zeta, [5.3, 5.3], "zero padding rounds the zoom to a padded length");
+        let (a, _) = render::render_file(&fvs, &plan, &l, dir.path(), true).unwrap();
+        let (b, _) = render::render_field(&field, &plan, &l, range, true).unwrap();
+        assert!(b.ch[3].iter().sum::<f32>() > 1.0);
+        for c in 0..4 {
+            let d = max_diff(&a, &b, c);
+            assert!(d < 1e-5, "view {v:?}: channel {c} differs by {d}");
+        }
+    }
+}

@@ -569,6 +569,68 @@ mod tests {
         }
     }
 
+    /// Long lines (the renderer's sizes: hundreds of stored samples, windows of hundreds of pixels
+    /// at zoom 8) stay at float32 rounding: the chirp phases are exact in f64, so the error does not
+    /// grow with (L + M)² as it would with f32 phases (NUMERICS §5).
+    #[test]
+    fn large_windows_stay_at_float32_rounding() {
+        use rustfft::FftPlanner;
+        let (nf, ns) = (300usize, 257usize);
+        let mut r = rng(3);
+        let x: Vec<f64> = (0..nf * ns).map(|_| r.gen_range(-1.0..1.0)).collect();
+        // full 2D spectrum in f64 (f fastest)
+        let mut full: Vec<C64> = x.iter().map(|&v| C64::new(v, 0.0)).collect();
+        let mut p = FftPlanner::<f64>::new();
+        let (ff, fs) = (p.plan_fft_forward(nf), p.plan_fft_forward(ns));
+        for row in full.chunks_exact_mut(nf) {
+            ff.process(row);
+        }
+        let mut col = vec![C64::new(0.0, 0.0); ns];
+        for f in 0..nf {
+            for s in 0..ns {
+                col[s] = full[f + nf * s];
+            }
+            fs.process(&mut col);
+            for s in 0..ns {
+                full[f + nf * s] = col[s];
+            }
+        }
+        let hf = nf / 2 + 1;
+        let half: Vec<C32> =
+            (0..ns).flat_map(|s| (0..hf).map(move |f| (s, f))).map(|(s, f)| to32(full[f + nf * s])).collect();
+        let (zeta, a) = (8.0, [0.37, -0.61]);
+        let (rows, cols) = (900..1300, 1000..1450);
+        let spec =
+            WindowSpec { n_fast: nf, n_slow: ns, zeta_fast: zeta, zeta_slow: zeta, max_cols: 450, max_rows: 400 };
+        let wp = WindowPlan::new(spec, ALL).unwrap();
+        let mut out = SliceOut::default();
+        run(&wp, &half, &half, a, rows.clone(), cols.clone(), None, &mut out);
+        let denom = (nf * ns) as f64;
+        let mut worst = 0.0f64;
+        for _ in 0..60 {
+            let (ms, mf) = (r.gen_range(rows.clone()), r.gen_range(cols.clone()));
+            let t = [(mf as f64 - a[0]) / zeta, (ms as f64 - a[1]) / zeta];
+            for (got, deriv) in [(&out.d, [false, false]), (&out.d_fast, [true, false]), (&out.d_slow, [false, true])] {
+                let wf = naive::interp_weights(nf, t[0], deriv[0]);
+                let ws = naive::interp_weights(ns, t[1], deriv[1]);
+                let mut v = C64::new(0.0, 0.0);
+                for s in 0..ns {
+                    let mut acc = C64::new(0.0, 0.0);
+                    for f in 0..nf {
+                        acc += wf[f] * full[f + nf * s];
+                    }
+                    v += ws[s] * acc;
+                }
+                let want = v.re * denom;
+                let g = got[(ms - rows.start) * cols.len() + (mf - cols.start)] as f64;
+                // outputs are N·x with x of unit size (derivatives ≤ π·that)
+                worst = worst.max((g - want).abs() / denom);
+            }
+        }
+        eprintln!("worst error {worst:.2e} of the data scale");
+        assert!(worst < 3e-6, "worst error {worst:.2e} of the data scale");
+    }
+
     #[test]
     fn masked_rows_equal_unmasked_rows() {
         let (nf, ns) = (12, 9);

@@ -76,7 +76,8 @@ impl SliceEval {
 pub fn slice_eval_costs(n: [usize; 2], m: [usize; 2], window: [usize; 2], nfields: usize) -> [f64; 2] {
     let fft = |len: usize| 5.0 * len as f64 * (len.max(2) as f64).log2() * fft_cost_factor(len);
     let (ni, nj) = (n[0], n[1]);
-    let (cols, rows) = (window[0] as f64, window[1] as f64);
+    // the window's columns enter through the fast chirp-z length; zero padding inverts whole rows
+    let rows = window[1] as f64;
     let pairs = (nfields / 2) as f64;
     let single = (nfields % 2) as f64;
     // zero padding: a full-length column FFT per nonzero fast column and field, then a fast FFT
@@ -91,8 +92,7 @@ pub fn slice_eval_costs(n: [usize; 2], m: [usize; 2], window: [usize; 2], nfield
     let p_f2 = next_smooth(ni + 1 + window[0].max(1) - 1);
     let p_f1 = next_smooth(ni / 2 + 1 + window[0].max(1) - 1);
     let czt = slow_fields * hf * (2.0 * fft(p_s) + 12.0 * p_s as f64)
-        + rows * (pairs * (2.0 * fft(p_f2) + 12.0 * p_f2 as f64) + single * (2.0 * fft(p_f1) + 12.0 * p_f1 as f64))
-        + 0.0 * cols;
+        + rows * (pairs * (2.0 * fft(p_f2) + 12.0 * p_f2 as f64) + single * (2.0 * fft(p_f1) + 12.0 * p_f1 as f64));
     [pad, czt]
 }
 

@@ -41,12 +41,24 @@ impl Shading {
         }
         let ndl = ndl.min(1.0);
         let diff = self.ambient + self.diffuse * ndl;
-        let spec = if self.specular != 0.0 { self.specular * ndl.powf(self.shininess) } else { 0.0 };
+        let spec = if self.specular != 0.0 { self.specular * self.highlight(ndl) } else { 0.0 };
         [
             (rgb[0] * diff + spec).clamp(0.0, 1.0),
             (rgb[1] * diff + spec).clamp(0.0, 1.0),
             (rgb[2] * diff + spec).clamp(0.0, 1.0),
         ]
+    }
+
+    /// `x^shininess` for x in [0, 1]: by repeated multiplication for a whole exponent up to 64 (the
+    /// usual case, and cheaper than `powf` in the compositing loop; equal to 5e-6 relative).
+    #[inline]
+    fn highlight(&self, x: f32) -> f32 {
+        let e = self.shininess;
+        if (0.0..=64.0).contains(&e) && e.fract() == 0.0 {
+            x.powi(e as i32)
+        } else {
+            x.powf(e)
+        }
     }
 
     /// The ambient term alone, for samples whose gradient is too small to give a direction.
@@ -111,6 +123,18 @@ mod tests {
         for (ch, &base) in [0.3f32, 0.6, 0.9].iter().enumerate() {
             let want = (base * (0.2 + 0.7 * c.abs()) + 0.3 * c.abs().powf(24.0)).clamp(0.0, 1.0);
             assert!((o[ch] - want).abs() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn highlight_equals_powf() {
+        for e in [0.0f32, 1.0, 2.0, 24.0, 63.0, 64.0, 2.5, 100.0, 300.0] {
+            let s = Shading { shininess: e, ..Shading::default() };
+            for i in 0..=1000 {
+                let x = i as f32 / 1000.0;
+                let (a, b) = (s.highlight(x), x.powf(e));
+                assert!((a - b).abs() <= 5e-6 * b + 1e-37, "x^{e} at {x}: {a} vs {b}");
+            }
         }
     }
 

@@ -365,3 +365,25 @@ fn chirp_z_uses_the_exact_zoom() {
         }
     }
 }
+
+/// A picture that shows none of the volume costs no K stage and is empty; the chirp-z is refused
+/// for the spatial resamplers.
+#[test]
+fn nothing_visible_and_option_errors() {
+    let dims = [12usize, 10, 9];
+    let dir = tempfile::tempdir().unwrap();
+    let (fvs, geom, range) = prep_bandlimited(dims, 2, dir.path());
+    let mut o = opts([0.3, 1.0, 0.2], 4.0, 0.5);
+    o.view.center = Some([500.0, 500.0, 500.0]);
+    o.view.size = Some([16, 16]);
+    let plan = RenderPlan::new(&geom, &o).unwrap();
+    let (img, rep) = render::render_file(&fvs, &plan, &look(range), dir.path(), true).unwrap();
+    assert_eq!((rep.slices_composited, rep.slices_skipped), (0, plan.slice_count()));
+    assert!(img.ch[3].iter().all(|&a| a == 0.0));
+    assert_eq!((img.w, img.h), (16, 16));
+    let mut o = opts([0.3, 1.0, 0.2], 4.0, 0.5);
+    o.resampler = Resampler::from_name("linear").unwrap();
+    o.slice_eval = SliceEval::ChirpZ;
+    let e = RenderPlan::new(&geom, &o).unwrap_err().to_string();
+    assert!(e.contains("chirp-z") && e.contains("linear"), "{e}");
+}

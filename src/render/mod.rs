@@ -84,7 +84,21 @@ pub fn render_file(
             None => false,
         }
     };
+    // A picture that shows none of the volume needs no K stage (nothing would be composited).
+    let nothing_visible = Coverage::new(
+        plan.inter_w,
+        plan.inter_h,
+        plan.intermediate_from_image,
+        plan.width,
+        plan.height,
+        WARP_KERNEL.support(),
+    )
+    .finished();
     let inter = match plan.resampler {
+        _ if nothing_visible => {
+            report.slices_skipped = plan.slice_count();
+            comp.new_image(plan.inter_w, plan.inter_h)
+        }
         Resampler::Fourier => {
             let store = kpencil::run(fvs, plan, scratch, &pb)?;
             report.seconds_k_stage = t0.elapsed().as_secs_f64();

@@ -361,10 +361,12 @@ impl RenderPlan {
         let slice_eval_flops = slice_eval_costs([n_i, n_j], [m_i, m_j], slice_window, nfields);
         let magnified = zeta[0] >= 1.0 && zeta[1] >= 1.0;
         let slice_eval = match (opts.resampler, opts.slice_eval) {
-            (Resampler::Spatial(k), SliceEval::ChirpZ) => return Err(Error::usage(format!(
+            (Resampler::Spatial(k), SliceEval::ChirpZ) => {
+                return Err(Error::usage(format!(
                 "--slice-eval chirp-z is a Fourier evaluation; --resample {} uses its own kernel (drop --slice-eval)",
                 k.name()
-            ))),
+            )))
+            }
             (Resampler::Spatial(_), _) | (_, SliceEval::ZeroPad) => SliceEval::ZeroPad,
             (_, SliceEval::ChirpZ) if !magnified => {
                 return Err(Error::usage(format!(

@@ -247,15 +247,23 @@ impl WindowPlan {
             fd[t] = to32(p * st.dk);
         }
         let p_s = self.slow.fft_len();
-        let mut slot = 0;
+        // slot of each needed slow transform in cols_buf
+        let mut slot_of = [0usize; 3];
+        let mut next = 0;
+        for (si, &need) in self.slow_need.iter().enumerate() {
+            if need {
+                slot_of[si] = next;
+                next += 1;
+            }
+        }
         for (si, &need) in self.slow_need.iter().enumerate() {
             if !need {
                 continue;
             }
             let src = if si == 2 { e_spec } else { d_spec };
             let fac = if si == 1 { &*fd } else { &*fp };
+            let slot = slot_of[si];
             let dst_all = &mut cols_buf[slot * hf * sp.max_rows..(slot + 1) * hf * sp.max_rows];
-            slot += 1;
             for c0 in (0..hf).step_by(BLOCK) {
                 let nb = (hf - c0).min(BLOCK);
                 let u = &mut lines[..nb * p_s];
@@ -275,15 +283,6 @@ impl WindowPlan {
                         *o = x * q;
                     }
                 }
-            }
-        }
-        // slot of each slow transform in cols_buf
-        let mut slot_of = [0usize; 3];
-        let mut s = 0;
-        for (si, &need) in self.slow_need.iter().enumerate() {
-            if need {
-                slot_of[si] = s;
-                s += 1;
             }
         }
         // field → (its column values [c][row], the per-column multiplier: 2πic/N for ∂fast, else 1)

@@ -117,13 +117,19 @@ impl<'a> FourierSource<'a> {
     }
 }
 
-impl SliceSource for FourierSource<'_> {
-    fn scratch(&self) -> Vec<C32> {
-        let len = match &self.transform {
+impl FourierSource<'_> {
+    fn transform_len(&self) -> usize {
+        match &self.transform {
             Transform::Pad(p) => p.scratch_len(),
             Transform::Window(w) => w.scratch_len(),
-        };
-        vec![C32::new(0.0, 0.0); len]
+        }
+    }
+}
+
+impl SliceSource for FourierSource<'_> {
+    fn scratch(&self) -> Vec<C32> {
+        // [transform scratch | the slice's spectra when read from the scratch file]
+        vec![C32::new(0.0, 0.0); self.transform_len() + self.store.buffer_len()]
     }
     fn fields(
         &self,
@@ -133,8 +139,9 @@ impl SliceSource for FourierSource<'_> {
         out: &mut SliceOut,
         scratch: &mut Vec<C32>,
     ) -> Result<()> {
-        let mut buf = Vec::new();
-        let spec = self.store.slice(p.m, &mut buf)?;
+        let at = self.transform_len().min(scratch.len());
+        let (scratch, buf) = scratch.split_at_mut(at);
+        let spec = self.store.slice_in(p.m, buf)?;
         let n = self.store.slice_elems();
         let (d, e) = if self.gradient { (&spec[..n], Some(&spec[n..2 * n])) } else { (&spec[..n], None) };
         match &self.transform {

@@ -70,17 +70,38 @@ impl SliceStore {
 
     /// The spectra of slice m (all volumes, contiguous: vol 0 then vol 1), borrowed when in RAM.
     pub fn slice<'a>(&'a self, m: usize, buf: &'a mut Vec<C32>) -> Result<&'a [C32]> {
+        if matches!(self.storage, Storage::File { .. }) {
+            buf.resize(self.buffer_len(), C32::new(0.0, 0.0));
+        }
+        self.slice_in(m, buf)
+    }
+
+    /// As [`slice`](Self::slice), reading into a caller's buffer of at least
+    /// [`buffer_len`](Self::buffer_len) values (kept per thread, so a scratch-file store does not
+    /// fault in fresh pages for every slice).
+    pub fn slice_in<'a>(&'a self, m: usize, buf: &'a mut [C32]) -> Result<&'a [C32]> {
         let off = self.offset(0, m);
         let len = self.nvol * self.slice_elems;
         match &self.storage {
             Storage::Ram(v) => Ok(&v[off..off + len]),
             Storage::File { file, path } => {
-                buf.resize(len, C32::new(0.0, 0.0));
+                let have = buf.len();
+                let buf = buf
+                    .get_mut(..len)
+                    .ok_or_else(|| Error::usage(format!("slice buffer of {have} values, needs {len}")))?;
                 file.as_file()
-                    .read_exact_at(bytemuck::cast_slice_mut(&mut buf[..]), off as u64 * 8)
+                    .read_exact_at(bytemuck::cast_slice_mut(buf), off as u64 * 8)
                     .map_err(|e| Error::io(path, e))?;
-                Ok(&buf[..])
+                Ok(buf)
             }
+        }
+    }
+
+    /// Values of the read buffer a slice needs: 0 in RAM, all volumes of one slice in a file.
+    pub fn buffer_len(&self) -> usize {
+        match self.storage {
+            Storage::Ram(_) => 0,
+            Storage::File { .. } => self.nvol * self.slice_elems,
         }
     }
 

@@ -339,29 +339,37 @@ fn chirp_z_uses_the_exact_zoom() {
     let dims = [12usize, 10, 9];
     let field = Bandlimited::new(dims, 4);
     let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("bl.fvs");
-    let mut vol = common::sample(&field);
-    common::prep(&mut vol, 0, &path);
-    let fvs = fv::store::Fvs::open(&path).unwrap();
-    let h = fvs.header();
-    let geom = StoredGeom { dims_orig: h.dims_orig, border: h.border, dims: h.dims, spacing: h.spacing };
-    let range = [h.value_min, h.value_max];
-    let l = look(range);
-    for v in [[0.2, 1.0, -0.3], [1.0, 0.4, 0.3]] {
-        let mut o = opts(v, 5.3, 0.6);
-        o.view.size = Some([30, 28]);
-        o.slice_eval = SliceEval::ChirpZ;
-        let plan = RenderPlan::new(&geom, &o).unwrap();
-        assert_eq!(plan.zeta, [5.3, 5.3], "{}", plan.describe());
-        o.slice_eval = SliceEval::ZeroPad;
-        let pad = RenderPlan::new(&geom, &o).unwrap();
-        assert_ne!(pad.zeta, [5.3, 5.3], "zero padding rounds the zoom to a padded length");
-        let (a, _) = render::render_file(&fvs, &plan, &l, dir.path(), true).unwrap();
-        let (b, _) = render::render_field(&field, &plan, &l, range, true).unwrap();
-        assert!(b.ch[3].iter().sum::<f32>() > 1.0);
-        for c in 0..4 {
-            let d = max_diff(&a, &b, c);
-            assert!(d < 1e-5, "view {v:?}: channel {c} differs by {d}");
+    // unit and anisotropic spacings: the exact zoom differs per slice axis (ζ = zoom·s_axis/s_min)
+    for spacing in [[1.0, 1.0, 1.0], [1.0, 0.7, 1.3]] {
+        let path = dir.path().join(format!("bl-{}.fvs", spacing[1]));
+        let mut vol = common::sample(&field);
+        vol.meta.spacing = spacing;
+        common::prep(&mut vol, 0, &path);
+        let fvs = fv::store::Fvs::open(&path).unwrap();
+        let h = fvs.header();
+        let geom = StoredGeom { dims_orig: h.dims_orig, border: h.border, dims: h.dims, spacing: h.spacing };
+        let range = [h.value_min, h.value_max];
+        let l = look(range);
+        let smin = spacing.iter().cloned().fold(f64::INFINITY, f64::min);
+        for v in [[0.2, 1.0, -0.3], [1.0, 0.4, 0.3], [0.1, -0.3, 1.0]] {
+            let mut o = opts(v, 5.3, 0.6);
+            o.view.size = Some([30, 28]);
+            o.slice_eval = SliceEval::ChirpZ;
+            let plan = RenderPlan::new(&geom, &o).unwrap();
+            let want = [5.3 * spacing[plan.perm[0]] / smin, 5.3 * spacing[plan.perm[1]] / smin];
+            for t in 0..2 {
+                assert!((plan.zeta[t] - want[t]).abs() < 1e-12, "{:?} vs {want:?}\n{}", plan.zeta, plan.describe());
+            }
+            o.slice_eval = SliceEval::ZeroPad;
+            let pad = RenderPlan::new(&geom, &o).unwrap();
+            assert_ne!(pad.zeta, plan.zeta, "zero padding rounds the zoom to a padded length");
+            let (a, _) = render::render_file(&fvs, &plan, &l, dir.path(), true).unwrap();
+            let (b, _) = render::render_field(&field, &plan, &l, range, true).unwrap();
+            assert!(b.ch[3].iter().sum::<f32>() > 1.0);
+            for c in 0..4 {
+                let d = max_diff(&a, &b, c);
+                assert!(d < 1e-5, "spacing {spacing:?} view {v:?}: channel {c} differs by {d}");
+            }
         }
     }
 }

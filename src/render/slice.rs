@@ -75,8 +75,8 @@ pub trait SliceSource: Sync {
 
 /// The Fourier slice evaluation of the plan: zero padding of the whole slice, or chirp-z on the window.
 enum Transform {
-    Pad(SlicePlan),
-    Window(WindowPlan),
+    Pad(Box<SlicePlan>),
+    Window(Box<WindowPlan>),
 }
 
 pub struct FourierSource<'a> {
@@ -100,11 +100,11 @@ impl<'a> FourierSource<'a> {
                     max_cols: rp.slice_window[0].max(1),
                     max_rows: rp.slice_window[1].max(1),
                 };
-                Transform::Window(WindowPlan::new(spec, fields)?)
+                Transform::Window(Box::new(WindowPlan::new(spec, fields)?))
             }
             _ => {
                 let spec = SliceSpec { n_fast: rp.n_i, n_slow: rp.n_j, m_fast: rp.m_i, m_slow: rp.m_j };
-                Transform::Pad(SlicePlan::new(spec, fields)?)
+                Transform::Pad(Box::new(SlicePlan::new(spec, fields)?))
             }
         };
         let n = rp.geom.dims;

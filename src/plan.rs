@@ -61,13 +61,6 @@ impl SliceEval {
             _ => None,
         }
     }
-    pub fn name(&self) -> &'static str {
-        match self {
-            SliceEval::Auto => "auto",
-            SliceEval::ZeroPad => "zero-pad",
-            SliceEval::ChirpZ => "chirp-z",
-        }
-    }
 }
 
 /// FLOP estimates per slice of the two slice evaluations (NUMERICS §7 convention: 5 n log₂ n per
@@ -124,6 +117,14 @@ pub const MAX_SLICE_SIDE: usize = 1 << 16;
 /// The warp's reconstruction kernel (its support decides which intermediate pixels matter).
 pub const WARP_KERNEL: Kernel = Kernel::Cubic4ef;
 
+/// The centres of an `out_w × out_h` image's corner pixels (0.5 … size − 0.5) mapped by `a` into
+/// intermediate pixels, in order around the image: the parallelogram the warp reads.
+pub fn image_corners(a: [[f64; 3]; 2], out_w: usize, out_h: usize) -> [[f64; 2]; 4] {
+    let map = |x: f64, y: f64| [a[0][0] * x + a[0][1] * y + a[0][2], a[1][0] * x + a[1][1] * y + a[1][2]];
+    let (x0, x1, y0, y1) = (0.5, out_w as f64 - 0.5, 0.5, out_h as f64 - 0.5);
+    [map(x0, y0), map(x1, y0), map(x1, y1), map(x0, y1)]
+}
+
 /// The part of the full intermediate image (the sheared, zoomed volume, `full` = [w, h]) that the
 /// warp reads for an `out_w × out_h` image under `a` (full intermediate pixels = a·(x, y, 1)): the
 /// bounding box of the output parallelogram widened by the kernel support `s` and one pixel,
@@ -135,9 +136,7 @@ fn intermediate_window(
     full: [usize; 2],
     s: usize,
 ) -> ([i64; 2], [usize; 2]) {
-    let map = |x: f64, y: f64| [a[0][0] * x + a[0][1] * y + a[0][2], a[1][0] * x + a[1][1] * y + a[1][2]];
-    let (x0, x1, y0, y1) = (0.5, out_w as f64 - 0.5, 0.5, out_h as f64 - 0.5);
-    let corners = [map(x0, y0), map(x1, y0), map(x1, y1), map(x0, y1)];
+    let corners = image_corners(a, out_w, out_h);
     let mut origin = [0i64; 2];
     let mut size = [1usize; 2];
     for t in 0..2 {

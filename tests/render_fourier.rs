@@ -83,11 +83,18 @@ fn bandlimited_matches_exact_function_on_every_axis() {
 }
 
 fn prep_bandlimited(dims: [usize; 3], seed: u64, dir: &std::path::Path) -> (fv::store::Fvs, StoredGeom, [f64; 2]) {
-    let field = Bandlimited::new(dims, seed);
-    let path = dir.join(format!("bl-{seed}.fvs"));
-    let mut vol = common::sample(&field);
-    common::prep(&mut vol, 1, &path);
-    let fvs = fv::store::Fvs::open(&path).unwrap();
+    let mut vol = common::sample(&Bandlimited::new(dims, seed));
+    prep_open(&mut vol, 1, &dir.join(format!("bl-{seed}.fvs")))
+}
+
+/// Prepares `vol` with `border` into `path` and opens it: the file, its geometry and value range.
+fn prep_open(
+    vol: &mut common::MemVolume,
+    border: usize,
+    path: &std::path::Path,
+) -> (fv::store::Fvs, StoredGeom, [f64; 2]) {
+    common::prep(vol, border, path);
+    let fvs = fv::store::Fvs::open(path).unwrap();
     let h = fvs.header();
     let geom = StoredGeom { dims_orig: h.dims_orig, border: h.border, dims: h.dims, spacing: h.spacing };
     let range = [h.value_min, h.value_max];
@@ -205,14 +212,9 @@ fn zoomed_window_by_chirp_z_matches_exact_and_zero_padding() {
     // smooth sizes and no border: the stored volume is exactly the periodic band-limited signal
     for (dims, seed) in [([12usize, 10, 9], 7u64), ([15, 14, 16], 3)] {
         let field = Bandlimited::new(dims, seed);
-        let path = dir.path().join(format!("w-{seed}.fvs"));
         let mut vol = common::sample(&field);
-        common::prep(&mut vol, 0, &path);
-        let fvs = fv::store::Fvs::open(&path).unwrap();
-        let h = fvs.header();
-        assert_eq!(h.dims, dims);
-        let geom = StoredGeom { dims_orig: h.dims_orig, border: h.border, dims: h.dims, spacing: h.spacing };
-        let range = [h.value_min, h.value_max];
+        let (fvs, geom, range) = prep_open(&mut vol, 0, &dir.path().join(format!("w-{seed}.fvs")));
+        assert_eq!(geom.dims, dims);
         let l = look(range);
         let c = [0.45 * dims[0] as f64, 0.55 * dims[1] as f64, 0.5 * dims[2] as f64];
         for v in [
@@ -341,14 +343,9 @@ fn chirp_z_uses_the_exact_zoom() {
     let dir = tempfile::tempdir().unwrap();
     // unit and anisotropic spacings: the exact zoom differs per slice axis (ζ = zoom·s_axis/s_min)
     for spacing in [[1.0, 1.0, 1.0], [1.0, 0.7, 1.3]] {
-        let path = dir.path().join(format!("bl-{}.fvs", spacing[1]));
         let mut vol = common::sample(&field);
         vol.meta.spacing = spacing;
-        common::prep(&mut vol, 0, &path);
-        let fvs = fv::store::Fvs::open(&path).unwrap();
-        let h = fvs.header();
-        let geom = StoredGeom { dims_orig: h.dims_orig, border: h.border, dims: h.dims, spacing: h.spacing };
-        let range = [h.value_min, h.value_max];
+        let (fvs, geom, range) = prep_open(&mut vol, 0, &dir.path().join(format!("bl-{}.fvs", spacing[1])));
         let l = look(range);
         let smin = spacing.iter().cloned().fold(f64::INFINITY, f64::min);
         for v in [[0.2, 1.0, -0.3], [1.0, 0.4, 0.3], [0.1, -0.3, 1.0]] {

@@ -57,12 +57,9 @@ impl Coverage {
         let mut done = vec![1u8; w * h];
         let mut lo = vec![0usize; h];
         let mut hi = vec![0usize; h];
-        let map = |x: f64, y: f64| [a[0][0] * x + a[0][1] * y + a[0][2], a[1][0] * x + a[1][1] * y + a[1][2]];
         let finite = a.iter().flatten().all(|v| v.is_finite());
         if out_w > 0 && out_h > 0 && finite {
-            // Output pixel centres run from 0.5 to size − 0.5.
-            let (x0, x1, y0, y1) = (0.5, out_w as f64 - 0.5, 0.5, out_h as f64 - 0.5);
-            let poly = [map(x0, y0), map(x1, y0), map(x1, y1), map(x0, y1)];
+            let poly = crate::plan::image_corners(a, out_w, out_h);
             let s = s as f64;
             for j in 0..h {
                 if let Some([u0, u1]) = band_extent(&poly, j as f64 - s - 1.0, j as f64 + s + 1.0) {

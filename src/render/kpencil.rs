@@ -33,8 +33,10 @@ pub enum BoxPart {
 /// The half-spectrum boxes `[lo, hi)` the K stage reads for the band of J-rows `j0..j1`, in order;
 /// boxes of the same part are laid out one after another in that part's buffer. K = z or y: one
 /// box. K = x (the Hermitian rebuild): of the band's z-rows only y < h_i = N_y/2 + 1, and of the
-/// mirrored rows (N_z − q) mod N_z only the partners y = 0 and y ≥ [`mirror_y0`] — so each tile is
-/// read about once, not twice.
+/// mirrored rows (N_z − q) mod N_z only the partners y = 0 and y ≥ [`mirror_y0`] — half the tile
+/// rows of reading every z-row whole twice (the mirrored rows are not aligned with the tiles' z
+/// extent, so a band's mirror box still shares tile rows with its neighbours': measured 1.2–1.6× the
+/// file, docs/BENCHMARKS.md).
 pub fn band_boxes(
     plan: &RenderPlan,
     half: [usize; 3],

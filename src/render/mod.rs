@@ -84,18 +84,10 @@ pub fn render_file(
             None => false,
         }
     };
-    // A picture that shows none of the volume needs no K stage (nothing would be composited).
-    let nothing_visible = Coverage::new(
-        plan.inter_w,
-        plan.inter_h,
-        plan.intermediate_from_image,
-        plan.width,
-        plan.height,
-        WARP_KERNEL.support(),
-    )
-    .finished();
+    let cov = coverage(plan);
     let inter = match plan.resampler {
-        _ if nothing_visible => {
+        // A picture that shows none of the volume needs no K stage (nothing would be composited).
+        _ if cov.finished() => {
             report.slices_skipped = plan.slice_count();
             comp.new_image(plan.inter_w, plan.inter_h)
         }
@@ -103,12 +95,12 @@ pub fn render_file(
             let store = kpencil::run(fvs, plan, scratch, &pb)?;
             report.seconds_k_stage = t0.elapsed().as_secs_f64();
             let src = slice::FourierSource::new(plan, &store)?;
-            slice_stage(plan, &src, &comp, &skip, &mut report, quiet)?
+            slice_stage(plan, &src, &comp, cov, &skip, &mut report, quiet)?
         }
         Resampler::Spatial(kernel) => {
             let src = spatial::SpatialSource::new(fvs, plan, kernel, scratch, &pb)?;
             report.seconds_k_stage = t0.elapsed().as_secs_f64();
-            slice_stage(plan, &src, &comp, &skip, &mut report, quiet)?
+            slice_stage(plan, &src, &comp, cov, &skip, &mut report, quiet)?
         }
     };
     pb.finish_and_clear();
@@ -132,7 +124,7 @@ pub fn render_field(
         look.tf.lut((value_range[0] - 0.5 * data_range) as f32, (value_range[1] + 0.5 * data_range) as f32, 4096)?;
     let comp = Compositor::new(plan, lut, look.shading, 0.0, data_range, look.iso_rgb, look.tf.unit_step());
     let src = slice::AnalyticSource { field, plan, mean: 0.0 };
-    let inter = slice_stage(plan, &src, &comp, &|_| false, &mut report, quiet)?;
+    let inter = slice_stage(plan, &src, &comp, coverage(plan), &|_| false, &mut report, quiet)?;
     let t = Instant::now();
     let img = finish(plan, &comp, inter);
     report.seconds_warp = t.elapsed().as_secs_f64();
@@ -178,11 +170,25 @@ fn job_for(plan: &RenderPlan, cov: &Coverage, m: usize) -> Option<Job> {
     Some(Job { p, rows, mask })
 }
 
-/// Composites every used slice front to back into a new intermediate image.
+/// The intermediate pixels the warp reads, before any slice is composited.
+fn coverage(plan: &RenderPlan) -> Coverage {
+    Coverage::new(
+        plan.inter_w,
+        plan.inter_h,
+        plan.intermediate_from_image,
+        plan.width,
+        plan.height,
+        WARP_KERNEL.support(),
+    )
+}
+
+/// Composites every used slice front to back into a new intermediate image, narrowing each slice by
+/// `cov` (the pixels still needed) and updating it.
 fn slice_stage(
     plan: &RenderPlan,
     src: &dyn SliceSource,
     comp: &Compositor,
+    mut cov: Coverage,
     skip: &(dyn Fn(usize) -> bool + Sync),
     report: &mut RenderReport,
     quiet: bool,
@@ -190,7 +196,6 @@ fn slice_stage(
     let t = Instant::now();
     let (w, h) = (plan.inter_w, plan.inter_h);
     let mut inter = comp.new_image(w, h);
-    let mut cov = Coverage::new(w, h, plan.intermediate_from_image, plan.width, plan.height, WARP_KERNEL.support());
     let order: Vec<usize> = if plan.front_to_back_increasing_k {
         (plan.slice_first..plan.slice_end).collect()
     } else {

@@ -104,39 +104,38 @@ fn bad(what: impl Into<String>) -> Error {
 }
 
 /// The input checks shared by the slice evaluations (zero padding and windowed): spectrum lengths,
-/// the e spectrum iff requested, mask length, scratch size, finite shifts. Returns whether the e
-/// spectrum is used, or the message of the first failed check.
-pub(crate) fn check_inputs(
+/// the e spectrum iff requested, the mask's length against `rows`, the scratch size against `need`,
+/// finite shifts. Returns the e spectrum to use (None when not requested).
+pub(crate) fn check_inputs<'a>(
     want_e: bool,
     spec_len: usize,
-    [d, e]: [&[C32]; 2],
-    have_e: bool,
-    mask: Option<(usize, usize)>,
+    d: &[C32],
+    e: Option<&'a [C32]>,
+    mask_rows: Option<(&[bool], usize)>,
     (scratch, need): (usize, usize),
     shifts: [f64; 2],
-) -> std::result::Result<bool, String> {
+) -> Result<Option<&'a [C32]>> {
     if d.len() != spec_len {
-        return Err(format!("d spectrum has {} values, expected {spec_len}", d.len()));
+        return Err(bad(format!("d spectrum has {} values, expected {spec_len}", d.len())));
     }
-    match (want_e, have_e) {
-        (true, true) if e.len() != spec_len => {
-            return Err(format!("e spectrum has {} values, expected {spec_len}", e.len()))
-        }
-        (true, false) => return Err("field e requested but no e spectrum given".into()),
-        _ => {}
-    }
-    if let Some((m, r)) = mask {
-        if m != r {
-            return Err(format!("row mask has {m} entries for {r} rows"));
+    let e = match (want_e, e) {
+        (true, Some(e)) if e.len() == spec_len => Some(e),
+        (true, Some(e)) => return Err(bad(format!("e spectrum has {} values, expected {spec_len}", e.len()))),
+        (true, None) => return Err(bad("field e requested but no e spectrum given")),
+        (false, _) => None,
+    };
+    if let Some((m, r)) = mask_rows {
+        if m.len() != r {
+            return Err(bad(format!("row mask has {} entries for {r} rows", m.len())));
         }
     }
     if scratch < need {
-        return Err(format!("scratch has {scratch} values, needs {need}"));
+        return Err(bad(format!("scratch has {scratch} values, needs {need}")));
     }
     if !shifts.iter().all(|v| v.is_finite()) {
-        return Err("non-finite shift".into());
+        return Err(bad("non-finite shift"));
     }
-    Ok(want_e)
+    Ok(e)
 }
 
 /// The requested fields in output order (pairs share one complex transform), and their count.
@@ -288,14 +287,12 @@ impl SlicePlan {
         let e_spec = check_inputs(
             self.fields.e,
             self.spec_len(),
-            [d_spec, e_spec.unwrap_or(&[])],
-            e_spec.is_some(),
-            mask.map(|m| (m.len(), rows.len())),
+            d_spec,
+            e_spec,
+            mask.map(|m| (m, rows.len())),
             (scratch.len(), self.scratch_len),
             [shift_fast, shift_slow],
-        )
-        .map_err(bad)?
-        .then_some(e_spec.unwrap_or(&[]));
+        )?;
         if rows.start > rows.end || rows.end > sp.m_slow {
             return Err(bad(format!("rows {rows:?} outside 0..{}", sp.m_slow)));
         }

@@ -184,17 +184,16 @@ impl WindowPlan {
         scratch: &mut [C32],
     ) -> Result<()> {
         let sp = self.spec;
-        let use_e = check_inputs(
+        let e_spec = check_inputs(
             self.fields.e,
             self.spec_len(),
-            [d_spec, e_spec.unwrap_or(&[])],
-            e_spec.is_some(),
-            mask.map(|m| (m.len(), rows.len())),
+            d_spec,
+            e_spec,
+            mask.map(|m| (m, rows.len())),
             (scratch.len(), self.scratch_len),
             [shift_fast, shift_slow],
-        )
-        .map_err(bad)?;
-        let e_spec = if use_e { e_spec.unwrap_or(d_spec) } else { d_spec };
+        )?
+        .unwrap_or(d_spec);
         if rows.start > rows.end || cols.start > cols.end || rows.len() > sp.max_rows || cols.len() > sp.max_cols {
             return Err(bad(format!(
                 "window rows {rows:?} × cols {cols:?} exceeds the planned {} × {}",
@@ -494,6 +493,7 @@ mod tests {
                     let mut out = SliceOut { d: vec![3.0; 7], e: vec![f32::NAN; 2], ..Default::default() };
                     run(&plan, &hd, &he, a, rows.clone(), cols.clone(), None, &mut out);
                     assert_eq!((out.stride, out.col0), (cols.len(), cols.start));
+                    #[allow(clippy::type_complexity)]
                     let cases: [(bool, &Vec<f32>, &[C64], [bool; 2]); 4] = [
                         (fields.d, &out.d, &fd, [false, false]),
                         (fields.d_fast, &out.d_fast, &fd, [true, false]),

@@ -40,6 +40,14 @@ fn max_diff(a: &Planes, b: &Planes, ch: usize) -> f32 {
     a.ch[ch].iter().zip(&b.ch[ch]).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
 }
 
+/// Channels 0..n of `a` and `b` agree to `tol` everywhere; `what` names the case.
+fn assert_close(a: &Planes, b: &Planes, n: usize, tol: f32, what: &str) {
+    for c in 0..n {
+        let d = max_diff(a, b, c);
+        assert!(d < tol, "{what}: channel {c} differs by {d}");
+    }
+}
+
 #[test]
 fn bandlimited_matches_exact_function_on_every_axis() {
     let dims = [12, 10, 9];
@@ -253,12 +261,8 @@ fn zoomed_window_by_chirp_z_matches_exact_and_zero_padding() {
                 );
                 continue;
             }
-            for ch in 0..4 {
-                let d = max_diff(&czt, &exact, ch);
-                assert!(d < 1e-5, "view {v:?} dims {dims:?}: chirp-z vs exact, channel {ch} differs by {d}");
-                let d = max_diff(&czt, &pad, ch);
-                assert!(d < 1e-5, "view {v:?} dims {dims:?}: chirp-z vs zero padding, channel {ch} differs by {d}");
-            }
+            assert_close(&czt, &exact, 4, 1e-5, &format!("view {v:?} dims {dims:?}: chirp-z vs exact"));
+            assert_close(&czt, &pad, 4, 1e-5, &format!("view {v:?} dims {dims:?}: chirp-z vs zero padding"));
             // the same pixels in a picture twice the size (same centre): crop offset (20, 18)
             let (_, big) = run(SliceEval::ChirpZ, [80, 72]);
             for ch in 0..4 {
@@ -327,10 +331,7 @@ fn halved_axis_with_small_tiles_reads_what_it_needs() {
         let (a, _) = render::render_file(&small, &plan, &l, dir.path(), true).unwrap();
         let (b, _) = render::render_file(&whole, &plan, &l, dir.path(), true).unwrap();
         assert!(b.ch[3].iter().sum::<f32>() > 1.0);
-        for c in 0..7 {
-            let d = max_diff(&a, &b, c);
-            assert!(d < 1e-6, "view {v:?}: channel {c} differs by {d}");
-        }
+        assert_close(&a, &b, 7, 1e-6, &format!("view {v:?}"));
     }
 }
 
@@ -363,10 +364,7 @@ fn chirp_z_uses_the_exact_zoom() {
             let (a, _) = render::render_file(&fvs, &plan, &l, dir.path(), true).unwrap();
             let (b, _) = render::render_field(&field, &plan, &l, range, true).unwrap();
             assert!(b.ch[3].iter().sum::<f32>() > 1.0);
-            for c in 0..4 {
-                let d = max_diff(&a, &b, c);
-                assert!(d < 1e-5, "spacing {spacing:?} view {v:?}: channel {c} differs by {d}");
-            }
+            assert_close(&a, &b, 4, 1e-5, &format!("spacing {spacing:?} view {v:?}"));
         }
     }
 }

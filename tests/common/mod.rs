@@ -16,3 +16,5 @@ pub fn prep(vol: &mut MemVolume, border: usize, out: &Path) {
     let plan = PrepPlan::new(&vol.meta, &opts).expect("prep plan");
     fv::prep::run(vol, &plan, out, true).expect("prep run");
 }
+
+pub mod raycast;

@@ -160,8 +160,15 @@ pub fn progress(len: u64, msg: &str, quiet: bool) -> indicatif::ProgressBar {
     pb
 }
 
-/// Builds a rayon pool with `threads` workers (0 = all cores).
+/// Most worker threads a `--threads` accepts: a typo such as `--threads 1000000` would otherwise
+/// spawn a million threads (and stall the machine) before anything is planned.
+pub const MAX_THREADS: usize = 1024;
+
+/// Builds a rayon pool with `threads` workers (0 = all cores; at most [`MAX_THREADS`]).
 pub fn thread_pool(threads: usize) -> Result<rayon::ThreadPool> {
+    if threads > MAX_THREADS {
+        return Err(Error::usage(format!("--threads {threads}: at most {MAX_THREADS} (0 = all cores)")));
+    }
     rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
@@ -189,6 +196,14 @@ mod tests {
         assert!(parse_size("-1G").is_err());
         assert!(parse_size("abc").is_err());
         assert!(parse_size("0").is_err());
+    }
+    #[test]
+    fn thread_counts_are_bounded() {
+        // Regression: --threads 1000000 spawned threads until the machine stalled.
+        let e = thread_pool(1_000_000).err().expect("refused").to_string();
+        assert!(e.contains("--threads 1000000") && e.contains("at most"), "{e}");
+        assert!(thread_pool(MAX_THREADS + 1).is_err());
+        assert_eq!(thread_pool(3).unwrap().current_num_threads(), 3);
     }
     #[test]
     fn ceil_sizes_parse_back_to_at_least_the_value() {

@@ -139,8 +139,18 @@ impl Camera {
                     ar = ar.max((p - c).dot(r).abs());
                     au = au.max((p - c).dot(u).abs());
                 }
-                let side = |a: f64| (2.0 * a * spec.zoom / s).ceil() as usize + 2;
-                (side(ar), side(au))
+                // In f64 first: a huge --zoom must be refused, not wrap round to a 1-pixel image.
+                let side = |a: f64| -> Result<usize> {
+                    let n = (2.0 * a * spec.zoom / s).ceil() + 2.0;
+                    if !(n <= MAX_IMAGE_SIDE as f64) {
+                        return Err(Error::usage(format!(
+                            "--zoom {} (and --center) make a default image of {n:.3e} pixels per side (at most {MAX_IMAGE_SIDE}); lower --zoom or give --size",
+                            spec.zoom
+                        )));
+                    }
+                    Ok(n as usize)
+                };
+                (side(ar)?, side(au)?)
             }
         };
         if width == 0 || height == 0 {
@@ -214,6 +224,22 @@ mod tests {
         assert!(Camera::new(&spec, &vol()).is_err());
         spec.up = None;
         spec.size = Some([0, 5]);
+        assert!(Camera::new(&spec, &vol()).is_err());
+    }
+    #[test]
+    fn huge_zoom_without_size_is_refused() {
+        // Regression: `ceil() as usize + 2` saturated and wrapped round to a 1-pixel image.
+        for zoom in [1e25, 1e300, f64::MAX, 900.0] {
+            let spec = ViewSpec { dir: [1.0, 0.3, 0.2], up: None, center: None, zoom, size: None };
+            let e = Camera::new(&spec, &vol()).unwrap_err().to_string();
+            assert!(e.contains("--zoom") && e.contains("--size"), "{e}");
+        }
+        // The largest accepted default size is at most MAX_IMAGE_SIDE and holds the box.
+        let spec = ViewSpec { dir: [1.0, 0.0, 0.0], up: None, center: None, zoom: 400.0, size: None };
+        let c = Camera::new(&spec, &vol()).unwrap();
+        assert!(c.height <= MAX_IMAGE_SIDE && c.height as f64 >= 79.0 * 400.0, "{}", c.height);
+        // A far-away --center makes the same overflow.
+        let spec = ViewSpec { dir: [0.0, 1.0, 0.0], up: None, center: Some([1e300, 0.0, 0.0]), zoom: 1.0, size: None };
         assert!(Camera::new(&spec, &vol()).is_err());
     }
     #[test]

@@ -24,6 +24,10 @@ pub enum Error {
     /// Impossible or contradictory options.
     #[error("{0}")]
     Usage(String),
+    /// An output that is (or would be written inside) one of the inputs: refused before any work.
+    /// `what` is the whole message, naming the option, the output and the input.
+    #[error("{what}")]
+    OutputIsInput { output: PathBuf, input: PathBuf, what: String },
     /// The memory budget is too small for a stage.
     #[error("--mem {have_h} is too small: {stage} needs at least {need_h} ({need} bytes); use --mem {need_h} or more")]
     Budget { stage: String, need: u64, have: u64, need_h: String, have_h: String },
@@ -58,7 +62,7 @@ impl Error {
     /// Exit code by kind: 2 usage, 3 bad input, 4 I/O failure, 5 budget, 130 interrupted.
     pub fn exit_code(&self) -> u8 {
         match self {
-            Error::Usage(_) => 2,
+            Error::Usage(_) | Error::OutputIsInput { .. } => 2,
             Error::Invalid { .. } | Error::Unsupported { .. } => 3,
             Error::Io { .. } => 4,
             Error::Budget { .. } => 5,

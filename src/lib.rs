@@ -27,6 +27,7 @@ pub mod batch;
 pub mod budget;
 pub mod error;
 pub mod factor;
+pub mod guard;
 pub mod interrupt;
 pub mod plan;
 pub mod prep;

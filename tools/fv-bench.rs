@@ -164,8 +164,25 @@ fn machine() -> Value {
     })
 }
 
+/// Before any work: the output directory must not be, hold or lie inside what fv-bench reads (the
+/// sibling binaries it runs; with `--summarize`, `DIR/results.json`, which must not be `DIR/summary.md`).
+fn check_output_dir(cli: &Cli) -> Result<(), String> {
+    let mut inputs = fv::guard::InputFiles::default();
+    if cli.summarize {
+        inputs.add_file(&cli.output.join("results.json"), "the results it summarizes");
+        return fv::guard::check_output(&cli.output.join("summary.md"), "-o", &inputs).map_err(|e| e.to_string());
+    }
+    if let Some(dir) = std::env::current_exe().ok().and_then(|e| e.parent().map(|d| d.to_path_buf())) {
+        for name in ["fv-bench", "fv-synth", "fv-prep", "fv-render"] {
+            inputs.add_file(&dir.join(name), format!("the {name} binary it runs"));
+        }
+    }
+    fv::guard::check_output_dir(&cli.output, "-o", &inputs).map_err(|e| e.to_string())
+}
+
 fn run(cli: Cli) -> Result<bool, String> {
     fv::interrupt::install();
+    check_output_dir(&cli)?;
     std::fs::create_dir_all(&cli.output).map_err(|e| format!("{}: {e}", cli.output.display()))?;
     if cli.summarize {
         let path = cli.output.join("results.json");

@@ -278,6 +278,12 @@ fn run() -> Result<()> {
             volume::open(&cli.input, &raw)?
         }
     };
+    // Before any work: no output may replace, or land inside, a file the input consists of.
+    let inputs = reader.input_files();
+    fv::guard::check_output(&output, "-o", &inputs)?;
+    if let Some(dir) = &cli.scratch {
+        fv::guard::check_scratch_dir(dir, "--scratch", &inputs)?;
+    }
     let plan = PrepPlan::new(reader.meta(), &opts)?;
     if cli.print_plan {
         println!("{plan}");

@@ -252,6 +252,31 @@ fn plan_text(f: &Frame, plan: &RenderPlan, bytes_read: Option<u64>, file_bytes: 
     s
 }
 
+/// Before any work: no frame, `--views` output or contact sheet may be the volume, the `--views`
+/// file or a transfer-function file (compared by file identity, `fv::guard`).
+fn check_outputs_are_not_inputs(args: &Args, frames: &[Frame]) -> Result<()> {
+    let mut inputs = fv::guard::InputFiles::default();
+    if let Some(v) = &args.volume {
+        inputs.add_file(v, "the input volume");
+    }
+    if let Some(v) = &args.views {
+        inputs.add_file(v, "the --views file");
+    }
+    for f in frames.iter().filter(|f| f.tf.ends_with(".json")) {
+        inputs.add_file(std::path::Path::new(&f.tf), "the transfer-function file");
+    }
+    for f in frames {
+        if let Some(o) = &f.output {
+            let flag = if frames.len() == 1 { "-o".to_string() } else { format!("output of frame {:?}", f.name) };
+            fv::guard::check_output(o, &flag, &inputs)?;
+        }
+    }
+    if let Some(s) = &args.contact_sheet {
+        fv::guard::check_output(s, "--contact-sheet", &inputs)?;
+    }
+    Ok(())
+}
+
 fn run() -> Result<()> {
     fv::util::tune_allocator();
     fv::interrupt::install();
@@ -259,6 +284,7 @@ fn run() -> Result<()> {
         return Ok(());
     };
     let frames = frames(&args)?;
+    check_outputs_are_not_inputs(&args, &frames)?;
     let mut aov = [false, false];
     if let Some(a) = &args.aov {
         for t in a.split(',') {

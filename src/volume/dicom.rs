@@ -734,6 +734,18 @@ impl PlaneReader for DicomReader {
     fn meta(&self) -> &VolumeMeta {
         &self.meta
     }
+    fn input_files(&self) -> crate::guard::InputFiles {
+        let mut f = crate::guard::InputFiles::default();
+        if self.meta.source.is_dir() {
+            f.add_dir(&self.meta.source, "the input DICOM series directory");
+        } else {
+            f.add_file(&self.meta.source, "the input");
+        }
+        for p in &self.files {
+            f.add_file(p, "a file of the input DICOM series");
+        }
+        f
+    }
     fn read_plane(&mut self, z: usize, out: &mut [f32]) -> Result<()> {
         use dicom_pixeldata::PixelDecoder;
         check_plane_args(&self.meta, z, out)?;

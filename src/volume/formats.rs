@@ -366,6 +366,11 @@ impl SeqStream {
         }
     }
 
+    /// The file the stream reads.
+    pub(crate) fn path(&self) -> &Path {
+        &self.path
+    }
+
     fn reopen(&mut self) -> Result<()> {
         let mut f = open_regular_nonblocking(&self.path).map_err(|e| Error::io(&self.path, e))?;
         f.seek(SeekFrom::Start(self.file_offset)).map_err(|e| Error::io(&self.path, e))?;

@@ -244,6 +244,11 @@ impl PlaneReader for MetaImageReader {
     fn meta(&self) -> &VolumeMeta {
         &self.meta
     }
+    fn input_files(&self) -> crate::guard::InputFiles {
+        let mut f = crate::guard::InputFiles::file(&self.meta.source, "the input");
+        f.add_file(self.stream.path(), "the MetaImage data file of the input");
+        f
+    }
     fn read_plane(&mut self, z: usize, out: &mut [f32]) -> Result<()> {
         check_plane_args(&self.meta, z, out)?;
         let off = plane_offset(&self.meta.source, 0, z, self.plane_bytes)?;

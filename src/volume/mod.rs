@@ -68,6 +68,12 @@ pub trait PlaneReader: Send {
     fn meta(&self) -> &VolumeMeta;
     /// Fills `out` (length dims[0]·dims[1], x fastest) with plane `z` converted to f32.
     fn read_plane(&mut self, z: usize, out: &mut [f32]) -> Result<()>;
+    /// Every file (and directory) the volume is read from, so that no output replaces one of
+    /// them ([`crate::guard`]). The default is the source alone; readers with detached data,
+    /// slice files or chunk directories report those too.
+    fn input_files(&self) -> crate::guard::InputFiles {
+        crate::guard::InputFiles::file(&self.meta().source, "the input")
+    }
 }
 
 /// Options for headerless raw input (`--raw-dims` etc.).

@@ -463,6 +463,11 @@ impl PlaneReader for NiftiReader {
     fn meta(&self) -> &VolumeMeta {
         &self.meta
     }
+    fn input_files(&self) -> crate::guard::InputFiles {
+        let mut f = crate::guard::InputFiles::file(&self.meta.source, "the input");
+        f.add_file(self.stream.path(), "the NIfTI image file of the input");
+        f
+    }
     fn read_plane(&mut self, z: usize, out: &mut [f32]) -> Result<()> {
         check_plane_args(&self.meta, z, out)?;
         let off = plane_offset(&self.meta.source, self.data_offset, z, self.plane_bytes)?;

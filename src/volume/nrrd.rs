@@ -608,6 +608,12 @@ impl PlaneReader for NrrdReader {
         &self.meta
     }
 
+    fn input_files(&self) -> crate::guard::InputFiles {
+        let mut f = crate::guard::InputFiles::file(&self.meta.source, "the input");
+        f.add_file(&self.header.data_path, "the NRRD data file of the input");
+        f
+    }
+
     fn read_plane(&mut self, z: usize, out: &mut [f32]) -> Result<()> {
         check_plane_request(&self.meta, z, out)?;
         let (dtype, big) = (self.meta.dtype, self.header.big_endian);

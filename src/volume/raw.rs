@@ -234,6 +234,12 @@ impl PlaneReader for RawReader {
         decode_samples(self.meta.dtype, self.big_endian, &self.buf, out);
         Ok(())
     }
+
+    fn input_files(&self) -> crate::guard::InputFiles {
+        let mut f = crate::guard::InputFiles::file(&self.meta.source, "the input");
+        f.add_file(&self.data_path, "the data file of the input");
+        f
+    }
 }
 
 #[cfg(test)]

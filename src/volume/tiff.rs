@@ -386,6 +386,19 @@ impl PlaneReader for TiffReader {
     fn meta(&self) -> &VolumeMeta {
         &self.meta
     }
+    fn input_files(&self) -> crate::guard::InputFiles {
+        match &self.source {
+            Source::Files { files } => {
+                let mut f = crate::guard::InputFiles::default();
+                f.add_dir(&self.meta.source, "the input TIFF slice directory");
+                for p in files {
+                    f.add_file(p, "a slice of the input TIFF stack");
+                }
+                f
+            }
+            _ => crate::guard::InputFiles::file(&self.meta.source, "the input"),
+        }
+    }
     fn read_plane(&mut self, z: usize, out: &mut [f32]) -> Result<()> {
         check_plane_args(&self.meta, z, out)?;
         let path = self.meta.source.clone();

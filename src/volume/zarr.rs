@@ -471,6 +471,13 @@ impl PlaneReader for ZarrReader {
     fn meta(&self) -> &VolumeMeta {
         &self.meta
     }
+    fn input_files(&self) -> crate::guard::InputFiles {
+        let mut f = crate::guard::InputFiles::default();
+        f.add_dir(&self.meta.source, "the input OME-Zarr store");
+        // The level's array may be a symlink leading out of the store.
+        f.add_dir(&self.arr.dir, "the OME-Zarr array of the input");
+        f
+    }
     fn read_plane(&mut self, z: usize, out: &mut [f32]) -> Result<()> {
         check_plane_args(&self.meta, z, out)?;
         let kz = z / self.cz;

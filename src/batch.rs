@@ -490,6 +490,49 @@ impl SheetLayout {
     }
 }
 
+/// A rendered frame as bytes, for sending it to the rank that writes it (`dist::for_each_frame`):
+/// width, height, channel count, then each channel's name and its f32 samples, little endian.
+pub fn frame_to_bytes(img: &Planes) -> Vec<u8> {
+    let mut v = Vec::with_capacity(24 + img.ch.iter().map(|c| c.len() * 4 + 16).sum::<usize>());
+    for n in [img.w, img.h, img.ch.len()] {
+        v.extend_from_slice(&(n as u64).to_le_bytes());
+    }
+    for (name, c) in img.names.iter().zip(&img.ch) {
+        v.extend_from_slice(&(name.len() as u64).to_le_bytes());
+        v.extend_from_slice(name.as_bytes());
+        v.extend_from_slice(bytemuck::cast_slice(c));
+    }
+    v
+}
+
+/// The inverse of [`frame_to_bytes`]; a malformed message is an error, not a panic.
+pub fn frame_from_bytes(b: &[u8]) -> Result<Planes> {
+    let bad = || Error::usage("dist: malformed frame message");
+    let mut pos = 0usize;
+    let mut take = |n: usize| -> Result<&[u8]> {
+        let s = b.get(pos..pos.checked_add(n).ok_or_else(bad)?).ok_or_else(bad)?;
+        pos += n;
+        Ok(s)
+    };
+    let mut num = || -> Result<usize> { Ok(u64::from_le_bytes(take(8)?.try_into().map_err(|_| bad())?) as usize) };
+    let (w, h, nch) = (num()?, num()?, num()?);
+    let n = w.checked_mul(h).filter(|n| n.checked_mul(4 * nch.max(1)).is_some_and(|t| t <= b.len())).ok_or_else(bad)?;
+    let mut names = Vec::with_capacity(nch);
+    let mut ch = Vec::with_capacity(nch);
+    for _ in 0..nch {
+        let len = u64::from_le_bytes(take(8)?.try_into().map_err(|_| bad())?) as usize;
+        names.push(String::from_utf8(take(len)?.to_vec()).map_err(|_| bad())?);
+        let s = take(n.checked_mul(4).ok_or_else(bad)?)?;
+        ch.push(s.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4"))).collect());
+    }
+    if pos != b.len() {
+        return Err(bad());
+    }
+    let img = Planes { w, h, names, ch };
+    img.validate(Path::new("frame"))?;
+    Ok(img)
+}
+
 /// Bytes of stored spectrum the K stage of `plan` reads from `fvs`: it reads bands of
 /// `plan.memory.k_band` rows along J, each as one box (runs of z-rows, plus the mirrored rows of
 /// the Hermitian rebuild, when K = x), and every box reads each tile it touches whole (the CRC
@@ -724,6 +767,23 @@ mod tests {
         assert!(l.paste(&mut sheet, 6, &small).is_err());
         let big = Planes::new(4, 2, &["R", "G", "B", "A"]).unwrap();
         assert!(l.paste(&mut sheet, 0, &big).is_err());
+    }
+
+    #[test]
+    fn frames_travel_as_bytes() {
+        let mut f = Planes::new(3, 2, &["R", "G", "B", "A", "Z"]).unwrap();
+        for (c, ch) in f.ch.iter_mut().enumerate() {
+            for (i, v) in ch.iter_mut().enumerate() {
+                *v = c as f32 * 0.5 - i as f32 / 7.0;
+            }
+        }
+        let b = frame_to_bytes(&f);
+        assert_eq!(frame_from_bytes(&b).unwrap(), f);
+        assert!(frame_from_bytes(&b[..b.len() - 1]).is_err());
+        assert!(frame_from_bytes(&[]).is_err());
+        let mut huge = b.clone();
+        huge[0..8].copy_from_slice(&u64::MAX.to_le_bytes());
+        assert!(frame_from_bytes(&huge).is_err());
     }
 
     #[test]

@@ -34,6 +34,10 @@ pub enum Error {
     /// SIGINT/SIGTERM arrived; outputs were not written and scratch files are removed.
     #[error("interrupted")]
     Interrupted,
+    /// Another rank of a distributed (MPI) run failed: its message and exit code, as every rank
+    /// learns them at the next collective step (`dist::Comm`).
+    #[error("rank {rank}: {message}")]
+    Rank { rank: usize, code: u8, message: String },
 }
 
 impl Error {
@@ -59,7 +63,8 @@ impl Error {
         }
     }
 
-    /// Exit code by kind: 2 usage, 3 bad input, 4 I/O failure, 5 budget, 130 interrupted.
+    /// Exit code by kind: 2 usage, 3 bad input, 4 I/O failure, 5 budget, 130 interrupted (another
+    /// rank's failure keeps that rank's code).
     pub fn exit_code(&self) -> u8 {
         match self {
             Error::Usage(_) | Error::OutputIsInput { .. } => 2,
@@ -67,6 +72,7 @@ impl Error {
             Error::Io { .. } => 4,
             Error::Budget { .. } => 5,
             Error::Interrupted => 130,
+            Error::Rank { code, .. } => *code,
         }
     }
 }

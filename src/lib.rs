@@ -25,6 +25,7 @@
 
 pub mod batch;
 pub mod budget;
+pub mod dist;
 pub mod error;
 pub mod factor;
 pub mod guard;

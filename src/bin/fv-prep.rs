@@ -227,7 +227,7 @@ fn orientation_note(o: &Orientation) -> Option<String> {
     ))
 }
 
-fn run() -> Result<()> {
+fn run(comm: &fv::dist::Comm) -> Result<()> {
     let Some(cli) = fv::util::parse_cli::<Cli>()? else {
         return Ok(());
     };
@@ -284,12 +284,33 @@ fn run() -> Result<()> {
     if let Some(dir) = &cli.scratch {
         fv::guard::check_scratch_dir(dir, "--scratch", &inputs)?;
     }
+    if !comm.is_local() {
+        // Several ranks (mpirun): slabs, pencils and the exchange between them; rank 0 writes.
+        if cli.print_plan {
+            let plan = prep::dist::DistPrepPlan::new(reader.meta(), &opts, comm.size(), comm.rank())?;
+            if comm.is_root() {
+                println!("{plan}");
+            }
+            return Ok(());
+        }
+        let quiet = cli.quiet || !comm.is_root();
+        let report = prep::dist::run(comm, reader.as_mut(), &opts, &output, quiet)?;
+        let plan = PrepPlan::new(reader.meta(), &opts)?;
+        return summary(&cli, &output, &plan, &report, comm.is_root());
+    }
     let plan = PrepPlan::new(reader.meta(), &opts)?;
     if cli.print_plan {
         println!("{plan}");
         return Ok(());
     }
     let report = prep::run(reader.as_mut(), &plan, &output, cli.quiet)?;
+    summary(&cli, &output, &plan, &report, true)
+}
+
+fn summary(cli: &Cli, output: &std::path::Path, plan: &PrepPlan, report: &prep::PrepReport, root: bool) -> Result<()> {
+    if !root {
+        return Ok(());
+    }
     if report.nonfinite_replaced > 0 {
         eprintln!("fv-prep: warning: replaced {} non-finite voxels by 0", report.nonfinite_replaced);
     }
@@ -316,11 +337,15 @@ fn run() -> Result<()> {
 fn main() -> ExitCode {
     fv::util::tune_allocator();
     fv::interrupt::install();
-    match run() {
-        Ok(()) => ExitCode::SUCCESS,
+    let comm = match fv::dist::init("fv-prep") {
+        Ok(c) => c,
         Err(e) => {
             eprintln!("fv-prep: {e}");
-            ExitCode::from(e.exit_code())
+            return ExitCode::from(e.exit_code());
         }
+    };
+    match run(&comm) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => ExitCode::from(comm.fail("fv-prep", &e)),
     }
 }

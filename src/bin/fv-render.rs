@@ -277,9 +277,7 @@ fn check_outputs_are_not_inputs(args: &Args, frames: &[Frame]) -> Result<()> {
     Ok(())
 }
 
-fn run() -> Result<()> {
-    fv::util::tune_allocator();
-    fv::interrupt::install();
+fn run(comm: &fv::dist::Comm) -> Result<()> {
     let Some(args) = fv::util::parse_cli::<Args>()? else {
         return Ok(());
     };
@@ -311,114 +309,80 @@ fn run() -> Result<()> {
     let pool = fv::util::thread_pool(args.threads)?;
     let scratch = args.scratch.clone().unwrap_or_else(std::env::temp_dir);
 
-    pool.install(|| -> Result<()> {
-        // Everything view-independent is done once: the file is opened, validated and mapped here.
-        let (geom, value_range, fvs, field): (
-            StoredGeom,
-            [f64; 2],
-            Option<fv::store::Fvs>,
-            Option<Box<dyn fv::synth::Field>>,
-        ) = match (&args.volume, &args.analytic) {
-            (Some(_), Some(_)) => return Err(Error::usage("give a VOLUME.fvs or --analytic, not both")),
-            (None, None) => return Err(Error::usage("a VOLUME.fvs (or --analytic NAME) is required")),
-            (Some(p), None) => {
-                let f = fv::store::Fvs::open(p)?;
-                let h = f.header();
-                let g = StoredGeom { dims_orig: h.dims_orig, border: h.border, dims: h.dims, spacing: h.spacing };
-                (g, [h.value_min, h.value_max], Some(f), None)
-            }
-            (None, Some(name)) => {
-                let field = fv::render::analytic::by_name(name)?;
-                let g = StoredGeom::like_prep(field.dims(), field.spacing(), args.analytic_border);
-                let r = fv::render::analytic::value_range(field.as_ref());
-                (g, r, None, Some(field))
-            }
-        };
-        // Plan every frame first, so a bad view fails before anything is rendered. The contact
-        // sheet stays in memory throughout; the frames get the rest of the budget.
-        let plan_all = |mem: u64| -> Result<Vec<RenderPlan>> {
-            frames.iter().map(|f| RenderPlan::new(&geom, &render_options(&args, f, mem, aov, resampler))).collect()
-        };
-        let mut plans = plan_all(mem)?;
-        let sheet = match &args.contact_sheet {
-            None => None,
-            Some(p) => {
-                let sizes: Vec<[usize; 2]> = plans.iter().map(|p| [p.width, p.height]).collect();
-                let layout = SheetLayout::new(&sizes)?;
-                if layout.bytes() >= mem / 2 {
-                    return Err(Error::budget("contact sheet", layout.bytes().saturating_mul(2), mem));
-                }
-                plans = plan_all(mem - layout.bytes())?;
-                Some((p.clone(), layout))
-            }
-        };
-        if args.print_plan {
-            let bytes: Vec<Option<u64>> =
-                plans.iter().map(|p| fvs.as_ref().map(|f| batch::predicted_bytes_read(f, p))).collect();
-            let single = frames.len() == 1;
-            if args.json {
-                let list = frames
-                    .iter()
-                    .zip(&plans)
-                    .zip(&bytes)
-                    .map(|((f, p), b)| plan_json(f, p, *b))
-                    .collect::<Result<Vec<_>>>()?;
-                let v = if single { list.into_iter().next().expect("one") } else { serde_json::Value::Array(list) };
-                println!("{}", serde_json::to_string_pretty(&v).map_err(|e| Error::usage(e.to_string()))?);
-            } else {
-                for ((f, p), b) in frames.iter().zip(&plans).zip(&bytes) {
-                    print!("{}", plan_text(f, p, *b, fvs.as_ref().map(|f| f.file_len())));
-                }
-                if let Some((p, l)) = &sheet {
-                    println!(
-                        "contact sheet {}: {}×{} cells of {}×{}, {}×{} pixels",
-                        p.display(),
-                        l.cols,
-                        l.rows,
-                        l.cell_w,
-                        l.cell_h,
-                        l.width,
-                        l.height
-                    );
-                }
-            }
-            if args.output.is_none() && sheet.is_none() {
-                return Ok(());
-            }
+    // Everything view-independent is done once: the file is opened, validated and mapped here.
+    // MPI is called from this thread only; the pool renders (see `dist`).
+    let (geom, value_range, fvs, field): (
+        StoredGeom,
+        [f64; 2],
+        Option<fv::store::Fvs>,
+        Option<Box<dyn fv::synth::Field>>,
+    ) = match (&args.volume, &args.analytic) {
+        (Some(_), Some(_)) => return Err(Error::usage("give a VOLUME.fvs or --analytic, not both")),
+        (None, None) => return Err(Error::usage("a VOLUME.fvs (or --analytic NAME) is required")),
+        (Some(p), None) => {
+            let f = fv::store::Fvs::open(p)?;
+            let h = f.header();
+            let g = StoredGeom { dims_orig: h.dims_orig, border: h.border, dims: h.dims, spacing: h.spacing };
+            (g, [h.value_min, h.value_max], Some(f), None)
         }
-        let mut sheet_img = sheet.as_ref().map(|(_, l)| l.new_image()).transpose()?;
-        for (i, (f, plan)) in frames.iter().zip(&plans).enumerate() {
-            let tf = match f.tf.as_str() {
-                p if p.ends_with(".json") => TransferFunction::from_json_file(std::path::Path::new(p))?,
-                p => TransferFunction::preset(p, value_range[0], value_range[1])?,
-            };
-            let iso_rgb = match f.iso {
-                Some(iso) if f.tf != "grey" => {
-                    let c = tf.eval(iso as f32);
-                    [c[0], c[1], c[2]]
-                }
-                _ => [1.0, 1.0, 1.0],
-            };
-            let look = Appearance {
-                tf,
-                shading: if f.shading { Some(Shading::default()) } else { None },
-                background: f.background.map(|v| v as f32),
-                iso_rgb,
-            };
-            let (img, report) = match (&fvs, &field) {
-                (Some(file), _) => render::render_file(file, plan, &look, &scratch, args.quiet)?,
-                (None, Some(field)) => render::render_field(field.as_ref(), plan, &look, value_range, args.quiet)?,
+        (None, Some(name)) => {
+            let field = fv::render::analytic::by_name(name)?;
+            let g = StoredGeom::like_prep(field.dims(), field.spacing(), args.analytic_border);
+            let r = fv::render::analytic::value_range(field.as_ref());
+            (g, r, None, Some(field))
+        }
+    };
+    // Plan every frame first, so a bad view fails before anything is rendered. The contact
+    // sheet stays in memory throughout; the frames get the rest of the budget. Under MPI, rank 0
+    // also holds one frame received from another rank (its bytes and the decoded image); the
+    // image does not depend on the budget, so every rank still renders the same pixels.
+    let plan_all = |mem: u64| -> Result<Vec<RenderPlan>> {
+        frames.iter().map(|f| RenderPlan::new(&geom, &render_options(&args, f, mem, aov, resampler))).collect()
+    };
+    let mut plans = plan_all(mem)?;
+    let frame_bytes = plans.iter().map(|p| p.width as u64 * p.height as u64 * 4 * 8).max().unwrap_or(0);
+    let receive = if comm.size() > 1 && comm.is_root() { 2 * frame_bytes } else { 0 };
+    let sheet = match &args.contact_sheet {
+        None => None,
+        Some(p) => {
+            let sizes: Vec<[usize; 2]> = plans.iter().map(|p| [p.width, p.height]).collect();
+            Some((p.clone(), SheetLayout::new(&sizes)?))
+        }
+    };
+    let held = sheet.as_ref().map_or(0, |(_, l)| l.bytes()) + receive;
+    if held > 0 {
+        if held >= mem / 2 {
+            let what = if sheet.is_some() { "contact sheet" } else { "a frame received from another rank" };
+            return Err(Error::budget(what, held.saturating_mul(2), mem));
+        }
+        plans = plan_all(mem - held)?;
+    }
+    if args.print_plan {
+        if comm.is_root() {
+            print_plans(&args, &frames, &plans, fvs.as_ref(), sheet.as_ref())?;
+        }
+        if args.output.is_none() && sheet.is_none() {
+            return Ok(());
+        }
+    }
+    let mut sheet_img = sheet.as_ref().filter(|_| comm.is_root()).map(|(_, l)| l.new_image()).transpose()?;
+    let quiet = args.quiet;
+    let who = if comm.size() > 1 { format!("rank {}: ", comm.rank()) } else { String::new() };
+    // Whole frames per rank; rank 0 writes every output in frame order.
+    fv::dist::for_each_frame(
+        comm,
+        frames.len(),
+        &mut |i| {
+            let (f, plan) = (&frames[i], &plans[i]);
+            let look = appearance(f, value_range)?;
+            let (img, report) = pool.install(|| match (&fvs, &field) {
+                (Some(file), _) => render::render_file(file, plan, &look, &scratch, quiet),
+                (None, Some(field)) => render::render_field(field.as_ref(), plan, &look, value_range, quiet),
                 _ => unreachable!("either a file or a field"),
-            };
-            if let Some(out) = &f.output {
-                render::write_output(out, &img, &look, args.png16)?;
-            }
-            if let (Some((_, layout)), Some(s)) = (&sheet, sheet_img.as_mut()) {
-                layout.paste(s, i, &img)?;
-            }
-            if !args.quiet {
+            })?;
+            if !quiet {
                 eprintln!(
-                    "fv-render: {} ({}x{}), K stage {:.3}s, slices {:.3}s ({} composited, {} skipped{}), warp {:.3}s",
+                    "fv-render: {who}{} ({}x{}), K stage {:.3}s, slices {:.3}s ({} composited, {} skipped{}), warp {:.3}s",
                     f.output.as_ref().map(|o| o.display().to_string()).unwrap_or_else(|| format!("frame {}", f.name)),
                     plan.width,
                     plan.height,
@@ -430,24 +394,108 @@ fn run() -> Result<()> {
                     report.seconds_warp
                 );
             }
-        }
-        if let (Some((path, _)), Some(img)) = (&sheet, &sheet_img) {
-            let bg = parse_vec3("--background", &args.background)?;
-            fv::render::film::write_png(path, img, bg.map(|v| v as f32), args.png16)?;
-            if !args.quiet {
-                eprintln!("fv-render: contact sheet {} ({}x{}, {} frames)", path.display(), img.w, img.h, frames.len());
+            Ok(img)
+        },
+        &batch::frame_to_bytes,
+        &batch::frame_from_bytes,
+        &mut |i, img| {
+            let f = &frames[i];
+            if let Some(out) = &f.output {
+                render::write_output(out, &img, &appearance(f, value_range)?, args.png16)?;
             }
+            if let (Some((_, layout)), Some(s)) = (&sheet, sheet_img.as_mut()) {
+                layout.paste(s, i, &img)?;
+            }
+            Ok(())
+        },
+    )?;
+    if let (Some((path, _)), Some(img)) = (&sheet, &sheet_img) {
+        let bg = parse_vec3("--background", &args.background)?;
+        fv::render::film::write_png(path, img, bg.map(|v| v as f32), args.png16)?;
+        if !args.quiet {
+            eprintln!("fv-render: contact sheet {} ({}x{}, {} frames)", path.display(), img.w, img.h, frames.len());
         }
-        Ok(())
+    }
+    if comm.size() > 1 && !args.quiet && comm.is_root() {
+        eprintln!(
+            "fv-render: {} frames on {} ranks ({}), {} sent by rank 0",
+            frames.len(),
+            comm.size(),
+            comm.transport_name(),
+            fv::util::format_bytes(comm.bytes_sent())
+        );
+    }
+    Ok(())
+}
+
+/// The transfer function, shading and colours of a frame.
+fn appearance(f: &Frame, value_range: [f64; 2]) -> Result<Appearance> {
+    let tf = match f.tf.as_str() {
+        p if p.ends_with(".json") => TransferFunction::from_json_file(std::path::Path::new(p))?,
+        p => TransferFunction::preset(p, value_range[0], value_range[1])?,
+    };
+    let iso_rgb = match f.iso {
+        Some(iso) if f.tf != "grey" => {
+            let c = tf.eval(iso as f32);
+            [c[0], c[1], c[2]]
+        }
+        _ => [1.0, 1.0, 1.0],
+    };
+    Ok(Appearance {
+        tf,
+        shading: if f.shading { Some(Shading::default()) } else { None },
+        background: f.background.map(|v| v as f32),
+        iso_rgb,
     })
 }
 
+/// `--print-plan`: every frame's plan (text or JSON) and the contact sheet's layout.
+fn print_plans(
+    args: &Args,
+    frames: &[Frame],
+    plans: &[RenderPlan],
+    fvs: Option<&fv::store::Fvs>,
+    sheet: Option<&(PathBuf, SheetLayout)>,
+) -> Result<()> {
+    let bytes: Vec<Option<u64>> = plans.iter().map(|p| fvs.map(|f| batch::predicted_bytes_read(f, p))).collect();
+    let single = frames.len() == 1;
+    if args.json {
+        let list =
+            frames.iter().zip(plans).zip(&bytes).map(|((f, p), b)| plan_json(f, p, *b)).collect::<Result<Vec<_>>>()?;
+        let v = if single { list.into_iter().next().expect("one") } else { serde_json::Value::Array(list) };
+        println!("{}", serde_json::to_string_pretty(&v).map_err(|e| Error::usage(e.to_string()))?);
+    } else {
+        for ((f, p), b) in frames.iter().zip(plans).zip(&bytes) {
+            print!("{}", plan_text(f, p, *b, fvs.map(|f| f.file_len())));
+        }
+        if let Some((p, l)) = sheet {
+            println!(
+                "contact sheet {}: {}×{} cells of {}×{}, {}×{} pixels",
+                p.display(),
+                l.cols,
+                l.rows,
+                l.cell_w,
+                l.cell_h,
+                l.width,
+                l.height
+            );
+        }
+    }
+    Ok(())
+}
+
 fn main() -> ExitCode {
-    match run() {
-        Ok(()) => ExitCode::SUCCESS,
+    fv::util::tune_allocator();
+    fv::interrupt::install();
+    let comm = match fv::dist::init("fv-render") {
+        Ok(c) => c,
         Err(e) => {
             eprintln!("fv-render: {e}");
-            ExitCode::from(e.exit_code())
+            return ExitCode::from(e.exit_code());
         }
+    };
+    match run(&comm) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => ExitCode::from(comm.fail("fv-render", &e)),
     }
 }

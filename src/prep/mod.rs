@@ -10,6 +10,7 @@
 //! - pass 2 reads each tile column with its full z extent, c2c along z (window z), and writes the
 //!   column's bricks in file order.
 
+pub mod dist;
 mod fft;
 pub mod plan;
 
@@ -56,7 +57,7 @@ pub(crate) struct Stats {
     pub summary: Summary,
 }
 
-fn dir_of(p: &Path) -> PathBuf {
+pub(crate) fn dir_of(p: &Path) -> PathBuf {
     match p.parent() {
         Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
         _ => PathBuf::from("."),
@@ -64,7 +65,7 @@ fn dir_of(p: &Path) -> PathBuf {
 }
 
 /// Free bytes available to unprivileged users on the filesystem holding `dir`.
-fn free_space(dir: &Path) -> Result<u64> {
+pub(crate) fn free_space(dir: &Path) -> Result<u64> {
     use std::os::unix::ffi::OsStrExt;
     let c = std::ffi::CString::new(dir.as_os_str().as_bytes())
         .map_err(|_| Error::usage(format!("{}: path contains a NUL byte", dir.display())))?;
@@ -113,65 +114,86 @@ fn check_disk(plan: &PrepPlan, out_dir: &Path, scratch_dir: &Path) -> Result<()>
     Ok(())
 }
 
-/// Pass 0: reads every input plane once; returns range, mean of the padded volume, non-finite
-/// count and the per-brick min/max summary (padding voxels count as 0).
-fn pass0(reader: &mut dyn PlaneReader, plan: &PrepPlan, quiet: bool) -> Result<Stats> {
-    let [xo, yo, zo] = plan.dims_orig;
+/// Running pass-0 statistics of the planes scanned so far.
+pub(crate) struct Scan {
+    pub min: f64,
+    pub max: f64,
+    pub replaced: u64,
+    pub summary: Summary,
+}
+
+impl Scan {
+    pub fn new(plan: &PrepPlan) -> Scan {
+        Scan {
+            min: f64::INFINITY,
+            max: f64::NEG_INFINITY,
+            replaced: 0,
+            summary: Summary::new(plan.dims, plan.summary_brick),
+        }
+    }
+}
+
+/// Scans input plane `z` (replacing non-finite voxels when asked) into `acc`; `row_sums` receives
+/// the f64 sum of each row, in row order (the mean is their sum in (z, y) order, so that any split
+/// of the planes sums them in the same order).
+pub(crate) fn scan_plane(
+    plan: &PrepPlan,
+    z: usize,
+    plane: &mut [f32],
+    acc: &mut Scan,
+    row_sums: &mut Vec<f64>,
+) -> Result<()> {
+    let [xo, yo, _] = plan.dims_orig;
     let b = plan.border;
     let sb = plan.summary_brick;
-    let src = plan.source.clone();
-    let mut plane = vec![0f32; xo * yo];
-    let mut summary = Summary::new(plan.dims, sb);
-    let (mut vmin, mut vmax, mut sum, mut replaced) = (f64::INFINITY, f64::NEG_INFINITY, 0f64, 0u64);
-    let pb = util::progress(zo as u64, "pass 0 scan", quiet);
-    for z in 0..zo {
-        interrupt::check()?;
-        reader.read_plane(z, &mut plane)?;
-        let bz = (z + b[2]) / sb[2];
-        for y in 0..yo {
-            let by = (y + b[1]) / sb[1];
-            let row = &mut plane[y * xo..(y + 1) * xo];
-            let mut row_sum = 0f64;
-            let mut x = 0;
-            while x < xo {
-                let bx = (x + b[0]) / sb[0];
-                let xe = ((bx + 1) * sb[0] - b[0]).min(xo);
-                let (mut mn, mut mx) = (f32::INFINITY, f32::NEG_INFINITY);
-                for (xi, v) in row[x..xe].iter_mut().enumerate() {
-                    if !v.is_finite() {
-                        match plan.nonfinite {
-                            NonFinite::Error => {
-                                return Err(Error::invalid(
-                                    &src,
-                                    format!(
-                                        "non-finite voxel {v} at (x, y, z) = ({}, {y}, {z}); \
-                                         use --nonfinite zero to replace such voxels by 0",
-                                        x + xi
-                                    ),
-                                ))
-                            }
-                            NonFinite::Zero => {
-                                *v = 0.0;
-                                replaced += 1;
-                            }
+    let bz = (z + b[2]) / sb[2];
+    row_sums.clear();
+    for y in 0..yo {
+        let by = (y + b[1]) / sb[1];
+        let row = &mut plane[y * xo..(y + 1) * xo];
+        let mut row_sum = 0f64;
+        let mut x = 0;
+        while x < xo {
+            let bx = (x + b[0]) / sb[0];
+            let xe = ((bx + 1) * sb[0] - b[0]).min(xo);
+            let (mut mn, mut mx) = (f32::INFINITY, f32::NEG_INFINITY);
+            for (xi, v) in row[x..xe].iter_mut().enumerate() {
+                if !v.is_finite() {
+                    match plan.nonfinite {
+                        NonFinite::Error => {
+                            return Err(Error::invalid(
+                                &plan.source,
+                                format!(
+                                    "non-finite voxel {v} at (x, y, z) = ({}, {y}, {z}); \
+                                     use --nonfinite zero to replace such voxels by 0",
+                                    x + xi
+                                ),
+                            ))
+                        }
+                        NonFinite::Zero => {
+                            *v = 0.0;
+                            acc.replaced += 1;
                         }
                     }
-                    mn = mn.min(*v);
-                    mx = mx.max(*v);
-                    row_sum += *v as f64;
                 }
-                summary.add([bx, by, bz], mn);
-                summary.add([bx, by, bz], mx);
-                vmin = vmin.min(mn as f64);
-                vmax = vmax.max(mx as f64);
-                x = xe;
+                mn = mn.min(*v);
+                mx = mx.max(*v);
+                row_sum += *v as f64;
             }
-            sum += row_sum;
+            acc.summary.add([bx, by, bz], mn);
+            acc.summary.add([bx, by, bz], mx);
+            acc.min = acc.min.min(mn as f64);
+            acc.max = acc.max.max(mx as f64);
+            x = xe;
         }
-        pb.inc(1);
+        row_sums.push(row_sum);
     }
-    pb.finish_and_clear();
-    // Bricks that reach into the zero border/padding also hold the value 0.
+    Ok(())
+}
+
+/// Bricks that reach into the zero border/padding also hold the value 0.
+pub(crate) fn add_border_to_summary(plan: &PrepPlan, summary: &mut Summary) {
+    let (b, sb) = (plan.border, plan.summary_brick);
     let c = summary.counts;
     for bz in 0..c[2] {
         for by in 0..c[1] {
@@ -188,8 +210,30 @@ fn pass0(reader: &mut dyn PlaneReader, plan: &PrepPlan, quiet: bool) -> Result<S
             }
         }
     }
+}
+
+/// Pass 0: reads every input plane once; returns range, mean of the padded volume, non-finite
+/// count and the per-brick min/max summary (padding voxels count as 0).
+fn pass0(reader: &mut dyn PlaneReader, plan: &PrepPlan, quiet: bool) -> Result<Stats> {
+    let [xo, yo, zo] = plan.dims_orig;
+    let mut plane = vec![0f32; xo * yo];
+    let mut acc = Scan::new(plan);
+    let mut rows = Vec::with_capacity(yo);
+    let mut sum = 0f64;
+    let pb = util::progress(zo as u64, "pass 0 scan", quiet);
+    for z in 0..zo {
+        interrupt::check()?;
+        reader.read_plane(z, &mut plane)?;
+        scan_plane(plan, z, &mut plane, &mut acc, &mut rows)?;
+        for &r in &rows {
+            sum += r;
+        }
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    add_border_to_summary(plan, &mut acc.summary);
     let n: f64 = plan.dims.iter().map(|&d| d as f64).product();
-    Ok(Stats { min: vmin, max: vmax, mean: sum / n, replaced, summary })
+    Ok(Stats { min: acc.min, max: acc.max, mean: sum / n, replaced: acc.replaced, summary: acc.summary })
 }
 
 /// Runs the plan: reads `reader`, writes `out` atomically (nothing appears at `out` on error or

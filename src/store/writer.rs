@@ -98,21 +98,34 @@ impl FvsWriter {
 
     /// Writes the next tile in file order.
     pub fn write_tile(&mut self, tile: &EncodedTile) -> Result<()> {
-        let i = self.entries.len();
         let target = self.file.target().to_path_buf();
+        let off = self.record_tile(tile.bytes.len() as u64, tile.crc)?;
+        self.file.file().write_all_at(&tile.bytes, off).map_err(|e| Error::io(&target, e))
+    }
+
+    /// Enters the next tile in file order into the index and returns the offset its bytes go to:
+    /// [`write_tile`](Self::write_tile) writes them there; in a distributed prep the rank that
+    /// computed the tile writes them into [`temp_path`](Self::temp_path) itself.
+    pub fn record_tile(&mut self, len: u64, crc: u32) -> Result<u64> {
+        let i = self.entries.len();
+        let target = self.file.target();
         if i >= self.header.num_tiles() {
-            return Err(Error::invalid(&target, "more tiles written than the header declares"));
+            return Err(Error::invalid(target, "more tiles written than the header declares"));
         }
-        let raw_len = self.header.tile_raw_len(self.header.tile_coords(i));
-        if self.header.compression == 0 && tile.bytes.len() != raw_len {
-            return Err(Error::invalid(&target, format!("tile {i}: {} bytes, expected {raw_len}", tile.bytes.len())));
+        let raw_len = self.header.tile_raw_len(self.header.tile_coords(i)) as u64;
+        if self.header.compression == 0 && len != raw_len {
+            return Err(Error::invalid(target, format!("tile {i}: {len} bytes, expected {raw_len}")));
         }
-        self.file.file().write_all_at(&tile.bytes, self.pos).map_err(|e| Error::io(&target, e))?;
-        let len = tile.bytes.len() as u64;
-        self.entries.push(TileEntry { offset: self.pos, len, crc: tile.crc });
+        let off = self.pos;
+        self.entries.push(TileEntry { offset: off, len, crc });
         self.written += len;
         self.pos = header::align_up(self.pos + len.max(1)).expect("file offsets fit in u64");
-        Ok(())
+        Ok(off)
+    }
+
+    /// The temporary file the output is written to until [`finish`](Self::finish) renames it.
+    pub fn temp_path(&self) -> &Path {
+        self.file.path()
     }
 
     /// Writes index, summary and header, verifies the whole file, fsyncs and renames it into place.

@@ -35,7 +35,26 @@ impl Mpi {
         let w = universe.world();
         let (rank, size) = (w.rank() as usize, w.size() as usize);
         let world = w.as_raw();
+        // Errors come back as codes (turned into fv errors) instead of aborting the job unexplained.
+        // SAFETY: a plain call on the world communicator with a predefined handler.
+        unsafe { ffi::MPI_Comm_set_errhandler(world, ffi::RSMPI_ERRORS_RETURN) };
         Ok(Mpi { universe: Some(universe), world, rank, size, abandoned: Cell::new(false) })
+    }
+
+    /// An MPI return code as a result.
+    fn rc(&self, rc: c_int, call: &str) -> Result<()> {
+        if rc == ffi::MPI_SUCCESS as c_int {
+            return Ok(());
+        }
+        let mut buf = vec![0u8; ffi::MPI_MAX_ERROR_STRING as usize + 1];
+        let mut len: c_int = 0;
+        // SAFETY: `buf` has room for MPI_MAX_ERROR_STRING characters.
+        unsafe { ffi::MPI_Error_string(rc, buf.as_mut_ptr() as *mut std::os::raw::c_char, &mut len) };
+        buf.truncate(len.max(0) as usize);
+        Err(Error::io(
+            format!("MPI rank {}", self.rank),
+            std::io::Error::other(format!("{call} failed: {}", String::from_utf8_lossy(&buf))),
+        ))
     }
 
     /// Waits for `req`, polling so that an interrupt is seen. On interrupt the request is left
@@ -45,7 +64,11 @@ impl Mpi {
         loop {
             let mut flag: c_int = 0;
             // SAFETY: `req` is a live request started by this module; its buffers outlive it.
-            unsafe { ffi::MPI_Test(req, &mut flag, ffi::RSMPI_STATUS_IGNORE) };
+            let rc = unsafe { ffi::MPI_Test(req, &mut flag, ffi::RSMPI_STATUS_IGNORE) };
+            if let Err(e) = self.rc(rc, "MPI_Test") {
+                self.abandoned.set(true);
+                return Err(e);
+            }
             if flag != 0 {
                 return Ok(());
             }
@@ -99,6 +122,13 @@ fn counts_and_displs(counts: &[usize]) -> Result<(Vec<c_int>, Vec<c_int>)> {
     Ok((c, d))
 }
 
+/// A buffer with its own allocation even when empty: two empty `Vec`s share one dangling
+/// address, and MPI rejects a send buffer equal to the receive buffer (MPI_ERR_ARG).
+fn owned(mut v: Vec<u8>) -> Vec<u8> {
+    v.reserve(1);
+    v
+}
+
 fn null_request() -> ffi::MPI_Request {
     // SAFETY: a constant handle exported by the MPI library.
     unsafe { ffi::RSMPI_REQUEST_NULL }
@@ -128,7 +158,7 @@ impl Transport for Mpi {
         let mut lens = vec![0u64; p];
         let mut req = null_request();
         // SAFETY: the buffers live in `keep` until the request completes (or are leaked).
-        unsafe {
+        let rc = unsafe {
             ffi::MPI_Iallgather(
                 len.as_ptr() as *const c_void,
                 1,
@@ -140,15 +170,17 @@ impl Transport for Mpi {
                 &mut req,
             )
         };
+        self.rc(rc, "MPI_Iallgather")?;
         let (_len, lens) = self.finish(req, (len, lens))?;
         let lens: Vec<usize> = lens.into_iter().map(|l| l as usize).collect();
         let (c, d) = counts_and_displs(&lens)?;
         let total: usize = lens.iter().sum();
-        let mut recv = vec![0u8; total];
+        let mut recv = owned(vec![0u8; total]);
+        let mine = owned(mine);
         let mut req = null_request();
         let n = count(mine.len())?;
         // SAFETY: as above.
-        unsafe {
+        let rc = unsafe {
             ffi::MPI_Iallgatherv(
                 mine.as_ptr() as *const c_void,
                 n,
@@ -161,6 +193,7 @@ impl Transport for Mpi {
                 &mut req,
             )
         };
+        self.rc(rc, "MPI_Iallgatherv")?;
         let (_mine, recv, _c, _d) = self.finish(req, (mine, recv, c, d))?;
         let mut out = Vec::with_capacity(p);
         let mut off = 0;
@@ -174,29 +207,31 @@ impl Transport for Mpi {
     fn all_to_all(&self, send: Vec<u8>, counts: &[usize]) -> Result<(Vec<u8>, Vec<usize>)> {
         let p = self.size;
         let sc: Vec<u64> = counts.iter().map(|&c| c as u64).collect();
-        let mut rc = vec![0u64; p];
+        let mut rcv = vec![0u64; p];
         let mut req = null_request();
         // SAFETY: the buffers live in `keep` until the request completes (or are leaked).
-        unsafe {
+        let rc = unsafe {
             ffi::MPI_Ialltoall(
                 sc.as_ptr() as *const c_void,
                 1,
                 Self::u64t(),
-                rc.as_mut_ptr() as *mut c_void,
+                rcv.as_mut_ptr() as *mut c_void,
                 1,
                 Self::u64t(),
                 self.world,
                 &mut req,
             )
         };
-        let (_sc, rc) = self.finish(req, (sc, rc))?;
-        let rc: Vec<usize> = rc.into_iter().map(|c| c as usize).collect();
+        self.rc(rc, "MPI_Ialltoall")?;
+        let (_sc, rcv) = self.finish(req, (sc, rcv))?;
+        let rcv: Vec<usize> = rcv.into_iter().map(|c| c as usize).collect();
         let (s_c, s_d) = counts_and_displs(counts)?;
-        let (r_c, r_d) = counts_and_displs(&rc)?;
-        let mut recv = vec![0u8; rc.iter().sum()];
+        let (r_c, r_d) = counts_and_displs(&rcv)?;
+        let mut recv = owned(vec![0u8; rcv.iter().sum()]);
+        let send = owned(send);
         let mut req = null_request();
         // SAFETY: as above.
-        unsafe {
+        let rc = unsafe {
             ffi::MPI_Ialltoallv(
                 send.as_ptr() as *const c_void,
                 s_c.as_ptr(),
@@ -210,9 +245,10 @@ impl Transport for Mpi {
                 &mut req,
             )
         };
+        self.rc(rc, "MPI_Ialltoallv")?;
         let (send, recv, ..) = self.finish(req, (send, recv, s_c, s_d, r_c, r_d))?;
         drop(send);
-        Ok((recv, rc))
+        Ok((recv, rcv))
     }
 
     fn broadcast(&self, root: usize, buf: Vec<u8>) -> Result<Vec<u8>> {
@@ -220,13 +256,15 @@ impl Transport for Mpi {
         let mut req = null_request();
         let r = count(root)?;
         // SAFETY: the buffers live until the request completes (or are leaked).
-        unsafe { ffi::MPI_Ibcast(len.as_mut_ptr() as *mut c_void, 1, Self::u64t(), r, self.world, &mut req) };
+        let rc = unsafe { ffi::MPI_Ibcast(len.as_mut_ptr() as *mut c_void, 1, Self::u64t(), r, self.world, &mut req) };
+        self.rc(rc, "MPI_Ibcast")?;
         let len = self.finish(req, len)?;
         let mut buf = if self.rank == root { buf } else { vec![0u8; len[0] as usize] };
         let n = count(buf.len())?;
         let mut req = null_request();
         // SAFETY: as above.
-        unsafe { ffi::MPI_Ibcast(buf.as_mut_ptr() as *mut c_void, n, Self::u8t(), r, self.world, &mut req) };
+        let rc = unsafe { ffi::MPI_Ibcast(buf.as_mut_ptr() as *mut c_void, n, Self::u8t(), r, self.world, &mut req) };
+        self.rc(rc, "MPI_Ibcast")?;
         self.finish(req, buf)
     }
 
@@ -235,11 +273,14 @@ impl Transport for Mpi {
         let (d, n) = (count(dest)?, count(buf.len())?);
         let mut req = null_request();
         // SAFETY: the buffers live until the request completes (or are leaked).
-        unsafe { ffi::MPI_Isend(len.as_ptr() as *const c_void, 1, Self::u64t(), d, TAG, self.world, &mut req) };
+        let rc =
+            unsafe { ffi::MPI_Isend(len.as_ptr() as *const c_void, 1, Self::u64t(), d, TAG, self.world, &mut req) };
+        self.rc(rc, "MPI_Isend")?;
         let _len = self.finish(req, len)?;
         let mut req = null_request();
         // SAFETY: as above.
-        unsafe { ffi::MPI_Isend(buf.as_ptr() as *const c_void, n, Self::u8t(), d, TAG, self.world, &mut req) };
+        let rc = unsafe { ffi::MPI_Isend(buf.as_ptr() as *const c_void, n, Self::u8t(), d, TAG, self.world, &mut req) };
+        self.rc(rc, "MPI_Isend")?;
         self.finish(req, buf).map(drop)
     }
 
@@ -248,13 +289,17 @@ impl Transport for Mpi {
         let s = count(src)?;
         let mut req = null_request();
         // SAFETY: the buffers live until the request completes (or are leaked).
-        unsafe { ffi::MPI_Irecv(len.as_mut_ptr() as *mut c_void, 1, Self::u64t(), s, TAG, self.world, &mut req) };
+        let rc =
+            unsafe { ffi::MPI_Irecv(len.as_mut_ptr() as *mut c_void, 1, Self::u64t(), s, TAG, self.world, &mut req) };
+        self.rc(rc, "MPI_Irecv")?;
         let len = self.finish(req, len)?;
         let mut buf = vec![0u8; len[0] as usize];
         let n = count(buf.len())?;
         let mut req = null_request();
         // SAFETY: as above.
-        unsafe { ffi::MPI_Irecv(buf.as_mut_ptr() as *mut c_void, n, Self::u8t(), s, TAG, self.world, &mut req) };
+        let rc =
+            unsafe { ffi::MPI_Irecv(buf.as_mut_ptr() as *mut c_void, n, Self::u8t(), s, TAG, self.world, &mut req) };
+        self.rc(rc, "MPI_Irecv")?;
         self.finish(req, buf)
     }
 }

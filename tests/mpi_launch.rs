@@ -314,3 +314,33 @@ fn mpirun_render_batches_are_byte_identical_for_1_2_3_ranks() {
         }
     }
 }
+
+#[test]
+fn mpirun_render_of_a_corrupt_file_ends_every_rank_with_one_message() {
+    let _job = one_job();
+    let d = tempfile::tempdir().unwrap();
+    let dims = [20usize, 18, 16];
+    let input = d.path().join("v.raw");
+    write_raw(&input, dims, 4, None);
+    let fvs = d.path().join("v.fvs");
+    let mut c = Command::new(PREP);
+    c.arg(&input).args(raw_args(dims)).args(["-o", fvs.to_str().unwrap(), "-q"]);
+    ok(&run(c), "fv-prep");
+    // A flipped byte inside the last tile (the file ends with it): its checksum no longer matches.
+    let mut b = std::fs::read(&fvs).unwrap();
+    let n = b.len();
+    b[n - 100] ^= 0x40;
+    let bad = d.path().join("bad.fvs");
+    std::fs::write(&bad, &b).unwrap();
+    let out = d.path().join("t.png");
+    let first = d.path().join("t_0000.png");
+    std::fs::write(&first, b"previous frame").unwrap();
+    let cmd = [RENDER, bad.to_str().unwrap(), "-o", out.to_str().unwrap(), "--turntable", "3", "--threads", "1", "-q"];
+    let o = run(mpirun(2, &cmd));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(3), "{err}");
+    assert_eq!(err.matches("checksum mismatch").count(), 1, "one message: {err}");
+    assert_eq!(std::fs::read(&first).unwrap(), b"previous frame");
+    let names: Vec<String> = files(d.path()).into_iter().map(|f| f.0).collect();
+    assert_eq!(names, ["bad.fvs", "t_0000.png", "v.fvs", "v.raw"], "no partial or new output");
+}

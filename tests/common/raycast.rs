@@ -47,9 +47,13 @@ pub fn normalize(a: V3) -> V3 {
 pub enum Projection {
     Orthographic,
     /// Vertical field of view in degrees: eye E = C − D·d with D = (H·s/(2Z)) / tan(FOV/2).
-    Perspective { fov_deg: f64 },
+    Perspective {
+        fov_deg: f64,
+    },
     /// The eye placed at a world point: d = normalize(C − E), D = |C − E|.
-    Eye { eye: V3 },
+    Eye {
+        eye: V3,
+    },
 }
 
 /// The camera contract, written from the README: voxel (i,j,k) at (i·s_x, j·s_y, k·s_z); C the
@@ -247,7 +251,15 @@ fn over(acc: &mut [f64; 4], rgb: [f64; 3], a: f64) {
 /// back along the ray here). Only crossings inside the box of voxel centres contribute. The
 /// opacity of each sample is corrected for the world distance between consecutive crossings of
 /// this ray (`unit_step` in units of the smallest spacing).
-pub fn dvr_on_planes(c: &Contract, f: &dyn Field, px: usize, py: usize, k_axis: usize, planes: &[f64], look: &Look) -> [f64; 4] {
+pub fn dvr_on_planes(
+    c: &Contract,
+    f: &dyn Field,
+    px: usize,
+    py: usize,
+    k_axis: usize,
+    planes: &[f64],
+    look: &Look,
+) -> [f64; 4] {
     let ray = c.ray(px, py);
     let mut acc = [0.0; 4];
     let Some((t0, t1)) = c.box_interval(&ray) else { return acc };

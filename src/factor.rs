@@ -23,6 +23,13 @@ pub struct StoredGeom {
     pub spacing: [f64; 3],
 }
 
+/// The stored geometry a `.fvs` header records.
+impl From<&crate::store::FvsHeader> for StoredGeom {
+    fn from(h: &crate::store::FvsHeader) -> StoredGeom {
+        StoredGeom { dims_orig: h.dims_orig, border: h.border, dims: h.dims, spacing: h.spacing }
+    }
+}
+
 impl StoredGeom {
     /// The geometry fv-prep gives a volume of `dims` with `border` (zero border on both sides, then
     /// each axis padded to ≥ 3 and to a 2,3,5,7-smooth length); used for `--analytic` so that the

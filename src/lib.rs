@@ -32,6 +32,7 @@ pub mod guard;
 pub mod interrupt;
 pub mod plan;
 pub mod prep;
+pub mod presets;
 pub mod render;
 pub mod resample;
 pub mod spectral;

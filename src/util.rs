@@ -5,7 +5,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// Parses a byte size such as `512M`, `2G`, `1.5GiB`, `1000000` (binary multiples: K = 1024).
-pub fn parse_size(s: &str) -> Result<u64> {
+pub fn parse_bytes(s: &str) -> Result<u64> {
     let t = s.trim();
     let lower = t.to_ascii_lowercase();
     let stripped = lower.trim_end_matches("ib").trim_end_matches('b');
@@ -42,7 +42,7 @@ pub fn format_bytes(b: u64) -> String {
 }
 
 /// Formats a byte count for humans, rounded up (`8401120` → `8.1M`), so that the text parsed back
-/// by [`parse_size`] is never below `b`: what a "use --mem X" hint needs.
+/// by [`parse_bytes`] is never below `b`: what a "use --mem X" hint needs.
 pub fn format_bytes_ceil(b: u64) -> String {
     const K: f64 = 1024.0;
     let f = b as f64;
@@ -188,14 +188,14 @@ mod tests {
     use super::*;
     #[test]
     fn sizes() {
-        assert_eq!(parse_size("512M").unwrap(), 512 << 20);
-        assert_eq!(parse_size("2G").unwrap(), 2 << 30);
-        assert_eq!(parse_size("2GiB").unwrap(), 2 << 30);
-        assert_eq!(parse_size("1.5k").unwrap(), 1536);
-        assert_eq!(parse_size("1000").unwrap(), 1000);
-        assert!(parse_size("-1G").is_err());
-        assert!(parse_size("abc").is_err());
-        assert!(parse_size("0").is_err());
+        assert_eq!(parse_bytes("512M").unwrap(), 512 << 20);
+        assert_eq!(parse_bytes("2G").unwrap(), 2 << 30);
+        assert_eq!(parse_bytes("2GiB").unwrap(), 2 << 30);
+        assert_eq!(parse_bytes("1.5k").unwrap(), 1536);
+        assert_eq!(parse_bytes("1000").unwrap(), 1000);
+        assert!(parse_bytes("-1G").is_err());
+        assert!(parse_bytes("abc").is_err());
+        assert!(parse_bytes("0").is_err());
     }
     #[test]
     fn thread_counts_are_bounded() {
@@ -211,7 +211,7 @@ mod tests {
         assert_eq!(format_bytes_ceil(8 << 20), "8.0M");
         for b in [1u64, 1023, 1024, 1025, 25952816, (3 << 30) + 1, 999_999_999_999] {
             let s = format_bytes_ceil(b);
-            assert!(parse_size(&s).unwrap() >= b, "{b} -> {s}");
+            assert!(parse_bytes(&s).unwrap() >= b, "{b} -> {s}");
         }
     }
     #[test]

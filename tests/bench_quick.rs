@@ -194,7 +194,7 @@ fn small_dimension_with_border_renders() {
     fv::prep::run(&mut vol, &plan, &path, true).unwrap();
     let fvs = fv::store::Fvs::open(&path).unwrap();
     let h = fvs.header();
-    let geom = fv::factor::StoredGeom { dims_orig: h.dims_orig, border: h.border, dims: h.dims, spacing: h.spacing };
+    let geom = fv::factor::StoredGeom::from(h);
     let opts = RenderOptions {
         view: fv::view::ViewSpec { dir: [0.4, -0.3, 1.0], up: None, center: None, zoom: 2.0, size: Some([40, 40]) },
         step: 0.5,

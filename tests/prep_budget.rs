@@ -141,7 +141,7 @@ fn compressed_output_equals_uncompressed() {
 #[ignore]
 fn measure_phantom() {
     let n: usize = std::env::var("FV_N").ok().and_then(|s| s.parse().ok()).unwrap_or(128);
-    let mem = fv::util::parse_size(&std::env::var("FV_MEM").unwrap_or_else(|_| "64M".into())).unwrap();
+    let mem = fv::util::parse_bytes(&std::env::var("FV_MEM").unwrap_or_else(|_| "64M".into())).unwrap();
     let level: u8 = std::env::var("FV_ZSTD").ok().and_then(|s| s.parse().ok()).unwrap_or(0);
     let dims = [n, n, n];
     let opts = PrepOptions { mem, compression: level, threads: 2, ..Default::default() };

@@ -59,7 +59,7 @@ fn bandlimited_matches_exact_function_on_every_axis() {
     let fvs = fv::store::Fvs::open(&path).unwrap();
     let h = fvs.header();
     assert_eq!(h.dims, dims, "smooth sizes with no border are stored as they are");
-    let geom = StoredGeom { dims_orig: h.dims_orig, border: h.border, dims: h.dims, spacing: h.spacing };
+    let geom = StoredGeom::from(h);
     let range = [h.value_min, h.value_max];
     let views = [
         [1.0, 0.0, 0.0],
@@ -104,7 +104,7 @@ fn prep_open(
     common::prep(vol, border, path);
     let fvs = fv::store::Fvs::open(path).unwrap();
     let h = fvs.header();
-    let geom = StoredGeom { dims_orig: h.dims_orig, border: h.border, dims: h.dims, spacing: h.spacing };
+    let geom = StoredGeom::from(h);
     let range = [h.value_min, h.value_max];
     (fvs, geom, range)
 }
@@ -158,7 +158,7 @@ fn continuous_across_principal_axis_switch() {
     common::prep(&mut vol, 0, &path);
     let fvs = fv::store::Fvs::open(&path).unwrap();
     let h = fvs.header();
-    let geom = StoredGeom { dims_orig: h.dims_orig, border: h.border, dims: h.dims, spacing: h.spacing };
+    let geom = StoredGeom::from(h);
     let pt = |value: f64, a: f32| fv::render::tf::TfPoint { value, rgba: [1.0, 1.0, 1.0, a] };
     let tf = TransferFunction::new(vec![pt(h.value_min, 0.0), pt(h.value_max, 0.05)], 1.0, std::path::Path::new("t"))
         .unwrap();
@@ -321,7 +321,7 @@ fn halved_axis_with_small_tiles_reads_what_it_needs() {
     let h = small.header();
     assert_eq!(h.tile, [3, 3, 2]);
     assert_eq!(whole.header().tile_counts()[1], 1);
-    let geom = StoredGeom { dims_orig: h.dims_orig, border: h.border, dims: h.dims, spacing: h.spacing };
+    let geom = StoredGeom::from(h);
     let range = [h.value_min, h.value_max];
     for v in [[1.0, 0.2, 0.1], [-1.0, 0.3, -0.4], [1.0, -0.5, 0.6]] {
         let plan = RenderPlan::new(&geom, &opts(v, 2.0, 0.7)).unwrap();

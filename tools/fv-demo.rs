@@ -43,7 +43,7 @@ fn run() -> fv::Result<()> {
     fv::prep::run(&mut reader, &plan, &fvs_path, false)?;
     let fvs = fv::store::Fvs::open(&fvs_path)?;
     let h = fvs.header();
-    let geom = StoredGeom { dims_orig: h.dims_orig, border: h.border, dims: h.dims, spacing: h.spacing };
+    let geom = StoredGeom::from(h);
     // Soft tissue faint and warm, bone translucent off-white, the thin dense rods brightest (phantom units: air 0, brain ≈1020, bone ≈2000).
     let pt = |value: f64, rgba: [f32; 4]| TfPoint { value, rgba };
     let tf = TransferFunction::new(

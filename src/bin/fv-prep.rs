@@ -159,7 +159,7 @@ fn config(cli: &Cli) -> Result<(RawOptions, PrepOptions)> {
         border: cli.border,
         window,
         compression: cli.compress,
-        mem: util::parse_size(&cli.mem)?,
+        mem: util::parse_bytes(&cli.mem)?,
         threads: cli.threads,
         nonfinite,
         scratch_dir: cli.scratch.clone(),
@@ -202,7 +202,7 @@ fn list(dir: &std::path::Path) -> Result<()> {
 /// One line on the file's patient frame, and the index-space view direction that shows an
 /// anatomical anterior view when the frame is not the LPS identity `fv-render --view` assumes.
 fn orientation_note(o: &Orientation) -> Option<String> {
-    use fv::batch::{is_identity, preset_for_axes, ViewPreset};
+    use fv::presets::{is_identity, preset_for_axes, ViewPreset};
     if !o.is_known() {
         return Some(
             "no patient orientation in the file: fv-render --view presets assume x → left, y → posterior, z → superior"

@@ -8,6 +8,7 @@ pub mod coverage;
 pub mod film;
 pub mod kpencil;
 pub mod shade;
+pub mod sheet;
 pub mod slice;
 pub mod slicestore;
 pub mod spatial;

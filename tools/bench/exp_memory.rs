@@ -145,7 +145,7 @@ pub fn memory(ctx: &mut Ctx, s: &Suite) -> Result<Value, String> {
     let fvs_full = dir.join("budget-ref.fvs");
     let ref_prep = timed(&prep, &prep_args(&nrrd, &fvs_full, "2G"))?;
     for b in &s.mem_budgets {
-        let bytes = fv::util::parse_size(b).map_err(|e| e.to_string())? as f64 / (1 << 20) as f64;
+        let bytes = fv::util::parse_bytes(b).map_err(|e| e.to_string())? as f64 / (1 << 20) as f64;
         let fvs = dir.join(format!("budget-{b}.fvs"));
         let png = dir.join(format!("budget-{b}.png"));
         let mp = timed(&prep, &prep_args(&nrrd, &fvs, b))?;

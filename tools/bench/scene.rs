@@ -40,7 +40,7 @@ pub fn prepare(vol: &mut MemVolume, border: usize, window: Window, path: &Path) 
     let prep_seconds = t.elapsed().as_secs_f64();
     let fvs = Fvs::open(path).map_err(|e| e.to_string())?;
     let h = fvs.header();
-    let geom = StoredGeom { dims_orig: h.dims_orig, border: h.border, dims: h.dims, spacing: h.spacing };
+    let geom = StoredGeom::from(h);
     let range = [h.value_min, h.value_max];
     Ok(Prepared { fvs, geom, range, prep_seconds })
 }

@@ -80,13 +80,14 @@ fn bandlimited_matches_exact_function_on_every_axis() {
         let (b, _) = render::render_field(&field, &plan, &l, range, true).unwrap();
         let alpha: f32 = b.ch[3].iter().sum();
         assert!(alpha > 1.0, "view {v:?}: the exact render is not empty");
-        for c in 0..4 {
-            let d = max_diff(&a, &b, c);
-            assert!(d < 2e-4, "view {v:?} (K = {}): channel {c} differs by {d}", plan.k_axis);
+        // Float32 rounding (README): RGBA in [0, 1] within 1e-6 (8 ulp of 1.0; measured 4.2e-7),
+        // the unit normals within 2e-5 (normalising a small gradient magnifies its rounding;
+        // measured 6.3e-6). `-- --nocapture` prints the figures.
+        for c in 0..7 {
+            let (d, tol) = (max_diff(&a, &b, c), if c < 4 { 1e-6 } else { 2e-5 });
+            eprintln!("view {v:?} (K = {}): channel {c} max diff {d:e}", plan.k_axis);
+            assert!(d < tol, "view {v:?} (K = {}): channel {c} differs by {d} (tolerance {tol})", plan.k_axis);
         }
-        // normals agree too (unit vectors; looser where the gradient is tiny)
-        let d = max_diff(&a, &b, 4);
-        assert!(d < 2e-2, "view {v:?}: normals differ by {d}");
     }
 }
 
@@ -252,17 +253,17 @@ fn zoomed_window_by_chirp_z_matches_exact_and_zero_padding() {
             let (exact, _) = render::render_field(&field, &plan, &l, range, true).unwrap();
             let alpha: f32 = exact.ch[3].iter().sum();
             assert!(alpha > 1.0, "view {v:?}: the exact render is not empty");
-            if std::env::var("FV_DEBUG").is_ok() {
-                eprintln!(
-                    "{v:?} {dims:?}: czt-exact {} pad-exact {} czt-pad {}",
-                    max_diff(&czt, &exact, 0),
-                    max_diff(&pad, &exact, 0),
-                    max_diff(&czt, &pad, 0)
-                );
-                continue;
-            }
-            assert_close(&czt, &exact, 4, 1e-5, &format!("view {v:?} dims {dims:?}: chirp-z vs exact"));
-            assert_close(&czt, &pad, 4, 1e-5, &format!("view {v:?} dims {dims:?}: chirp-z vs zero padding"));
+            // The figures docs/BENCHMARKS.md quotes (`-- --nocapture` shows them); asserted below.
+            eprintln!(
+                "{v:?} {dims:?}: czt-exact {} pad-exact {} czt-pad {}",
+                max_diff(&czt, &exact, 0),
+                max_diff(&pad, &exact, 0),
+                max_diff(&czt, &pad, 0)
+            );
+            // float32 rounding (README, BENCHMARKS: worst 7.5e-7 measured)
+            assert_close(&czt, &exact, 4, 2e-6, &format!("view {v:?} dims {dims:?}: chirp-z vs exact"));
+            assert_close(&pad, &exact, 4, 2e-6, &format!("view {v:?} dims {dims:?}: zero padding vs exact"));
+            assert_close(&czt, &pad, 4, 2e-6, &format!("view {v:?} dims {dims:?}: chirp-z vs zero padding"));
             // the same pixels in a picture twice the size (same centre): crop offset (20, 18)
             let (_, big) = run(SliceEval::ChirpZ, [80, 72]);
             for ch in 0..4 {

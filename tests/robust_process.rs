@@ -1,7 +1,8 @@
 //! Process-level robustness of the real binaries (issue 6): SIGINT / SIGTERM mid-run (exit 130, no
 //! output, no scratch or temporary file, a previous output intact), SIGKILL mid-write (no
-//! valid-looking partial output), a full disk (a 2 MiB tmpfs; skipped with a message when it cannot
-//! be mounted), and concurrent renders of one `.fvs` by several processes (identical images).
+//! valid-looking partial output), a full disk (a 2 MiB tmpfs: the tests run as root, in CI too, and
+//! fail saying so when it cannot be mounted), and concurrent renders of one `.fvs` by several
+//! processes (identical images).
 
 use std::os::unix::process::ExitStatusExt;
 use std::path::{Path, PathBuf};
@@ -195,25 +196,25 @@ fn sigkill_mid_write_leaves_no_valid_looking_output() {
     }
 }
 
-/// A small tmpfs mounted for the test, unmounted on drop; None (with a message) when mounting is
-/// not possible here (not root, no CAP_SYS_ADMIN, a container without mount rights).
+/// A small tmpfs mounted for the test, unmounted on drop. Mounting needs root (CAP_SYS_ADMIN): the
+/// tests run as root, in CI too, so a failure to mount fails the test rather than skipping it.
 struct Tmpfs(tempfile::TempDir);
 
 impl Tmpfs {
-    fn mount(size: &str) -> Option<Tmpfs> {
-        let d = tempfile::tempdir().ok()?;
-        let st = Command::new("mount")
+    fn mount(size: &str) -> Tmpfs {
+        let d = tempfile::tempdir().unwrap();
+        let o = Command::new("mount")
             .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
             .arg(d.path())
-            .stderr(Stdio::null())
-            .status();
-        match st {
-            Ok(s) if s.success() => Some(Tmpfs(d)),
-            _ => {
-                println!("SKIPPED: cannot mount a tmpfs here (needs root); full-disk test not run");
-                None
-            }
-        }
+            .output()
+            .expect("run mount(8)");
+        assert!(
+            o.status.success(),
+            "cannot mount a {size} tmpfs at {} (the full-disk test needs root: run the tests as root): {}",
+            d.path().display(),
+            String::from_utf8_lossy(&o.stderr).trim()
+        );
+        Tmpfs(d)
     }
     fn path(&self) -> &Path {
         self.0.path()
@@ -238,7 +239,7 @@ fn fill(dir: &Path, leave: u64) {
 
 #[test]
 fn full_disk_fails_cleanly_and_keeps_previous_outputs() {
-    let Some(t) = Tmpfs::mount("2M") else { return };
+    let t = Tmpfs::mount("2M");
     let work = tempfile::tempdir().unwrap();
     let input = phantom(work.path(), 64);
     // fv-prep: the statvfs check refuses before any work (output ≈ 2.3 MB > 2 MiB).
@@ -271,27 +272,43 @@ fn full_disk_fails_cleanly_and_keeps_previous_outputs() {
     assert_eq!(err.lines().count(), 1, "{err}");
     assert_eq!(std::fs::read(&png).unwrap(), b"previous image");
     assert_eq!(names(t.path()), vec!["big.nrrd", "filler", "p.fvs", "p.png"]);
-    // fv-render's scratch slice store on a full disk.
+    // fv-render's scratch slice store on a full disk: the smallest budget fv-render accepts (it
+    // names it) keeps the K-stage output in a scratch file, as the printed plan shows.
     std::fs::remove_file(t.path().join("filler")).unwrap();
     fill(t.path(), 4096);
+    // (Each refusal names the need of the first stage that does not fit; follow them.)
+    let mut mem = "1M".to_string();
+    let o = loop {
+        let o = Command::new(RENDER).arg(&fvs).args(["--print-plan", "--json", "--mem", &mem]).output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        if o.status.success() {
+            break o;
+        }
+        assert_eq!(o.status.code(), Some(5), "{err}");
+        let next = err.split("use --mem ").nth(1).and_then(|s| s.split_whitespace().next()).expect("names a minimum");
+        assert_ne!(next, mem, "--mem {mem} is refused with the hint to use --mem {mem}");
+        mem = next.to_string();
+    };
+    let mem = mem.as_str();
+    let plan: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let store = &plan["memory"];
+    assert_eq!(store["slices_in_ram"], false, "--mem {mem}: the K-stage output must go to the scratch file: {store}");
+    assert!(store["slice_store_bytes"].as_u64().unwrap() > 2 << 20, "the store does not fit the 2 MiB tmpfs: {store}");
     let out2 = work.path().join("q.png");
     let o = Command::new(RENDER)
         .arg(&fvs)
         .arg("-o")
         .arg(&out2)
-        .args(["-q", "--mem", "24M", "--scratch"])
+        .args(["-q", "--mem", mem, "--scratch"])
         .arg(t.path())
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
-    if o.status.success() {
-        println!("note: the 64³ slice store fitted in RAM at --mem 24M; scratch full-disk case not exercised");
-    } else {
-        assert!(matches!(o.status.code(), Some(4) | Some(5)), "{err}");
-        assert_eq!(err.lines().count(), 1, "{err}");
-        assert!(!out2.exists());
-        assert_eq!(names(t.path()), vec!["big.nrrd", "filler", "p.fvs", "p.png"]);
-    }
+    assert_eq!(o.status.code(), Some(4), "--mem {mem}: {err}");
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(err.contains(".fv-render-slices.") && err.contains("No space left on device"), "{err}");
+    assert!(!out2.exists());
+    assert_eq!(names(t.path()), vec!["big.nrrd", "filler", "p.fvs", "p.png"], "the scratch file is removed");
 }
 
 #[test]

@@ -101,7 +101,7 @@ impl ViewPreset {
 }
 
 /// The preset's (direction, up) in index space for a volume whose index axes point along
-/// `axes[a]` (unit LPS vectors, as `volume::formats::Orientation::axes`): the components of the
+/// `axes[a]` (unit LPS vectors, as `volume::Orientation::axes`): the components of the
 /// LPS vectors on the index axes (the axes are orthonormal for every reader).
 pub fn preset_for_axes(p: ViewPreset, axes: &[[f64; 3]; 3]) -> ([f64; 3], [f64; 3]) {
     let (d, u) = p.dir_up_lps();

@@ -2,8 +2,8 @@
 //! the voxels whose SHA-256 `expected.json` gives (in its dtype, little-endian, x fastest), with
 //! its spacing within its relative tolerance.
 
-use fv::volume::formats::{self, Format, FormatOptions, OrientationSource};
 use fv::volume::PlaneReader;
+use fv::volume::{self, Format, OpenOptions, OrientationSource};
 use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
 
@@ -93,9 +93,9 @@ fn check(set: &str, r: &mut dyn PlaneReader) {
     assert_eq!(hex(&all.finalize()), e.sha, "{}: voxels_sha256", m.source.display());
 }
 
-fn open(path: &Path, format: Format) -> formats::Opened {
-    assert_eq!(formats::detect(path), Some(format), "{}", path.display());
-    formats::open_other_with(path, &FormatOptions::default()).expect("recognised").unwrap()
+fn open(path: &Path, format: Format) -> volume::Opened {
+    assert_eq!(volume::detect(path), Some(format), "{}", path.display());
+    volume::open(path, &OpenOptions::default()).unwrap()
 }
 
 #[test]
@@ -192,12 +192,28 @@ fn nifti_gz_backwards() {
     }
 }
 
-/// Non-format paths are left to the caller.
+/// Every real file is recognised as what it is; raw and non-volume files are not claimed.
 #[test]
-fn other_files_are_not_claimed() {
+fn real_files_are_recognised_by_content() {
     let d = data_dir().join("ct-head");
-    assert!(formats::open_other(&d.join("ct-head.nrrd")).is_none());
-    assert!(formats::open_other(&d.join("ct-head.raw")).is_none());
-    assert!(formats::open_other(&d.join("ct-head.nhdr")).is_none());
-    assert!(formats::open_other(&d.join("expected.json")).is_none());
+    let want = [
+        ("ct-head.nrrd", Some(Format::Nrrd)),
+        ("ct-head.nhdr", Some(Format::Nrrd)),
+        ("ct-head.nii.gz", Some(Format::Nifti)),
+        ("ct-head.tif", Some(Format::Tiff)),
+        ("ct-head.ome.zarr", Some(Format::OmeZarr)),
+        ("dicom", Some(Format::Dicom)),
+        ("ct-head.raw", None),
+        ("expected.json", None),
+    ];
+    for (name, f) in want {
+        assert_eq!(volume::detect(&d.join(name)), f, "{name}");
+    }
+    // The NRRD declares `space: left-posterior-superior` with diagonal directions: the LPS identity.
+    let o = volume::open(&d.join("ct-head.nrrd"), &OpenOptions::default()).unwrap();
+    assert_eq!(o.orientation.source, OrientationSource::Nrrd);
+    assert_eq!(o.orientation.axes, [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]);
+    // The detached header gives only spacings: no frame.
+    let o = volume::open(&d.join("ct-head.nhdr"), &OpenOptions::default()).unwrap();
+    assert_eq!(o.orientation.source, OrientationSource::Assumed);
 }

@@ -6,8 +6,8 @@ use dicom_core::value::DataSetSequence;
 use dicom_core::{DataElement, PrimitiveValue, VR};
 use dicom_dictionary_std::tags;
 use dicom_object::mem::InMemDicomObject;
-use fv::volume::formats::{self, Format, FormatOptions};
 use fv::volume::PlaneReader;
+use fv::volume::{self, Format, OpenOptions};
 use fv::Error;
 use sha2::{Digest, Sha256};
 use std::io::Write;
@@ -73,8 +73,15 @@ fn edit_dicom(path: &Path, f: impl FnOnce(&mut InMemDicomObject)) {
     obj.write_to_file(path).unwrap();
 }
 
+/// The reader of `path`, recognised by content.
+fn open(path: &Path) -> fv::Result<Box<dyn PlaneReader>> {
+    volume::open(path, &OpenOptions::default()).map(|o| o.reader)
+}
+
+/// The error of opening `path`, whose format must be recognised.
 fn open_err(path: &Path) -> Error {
-    match formats::open_other(path).expect("format recognised") {
+    assert!(volume::detect(path).is_some(), "{}: format not recognised", path.display());
+    match open(path) {
         Ok(_) => panic!("{} opened, expected an error", path.display()),
         Err(e) => e,
     }
@@ -155,21 +162,21 @@ fn dicom_several_series_listed_and_chosen() {
     assert_msg(&e, "", &["2 DICOM series", other, &main_uid, "8 file(s)", "100 file(s)"]);
     let list = fv::volume::dicom::list_series(tmp.path()).unwrap();
     assert_eq!(list.len(), 2);
-    let opts = FormatOptions { dicom_series: Some(main_uid), ..Default::default() };
-    let mut o = formats::open_other_with(tmp.path(), &opts).unwrap().unwrap();
+    let opts = OpenOptions { dicom_series: Some(main_uid), ..Default::default() };
+    let mut o = volume::open(tmp.path(), &opts).unwrap();
     assert_eq!(o.reader.meta().dims, [256, 256, 100]);
     let mut p = vec![0f32; 256 * 256];
     for k in [0usize, 57, 99] {
         o.reader.read_plane(k, &mut p).unwrap();
         assert_eq!(i16_sha(&p), ct_slice_sha(k), "plane {k}");
     }
-    let opts = FormatOptions { dicom_series: Some(other.into()), ..Default::default() };
-    let mut o = formats::open_other_with(tmp.path(), &opts).unwrap().unwrap();
+    let opts = OpenOptions { dicom_series: Some(other.into()), ..Default::default() };
+    let mut o = volume::open(tmp.path(), &opts).unwrap();
     assert_eq!(o.reader.meta().dims, [256, 256, 8]);
     o.reader.read_plane(0, &mut p).unwrap();
     assert_eq!(i16_sha(&p), ct_slice_sha(100));
-    let opts = FormatOptions { dicom_series: Some("9.9.9".into()), ..Default::default() };
-    assert!(formats::open_other_with(tmp.path(), &opts).unwrap().is_err());
+    let opts = OpenOptions { dicom_series: Some("9.9.9".into()), ..Default::default() };
+    assert!(volume::open(tmp.path(), &opts).is_err());
 }
 
 /// Patches the transfer syntax UID in the file meta group (same dataset bytes).
@@ -209,11 +216,11 @@ fn dicom_unsupported_transfer_syntax() {
     });
     patch_transfer_syntax(&files[107], "1.2.840.10008.1.2.4.80");
     let main_uid = ct_expected()["files"]["dicom/"]["series_instance_uid"].as_str().unwrap().to_string();
-    let opts = FormatOptions { dicom_series: Some(main_uid), ..Default::default() };
-    let o = formats::open_other_with(tmp.path(), &opts).unwrap().unwrap();
+    let opts = OpenOptions { dicom_series: Some(main_uid), ..Default::default() };
+    let o = volume::open(tmp.path(), &opts).unwrap();
     assert_eq!(o.reader.meta().dims, [256, 256, 107]);
-    let opts = FormatOptions { dicom_series: Some("1.2.3".into()), ..Default::default() };
-    let e = formats::open_other_with(tmp.path(), &opts).unwrap().unwrap_err();
+    let opts = OpenOptions { dicom_series: Some("1.2.3".into()), ..Default::default() };
+    let e = volume::open(tmp.path(), &opts).unwrap_err();
     assert_msg(&e, &files[107].file_name().unwrap().to_string_lossy(), &["JPEG-LS"]);
     // An unknown UID.
     let (tmp, files) = copy_series(&[]);
@@ -227,7 +234,7 @@ fn dicom_truncated_pixel_data() {
     let (tmp, files) = copy_series(&[]);
     let b = std::fs::read(&files[20]).unwrap();
     std::fs::write(&files[20], &b[..b.len() - 5000]).unwrap();
-    let r = formats::open_other(tmp.path()).unwrap();
+    let r = open(tmp.path());
     // Either the open or the read of plane 20 names the file.
     let e = match r {
         Err(e) => e,
@@ -260,7 +267,7 @@ fn dicom_rescale_and_signed_pixels() {
             o.put(DataElement::new(tags::RESCALE_INTERCEPT, VR::DS, PrimitiveValue::from("-3")));
         });
     }
-    let mut r = formats::open_other(tmp.path()).unwrap().unwrap();
+    let mut r = open(tmp.path()).unwrap();
     assert_eq!(r.meta().dtype, fv::volume::Dtype::I16);
     let mut p = vec![0f32; 256 * 256];
     for k in 0..4 {
@@ -311,8 +318,8 @@ fn dicom_multiframe() {
         }
         let p = tmp.path().join(format!("multi{trailing}.dcm"));
         obj.write_to_file(&p).unwrap();
-        assert_eq!(formats::detect(&p), Some(Format::Dicom));
-        let mut o = formats::open_other_with(&p, &FormatOptions::default()).unwrap().unwrap();
+        assert_eq!(volume::detect(&p), Some(Format::Dicom));
+        let mut o = volume::open(&p, &OpenOptions::default()).unwrap();
         assert_eq!(o.reader.meta().dims, [256, 256, 5]);
         assert!((o.reader.meta().spacing[2] - 1.5).abs() < 1e-12);
         let mut pl = vec![0f32; 256 * 256];
@@ -381,7 +388,7 @@ fn nifti_synthetic_variants() {
         enc.write_all(&d).unwrap();
         enc.finish().unwrap();
         for path in [&p, &pg] {
-            let mut o = formats::open_other_with(path, &FormatOptions::default()).unwrap().unwrap();
+            let mut o = volume::open(path, &OpenOptions::default()).unwrap();
             assert_eq!(o.format, Format::Nifti);
             let m = o.reader.meta().clone();
             assert_eq!(m.dims, [3, 2, 4]);
@@ -400,7 +407,7 @@ fn nifti_synthetic_variants() {
     let h = nifti1_header([2, 1, 1], 2, 8, false, 0.0, 5.0);
     let p = tmp.path().join("s0.nii");
     write(&p, &[&h, &[7u8, 9]]);
-    let mut r = formats::open_other(&p).unwrap().unwrap();
+    let mut r = open(&p).unwrap();
     let mut pl = vec![0f32; 2];
     r.read_plane(0, &mut pl).unwrap();
     assert_eq!(pl, [7.0, 9.0]);
@@ -427,7 +434,7 @@ fn nifti2_and_pair() {
     let d: Vec<u8> = vals.iter().flat_map(|v| v.to_le_bytes()).collect();
     let p = tmp.path().join("two.nii");
     write(&p, &[&h, &d]);
-    let mut r = formats::open_other(&p).unwrap().unwrap();
+    let mut r = open(&p).unwrap();
     assert_eq!(r.meta().spacing, [1.25, 1.5, 1.75]);
     let mut pl = vec![0f32; 4];
     r.read_plane(1, &mut pl).unwrap();
@@ -440,7 +447,7 @@ fn nifti2_and_pair() {
     write(&tmp.path().join("pair.hdr"), &[&h]);
     let d: Vec<u8> = [1u16, 2, 60000, 4].iter().flat_map(|v| v.to_le_bytes()).collect();
     write(&tmp.path().join("pair.img"), &[&d]);
-    let mut r = formats::open_other(&tmp.path().join("pair.hdr")).unwrap().unwrap();
+    let mut r = open(&tmp.path().join("pair.hdr")).unwrap();
     r.read_plane(0, &mut pl).unwrap();
     assert_eq!(pl, [1.0, 2.0, 60000.0, 4.0]);
 }
@@ -490,7 +497,7 @@ fn nifti_truncated_gzip() {
     let b = std::fs::read(data_dir().join("ct-head/ct-head.nii.gz")).unwrap();
     let p = tmp.path().join("cut.nii.gz");
     std::fs::write(&p, &b[..b.len() / 2]).unwrap();
-    let mut r = formats::open_other(&p).unwrap().unwrap();
+    let mut r = open(&p).unwrap();
     let e = read_all(r.as_mut()).unwrap_err();
     assert!(matches!(e, Error::Invalid { .. }), "{e}");
     assert_msg(&e, "cut.nii.gz", &["truncated gzip stream"]);
@@ -501,7 +508,7 @@ fn nifti_truncated_gzip() {
     }
     let p = tmp.path().join("corrupt.nii.gz");
     std::fs::write(&p, &c).unwrap();
-    let mut r = formats::open_other(&p).unwrap().unwrap();
+    let mut r = open(&p).unwrap();
     let e = read_all(r.as_mut()).unwrap_err();
     assert_msg(&e, "corrupt.nii.gz", &["gzip stream"]);
 }
@@ -530,7 +537,7 @@ fn metaimage_variants() {
         &[head(&format!("CompressedData = True\nCompressedDataSize = {}\n", zc.len()), "LOCAL").as_bytes(), &zc],
     );
     for name in ["a.mhd", "b.mha", "c.mha"] {
-        let mut o = formats::open_other_with(&tmp.path().join(name), &FormatOptions::default()).unwrap().unwrap();
+        let mut o = volume::open(&tmp.path().join(name), &OpenOptions::default()).unwrap();
         assert_eq!(o.format, Format::MetaImage, "{name}");
         assert_eq!(o.reader.meta().dims, [5, 4, 3]);
         assert_eq!(o.reader.meta().spacing, [0.5, 0.25, 2.0]);
@@ -548,7 +555,7 @@ fn metaimage_variants() {
     write(&tmp.path().join("t.mha"), &[head("", "LOCAL").as_bytes(), &le[..100]]);
     assert_msg(&open_err(&tmp.path().join("t.mha")), "t.mha", &["truncated MetaImage data"]);
     write(&tmp.path().join("tz.mha"), &[head("CompressedData = True\n", "LOCAL").as_bytes(), &zc[..zc.len() / 2]]);
-    let mut r = formats::open_other(&tmp.path().join("tz.mha")).unwrap().unwrap();
+    let mut r = open(&tmp.path().join("tz.mha")).unwrap();
     assert_msg(&read_all(r.as_mut()).unwrap_err(), "tz.mha", &["zlib stream"]);
     let h = head("", "LOCAL").replace("MET_USHORT", "MET_FANCY");
     write(&tmp.path().join("u.mha"), &[h.as_bytes(), &le]);
@@ -580,7 +587,7 @@ fn tiff_directory_natural_order() {
         write_tiff_i16(&tmp.path().join(n), 3, 2, &[px]);
     }
     std::fs::write(tmp.path().join("notes.txt"), "x").unwrap();
-    let mut o = formats::open_other_with(tmp.path(), &FormatOptions::default()).unwrap().unwrap();
+    let mut o = volume::open(tmp.path(), &OpenOptions::default()).unwrap();
     assert_eq!(o.format, Format::Tiff);
     assert_eq!(o.reader.meta().dims, [3, 2, 4]);
     let mut pl = vec![0f32; 6];
@@ -609,7 +616,7 @@ fn tiff_multipage_inconsistent_and_truncated() {
     let b = std::fs::read(data_dir().join("ct-head/ct-head.tif")).unwrap();
     let p = tmp.path().join("cut.tif");
     std::fs::write(&p, &b[..b.len() / 3]).unwrap();
-    let e = match formats::open_other(&p).unwrap() {
+    let e = match open(&p) {
         Err(e) => e,
         Ok(mut r) => read_all(r.as_mut()).unwrap_err(),
     };
@@ -673,12 +680,12 @@ fn zarr_corrupt_and_unsupported() {
     let c = z.join("0/1/2/3");
     let b = std::fs::read(&c).unwrap();
     std::fs::write(&c, &b[..b.len() / 2]).unwrap();
-    let mut r = formats::open_other(&z).unwrap().unwrap();
+    let mut r = open(&z).unwrap();
     let e = read_all(r.as_mut()).unwrap_err();
     assert_msg(&e, "0/1/2/3", &["chunk"]);
     // Missing chunk reads as fill value (0).
     std::fs::remove_file(&c).unwrap();
-    let mut r = formats::open_other(&z).unwrap().unwrap();
+    let mut r = open(&z).unwrap();
     let mut pl = vec![1f32; 256 * 256];
     r.read_plane(64, &mut pl).unwrap();
     assert!(pl[128 * 256 + 192..128 * 256 + 256].iter().all(|&v| v == 0.0));
@@ -742,7 +749,7 @@ fn zarr_v3_small() {
             }
         }
     }
-    let mut o = formats::open_other_with(&d, &FormatOptions::default()).unwrap().unwrap();
+    let mut o = volume::open(&d, &OpenOptions::default()).unwrap();
     assert_eq!(o.format, Format::OmeZarr);
     let m = o.reader.meta().clone();
     assert_eq!(m.dims, [5, 3, 3]);
@@ -762,10 +769,11 @@ fn zarr_v3_small() {
 #[test]
 fn unknown_and_empty_inputs() {
     let tmp = tempfile::tempdir().unwrap();
-    assert!(formats::open_other(tmp.path()).is_none());
-    let p = tmp.path().join("x.bin");
-    std::fs::write(&p, b"hello").unwrap();
-    assert!(formats::open_other(&p).is_none());
+    for p in [tmp.path().to_path_buf(), tmp.path().join("x.bin")] {
+        std::fs::write(tmp.path().join("x.bin"), b"hello").unwrap();
+        assert_eq!(volume::detect(&p), None);
+        assert_msg(&open(&p).err().unwrap(), &p.display().to_string(), &["supported formats"]);
+    }
     // A .nii that is empty: recognised by extension, clear error.
     let p = tmp.path().join("empty.nii");
     std::fs::write(&p, b"").unwrap();
@@ -775,7 +783,7 @@ fn unknown_and_empty_inputs() {
     std::fs::write(&p, vec![0u8; 300]).unwrap();
     assert_msg(&open_err(&p), "junk.dcm", &["DICOM"]);
     // Plane index out of range is an error, not a panic.
-    let mut r = formats::open_other(&data_dir().join("ct-head/ct-head.tif")).unwrap().unwrap();
+    let mut r = open(&data_dir().join("ct-head/ct-head.tif")).unwrap();
     let mut pl = vec![0f32; 256 * 256];
     assert!(r.read_plane(108, &mut pl).is_err());
     assert!(r.read_plane(0, &mut pl[..10]).is_err());

@@ -5,7 +5,7 @@
 //! (zoom 0.5, step 1). Data: `FV_DATA`, else `../shared/data` beside the repository (missing = fail).
 
 use fv::store::Fvs;
-use fv::volume::{self, formats::FormatOptions, RawOptions};
+use fv::volume::{self, OpenOptions};
 use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -54,7 +54,7 @@ fn render(fvs: &Path, out: &Path, extra: &[&str]) {
 
 /// SHA-256 of the decoded voxels in the data set's dtype, little-endian, x fastest.
 fn voxel_sha(path: &Path, dtype: &str) -> String {
-    let mut r = volume::open_with(path, &RawOptions::default(), &FormatOptions::default()).unwrap();
+    let mut r = volume::open(path, &OpenOptions::default()).unwrap().reader;
     let d = r.meta().dims;
     let mut plane = vec![0f32; d[0] * d[1]];
     let mut h = Sha256::new();

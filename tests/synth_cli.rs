@@ -3,9 +3,15 @@
 
 use fv::synth::{self, Field};
 use fv::volume::nrrd::parse_header;
-use fv::volume::{open, Dtype, PlaneReader, RawOptions};
+use fv::volume::{Dtype, PlaneReader, RawOptions};
 use std::path::Path;
 use std::process::{Command, Output};
+
+/// The reader `fv::volume::open` gives for `path` (raw when `raw.dims` is set).
+fn open(path: &std::path::Path, raw: &RawOptions) -> fv::Result<Box<dyn PlaneReader>> {
+    let opts = fv::volume::OpenOptions { raw: raw.clone(), ..Default::default() };
+    fv::volume::open(path, &opts).map(|o| o.reader)
+}
 
 fn synth_cmd(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_fv-synth")).args(args).output().expect("run fv-synth")

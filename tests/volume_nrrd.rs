@@ -2,11 +2,17 @@
 //! feature we claim, and malformed headers that must give errors (never panics).
 
 use fv::volume::nrrd::{parse_header, write_header, NrrdReader};
-use fv::volume::{open, Dtype, PlaneReader, RawOptions};
+use fv::volume::{Dtype, PlaneReader, RawOptions};
 use fv::Error;
 use sha2::{Digest, Sha256};
 use std::io::Write;
 use std::path::{Path, PathBuf};
+
+/// The reader `fv::volume::open` gives for `path` (raw when `raw.dims` is set).
+fn open(path: &std::path::Path, raw: &RawOptions) -> fv::Result<Box<dyn PlaneReader>> {
+    let opts = fv::volume::OpenOptions { raw: raw.clone(), ..Default::default() };
+    fv::volume::open(path, &opts).map(|o| o.reader)
+}
 
 fn data_dir() -> Option<PathBuf> {
     for p in [

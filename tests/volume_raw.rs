@@ -1,8 +1,14 @@
 //! Headerless raw reader: every dtype and byte order, header offsets, and refusal of bad input.
 
-use fv::volume::{open, Dtype, PlaneReader, RawOptions, RawReader};
+use fv::volume::{Dtype, PlaneReader, RawOptions, RawReader};
 use fv::Error;
 use std::path::Path;
+
+/// The reader `fv::volume::open` gives for `path` (raw when `raw.dims` is set).
+fn open(path: &std::path::Path, raw: &RawOptions) -> fv::Result<Box<dyn PlaneReader>> {
+    let opts = fv::volume::OpenOptions { raw: raw.clone(), ..Default::default() };
+    fv::volume::open(path, &opts).map(|o| o.reader)
+}
 
 fn opts(dims: [usize; 3], dtype: Dtype) -> RawOptions {
     RawOptions { dims: Some(dims), dtype: Some(dtype), ..Default::default() }

@@ -157,7 +157,8 @@ fn config(cli: Cli) -> Result<Config> {
         Source::Phantom(p) => (p.dims(), p.spacing(), [0.0; 3]),
     };
     // Checked sizes before any allocation; one plane must be addressable.
-    fv::volume::raw::volume_sizes(&cli.output, dims, dtype).map_err(|e| Error::usage(e.to_string()))?;
+    fv::volume::io::volume_sizes(&cli.output, dims.map(|d| d as u64), dtype)
+        .map_err(|e| Error::usage(e.to_string()))?;
     Ok(Config {
         kind: cli.kind,
         source,

@@ -1,12 +1,11 @@
 //! fv-prep: converts a volume into an `.fvs` half-spectrum file for fv-render. Thin: parses the
-//! arguments, validates them into `RawOptions` + `FormatOptions` + `PrepOptions`, plans, runs,
+//! arguments, validates them into `volume::OpenOptions` + `PrepOptions`, plans, runs,
 //! reports; `--list` prints the DICOM series (or OME-Zarr levels) of a directory instead.
 
 use clap::Parser;
 use fv::prep::{self, NonFinite, PrepOptions, PrepPlan};
 use fv::spectral::Window;
-use fv::volume::formats::{self, FormatOptions, Orientation};
-use fv::volume::{self, Dtype, RawOptions};
+use fv::volume::{self, Dtype, Format, OpenOptions, Orientation, RawOptions};
 use fv::{util, Error, Result};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -170,8 +169,8 @@ fn config(cli: &Cli) -> Result<(RawOptions, PrepOptions)> {
 
 /// `--list`: the DICOM series or OME-Zarr levels of `dir`, one per line.
 fn list(dir: &std::path::Path) -> Result<()> {
-    match formats::detect(dir) {
-        Some(formats::Format::OmeZarr) => {
+    match volume::detect(dir) {
+        Some(Format::OmeZarr) => {
             println!("level\tpath\tshape\tspacing_mm");
             for (i, l) in volume::zarr::list_levels(dir)?.iter().enumerate() {
                 println!("{i}\t{}\t{:?}\t{:?}", l.path, l.shape, l.spacing);
@@ -244,46 +243,24 @@ fn run(comm: &fv::dist::Comm) -> Result<()> {
         return Err(Error::usage("--series: expected a SeriesInstanceUID (fv-prep --list DIR shows them)"));
     }
     let (raw, opts) = config(&cli)?;
-    let fopts =
-        FormatOptions { dicom_series: cli.series.as_ref().map(|s| s.trim().to_string()), zarr_level: cli.zarr_level };
-    let mut reader = match (raw.dims.is_none()).then(|| formats::open_other_with(&cli.input, &fopts)).flatten() {
-        Some(opened) => {
-            let o = opened?;
-            if cli.series.is_some() && o.format != formats::Format::Dicom {
-                return Err(Error::usage(format!(
-                    "--series: {} is {}, not a DICOM directory",
-                    cli.input.display(),
-                    o.format.name()
-                )));
-            }
-            if cli.zarr_level != 0 && o.format != formats::Format::OmeZarr {
-                return Err(Error::usage(format!(
-                    "--zarr-level: {} is {}, not OME-Zarr",
-                    cli.input.display(),
-                    o.format.name()
-                )));
-            }
-            if let (Some(note), false) = (orientation_note(&o.orientation), cli.quiet) {
-                eprintln!("fv-prep: {}: {note}", o.format.name());
-            }
-            o.reader
-        }
-        None => {
-            if cli.series.is_some() || cli.zarr_level != 0 {
-                return Err(Error::usage(format!(
-                    "--series/--zarr-level: {} is not a DICOM directory or OME-Zarr image",
-                    cli.input.display()
-                )));
-            }
-            volume::open(&cli.input, &raw)?
-        }
+    let open = OpenOptions {
+        raw,
+        dicom_series: cli.series.as_ref().map(|s| s.trim().to_string()),
+        zarr_level: cli.zarr_level,
     };
+    let opened = volume::open(&cli.input, &open)?;
+    // Said after a successful run, so that an error stays the only line.
+    let note = orientation_note(&opened.orientation).map(|n| format!("fv-prep: {}: {n}", opened.format.name()));
+    let mut reader = opened.reader;
     // Before any work: no output may replace, or land inside, a file the input consists of.
     let inputs = reader.input_files();
     fv::guard::check_output(&output, "-o", &inputs)?;
     if let Some(dir) = &cli.scratch {
         fv::guard::check_scratch_dir(dir, "--scratch", &inputs)?;
     }
+    // The reader's own buffers and caches are part of the budget.
+    let opts = PrepOptions { reader_bytes: reader.resident_bytes(), ..opts };
+    let note = note.as_deref();
     if !comm.is_local() {
         // Several ranks (mpirun): slabs, pencils and the exchange between them; rank 0 writes.
         if cli.print_plan {
@@ -296,23 +273,37 @@ fn run(comm: &fv::dist::Comm) -> Result<()> {
         let quiet = cli.quiet || !comm.is_root();
         let report = prep::dist::run(comm, reader.as_mut(), &opts, &output, quiet)?;
         let plan = PrepPlan::new(reader.meta(), &opts)?;
-        return summary(&cli, &output, &plan, &report, comm.is_root());
+        return summary(&cli, &output, &plan, &report, comm.is_root(), note);
     }
     let plan = PrepPlan::new(reader.meta(), &opts)?;
     if cli.print_plan {
         println!("{plan}");
+        if let (Some(note), false) = (note, cli.quiet) {
+            eprintln!("{note}");
+        }
         return Ok(());
     }
     let report = prep::run(reader.as_mut(), &plan, &output, cli.quiet)?;
-    summary(&cli, &output, &plan, &report, true)
+    summary(&cli, &output, &plan, &report, true, note)
 }
 
-fn summary(cli: &Cli, output: &std::path::Path, plan: &PrepPlan, report: &prep::PrepReport, root: bool) -> Result<()> {
+/// The run's summary on stderr (and the orientation note, said after success).
+fn summary(
+    cli: &Cli,
+    output: &std::path::Path,
+    plan: &PrepPlan,
+    report: &prep::PrepReport,
+    root: bool,
+    note: Option<&str>,
+) -> Result<()> {
     if !root {
         return Ok(());
     }
     if report.nonfinite_replaced > 0 {
         eprintln!("fv-prep: warning: replaced {} non-finite voxels by 0", report.nonfinite_replaced);
+    }
+    if let (Some(note), false) = (note, cli.quiet) {
+        eprintln!("{note}");
     }
     if !cli.quiet {
         let s = report.seconds;

@@ -40,6 +40,9 @@ pub struct PrepOptions {
     pub summary_brick: Option<usize>,
     /// Directory of the scratch file; None = the output's directory.
     pub scratch_dir: Option<PathBuf>,
+    /// Bytes the input reader keeps while planes are read (`PlaneReader::resident_bytes`),
+    /// counted in every pass.
+    pub reader_bytes: u64,
 }
 
 impl Default for PrepOptions {
@@ -55,6 +58,7 @@ impl Default for PrepOptions {
             max_slab_planes: None,
             summary_brick: None,
             scratch_dir: None,
+            reader_bytes: 0,
         }
     }
 }
@@ -156,7 +160,7 @@ impl PrepPlan {
         let [nx, ny, nz] = dims.map(usz);
         let hx = usz(half[0]);
         let plane_in = xo * yo * 4;
-        let fixed = BASE_OVERHEAD + s_bytes;
+        let fixed = BASE_OVERHEAD + s_bytes + opts.reader_bytes;
 
         // Pass 0: one input plane.
         let pass0 = fixed + plane_in;

@@ -7,8 +7,8 @@
 //! ImagePositionPatient projected on the slice normal (row × column cosines), ascending — never
 //! by file name or InstanceNumber — and the spacing along the normal must be uniform.
 
-use super::formats::{check_dims, check_plane_args, sniff_dicom, Orientation, OrientationSource};
-use super::{Dtype, PlaneReader, VolumeMeta};
+use super::io::{check_dims, check_plane_request, head_bytes, list_dir_files, open_regular};
+use super::meta::{Dtype, Orientation, OrientationSource, PlaneReader, VolumeMeta};
 use crate::{Error, Result};
 use dicom_dictionary_std::tags;
 use dicom_object::mem::InMemDicomObject;
@@ -78,6 +78,16 @@ struct FrameGeo {
     intercept: f64,
 }
 
+/// True when `head` (a file's first bytes) has the DICOM preamble: "DICM" at byte 128.
+pub fn sniff_head(head: &[u8]) -> bool {
+    head.len() >= 132 && &head[128..132] == b"DICM"
+}
+
+/// True when `p` is a regular file with the DICOM preamble.
+pub fn sniff(p: &Path) -> bool {
+    sniff_head(&head_bytes(p, 132))
+}
+
 fn dcm_err(path: &Path, what: impl std::fmt::Display) -> Error {
     Error::invalid(path, format!("DICOM: {what}"))
 }
@@ -108,7 +118,7 @@ fn arr<const N: usize>(v: Option<Vec<f64>>) -> Option<[f64; N]> {
 /// by this build, the error to give if the file turns out to be needed. A UID whose data set
 /// cannot even be parsed is an error at once.
 fn check_transfer_syntax(path: &Path) -> Result<(String, Option<String>)> {
-    let mut f = BufReader::new(File::open(path).map_err(|e| Error::io(path, e))?);
+    let mut f = BufReader::new(open_regular(path)?.0);
     f.seek(SeekFrom::Start(128)).map_err(|e| Error::io(path, e))?;
     let meta = dicom_object::meta::FileMetaTable::from_reader(&mut f)
         .map_err(|e| dcm_err(path, format!("bad file meta group: {e}")))?;
@@ -259,10 +269,10 @@ fn read_header(path: &Path) -> Result<Option<FileHeader>> {
 /// Reads the headers of every DICOM file in `dir` (files without the DICM preamble, and non-image
 /// objects such as DICOMDIR, are skipped).
 fn scan_dir(dir: &Path) -> Result<Vec<FileHeader>> {
-    let files = super::tiff::list_dir_files(dir)?;
+    let files = list_dir_files(dir)?;
     let mut out = Vec::new();
     for f in files {
-        if !sniff_dicom(&f) {
+        if !sniff(&f) {
             continue;
         }
         if let Some(h) = read_header(&f)? {
@@ -345,6 +355,8 @@ pub struct DicomReader {
     multi: Option<MultiFrame>,
     series_uid: String,
     buf: Vec<u8>,
+    /// Declared at open: see [`PlaneReader::resident_bytes`].
+    resident: u64,
 }
 
 fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
@@ -426,49 +438,118 @@ impl DicomReader {
             signed: h0.signed,
         };
         let g0 = &h0.frame_geo[0];
-        // Every slice must share the pixel format, orientation and pixel spacing.
-        for h in &headers {
-            let f = PixelFormat {
-                rows: h.rows,
-                cols: h.cols,
-                bits_allocated: h.bits_allocated,
-                bits_stored: h.bits_stored,
-                high_bit: h.high_bit,
-                signed: h.signed,
-            };
-            if f != fmt {
-                return Err(dcm_err(
-                    &h.path,
-                    format!(
-                        "inconsistent slices: {}×{} pixels, {} bits allocated ({} stored, {}), but {} has {}×{}, {} ({} stored, {})",
-                        f.cols, f.rows, f.bits_allocated, f.bits_stored, if f.signed { "signed" } else { "unsigned" },
-                        h0.path.display(), fmt.cols, fmt.rows, fmt.bits_allocated, fmt.bits_stored, if fmt.signed { "signed" } else { "unsigned" }
-                    ),
-                ));
+        check_consistent(&headers, &fmt)?;
+        let axes = SliceAxes::of(h0)?;
+        let (planes, sz, origin) = stack(source, &headers, &axes)?;
+        let n = planes.len();
+        let dims = check_dims(source, [fmt.cols as u64, fmt.rows as u64, n as u64], dtype_of(&fmt))?.dims;
+        let orientation = if g0.iop.is_some() {
+            Orientation { axes: [axes.row, axes.col, axes.normal], origin, source: OrientationSource::Dicom }
+        } else {
+            Orientation::assumed()
+        };
+        let ps = axes.pixel_spacing;
+        let files: Vec<PathBuf> = headers.iter().map(|h| h.path.clone()).collect();
+        let multi = if h0.frames > 1 { Some(open_multiframe(h0, &fmt)?) } else { None };
+        let frame_bytes = fmt.rows as u64 * fmt.cols as u64 * (fmt.bits_allocated / 8) as u64;
+        let resident = match &multi {
+            Some(MultiFrame::Native { .. }) => frame_bytes,
+            // The object as stored (every compressed frame), and one decoded frame.
+            Some(MultiFrame::Object(_)) => file_len(&h0.path)? + 2 * frame_bytes,
+            // Each plane parses one whole file and decodes its frame.
+            None => {
+                let largest = headers.iter().map(|h| file_len(&h.path)).try_fold(0u64, |m, l| l.map(|l| m.max(l)))?;
+                largest + 2 * frame_bytes
             }
-            for g in &h.frame_geo {
-                match (g.iop, g0.iop) {
-                    (Some(a), Some(b)) if a.iter().zip(b.iter()).all(|(x, y)| (x - y).abs() < 1e-4) => {}
-                    (None, None) => {}
-                    (a, b) => {
-                        return Err(dcm_err(
-                            &h.path,
-                            format!("ImageOrientationPatient {a:?} differs from {b:?} in {}", h0.path.display()),
-                        ))
-                    }
+        };
+        Ok(DicomReader {
+            meta: VolumeMeta { dims, spacing: [ps[1], ps[0], sz], dtype: dtype_of(&fmt), source: source.to_path_buf() },
+            orientation,
+            files,
+            planes,
+            fmt,
+            multi,
+            series_uid: h0.series_uid.clone(),
+            buf: Vec::new(),
+            resident,
+        })
+    }
+
+    pub fn series_uid(&self) -> &str {
+        &self.series_uid
+    }
+    /// File (and frame, 0-based) that plane `z` comes from.
+    pub fn plane_source(&self, z: usize) -> Option<(&Path, u32)> {
+        self.planes.get(z).map(|p| (self.files[p.file].as_path(), p.frame))
+    }
+
+    fn frame_bytes(&self) -> usize {
+        self.fmt.rows as usize * self.fmt.cols as usize * (self.fmt.bits_allocated / 8) as usize
+    }
+}
+
+/// Every slice must share the pixel format, orientation and pixel spacing of the first.
+fn check_consistent(headers: &[FileHeader], fmt: &PixelFormat) -> Result<()> {
+    let h0 = &headers[0];
+    let g0 = &h0.frame_geo[0];
+    let fmt = *fmt;
+    for h in headers {
+        let f = PixelFormat {
+            rows: h.rows,
+            cols: h.cols,
+            bits_allocated: h.bits_allocated,
+            bits_stored: h.bits_stored,
+            high_bit: h.high_bit,
+            signed: h.signed,
+        };
+        if f != fmt {
+            return Err(dcm_err(
+                &h.path,
+                format!(
+                    "inconsistent slices: {}×{} pixels, {} bits allocated ({} stored, {}), but {} has {}×{}, {} ({} stored, {})",
+                    f.cols, f.rows, f.bits_allocated, f.bits_stored, if f.signed { "signed" } else { "unsigned" },
+                    h0.path.display(), fmt.cols, fmt.rows, fmt.bits_allocated, fmt.bits_stored, if fmt.signed { "signed" } else { "unsigned" }
+                ),
+            ));
+        }
+        for g in &h.frame_geo {
+            match (g.iop, g0.iop) {
+                (Some(a), Some(b)) if a.iter().zip(b.iter()).all(|(x, y)| (x - y).abs() < 1e-4) => {}
+                (None, None) => {}
+                (a, b) => {
+                    return Err(dcm_err(
+                        &h.path,
+                        format!("ImageOrientationPatient {a:?} differs from {b:?} in {}", h0.path.display()),
+                    ))
                 }
-                match (g.pixel_spacing, g0.pixel_spacing) {
-                    (Some(a), Some(b)) if (a[0] - b[0]).abs() <= 1e-6 * b[0] && (a[1] - b[1]).abs() <= 1e-6 * b[1] => {}
-                    (None, None) => {}
-                    (a, b) => {
-                        return Err(dcm_err(
-                            &h.path,
-                            format!("PixelSpacing {a:?} differs from {b:?} in {}", h0.path.display()),
-                        ))
-                    }
+            }
+            match (g.pixel_spacing, g0.pixel_spacing) {
+                (Some(a), Some(b)) if (a[0] - b[0]).abs() <= 1e-6 * b[0] && (a[1] - b[1]).abs() <= 1e-6 * b[1] => {}
+                (None, None) => {}
+                (a, b) => {
+                    return Err(dcm_err(
+                        &h.path,
+                        format!("PixelSpacing {a:?} differs from {b:?} in {}", h0.path.display()),
+                    ))
                 }
             }
         }
+    }
+    Ok(())
+}
+
+/// In-plane spacing (row, column: PixelSpacing order) and the row, column and normal directions of
+/// the first slice.
+struct SliceAxes {
+    pixel_spacing: [f64; 2],
+    row: [f64; 3],
+    col: [f64; 3],
+    normal: [f64; 3],
+}
+
+impl SliceAxes {
+    fn of(h0: &FileHeader) -> Result<SliceAxes> {
+        let g0 = &h0.frame_geo[0];
         let ps = match g0.pixel_spacing {
             Some(p) if p[0] > 0.0 && p[1] > 0.0 => p,
             Some(p) => return Err(dcm_err(&h0.path, format!("PixelSpacing {p:?} is not positive"))),
@@ -491,137 +572,116 @@ impl DicomReader {
             None => ([1.0, 0.0, 0.0], [0.0, 1.0, 0.0]),
         };
         let normal = normalize(cross(row_dir, col_dir)).unwrap();
-        // All frames with their position along the normal.
-        struct Item {
-            plane: PlaneRef,
-            ipp: Option<[f64; 3]>,
+        Ok(SliceAxes { pixel_spacing: ps, row: row_dir, col: col_dir, normal })
+    }
+}
+
+/// Orders every frame by its position along the slice normal, checks the stacking (duplicates,
+/// gaps, uneven steps, in-plane shifts) and returns the planes, the z spacing and the position of
+/// the first plane.
+fn stack(source: &Path, headers: &[FileHeader], axes: &SliceAxes) -> Result<(Vec<PlaneRef>, f64, [f64; 3])> {
+    let h0 = &headers[0];
+    let (ps, row_dir, col_dir, normal) = (axes.pixel_spacing, axes.row, axes.col, axes.normal);
+    // All frames with their position along the normal.
+    struct Item {
+        plane: PlaneRef,
+        ipp: Option<[f64; 3]>,
+    }
+    let mut items: Vec<Item> = Vec::new();
+    for (fi, h) in headers.iter().enumerate() {
+        for (k, g) in h.frame_geo.iter().enumerate() {
+            items.push(Item {
+                plane: PlaneRef { file: fi, frame: k as u32, slope: g.slope, intercept: g.intercept },
+                ipp: g.ipp,
+            });
         }
-        let mut items: Vec<Item> = Vec::new();
-        for (fi, h) in headers.iter().enumerate() {
-            for (k, g) in h.frame_geo.iter().enumerate() {
-                items.push(Item {
-                    plane: PlaneRef { file: fi, frame: k as u32, slope: g.slope, intercept: g.intercept },
-                    ipp: g.ipp,
-                });
+    }
+    let n = items.len();
+    let has_pos = items.iter().all(|i| i.ipp.is_some());
+    let sz;
+    if has_pos && n > 1 {
+        let pos = |i: &Item| dot(i.ipp.unwrap(), normal);
+        items.sort_by(|a, b| pos(a).total_cmp(&pos(b)));
+        let p: Vec<f64> = items.iter().map(pos).collect();
+        let name = |i: usize| {
+            let it = &items[i];
+            let f = &headers[it.plane.file].path;
+            if headers[it.plane.file].frames > 1 {
+                format!("{} frame {}", f.display(), it.plane.frame + 1)
+            } else {
+                f.display().to_string()
             }
-        }
-        let n = items.len();
-        let has_pos = items.iter().all(|i| i.ipp.is_some());
-        let sz;
-        if has_pos && n > 1 {
-            let pos = |i: &Item| dot(i.ipp.unwrap(), normal);
-            items.sort_by(|a, b| pos(a).total_cmp(&pos(b)));
-            let p: Vec<f64> = items.iter().map(pos).collect();
-            let name = |i: usize| {
-                let it = &items[i];
-                let f = &headers[it.plane.file].path;
-                if headers[it.plane.file].frames > 1 {
-                    format!("{} frame {}", f.display(), it.plane.frame + 1)
-                } else {
-                    f.display().to_string()
-                }
-            };
-            let mut d: Vec<f64> = p.windows(2).map(|w| w[1] - w[0]).collect();
-            for (i, &di) in d.iter().enumerate() {
-                if di.abs() < 1e-4 {
-                    return Err(dcm_err(
-                        source,
-                        format!("two slices at the same position {:.4} mm along the normal: {} and {} (several acquisitions in one series?)", p[i], name(i), name(i + 1)),
-                    ));
-                }
-            }
-            let step = (p[n - 1] - p[0]) / (n - 1) as f64;
-            d.sort_by(f64::total_cmp);
-            let median = d[d.len() / 2];
-            let tol = 0.01 * median;
-            for i in 0..n - 1 {
-                let di = p[i + 1] - p[i];
-                if (di - median).abs() > tol {
-                    let mult = (di / median).round();
-                    let what = if mult >= 2.0 && (di - mult * median).abs() <= tol * mult {
-                        format!(
-                            "gap in the series: {:.4} mm between slices at {:.4} mm ({}) and {:.4} mm ({}), the usual step is {:.4} mm (about {} missing slice(s))",
-                            di, p[i], name(i), p[i + 1], name(i + 1), median, mult as i64 - 1
-                        )
-                    } else {
-                        format!(
-                            "uneven slice spacing: {:.4} mm between {} and {}, the usual step is {:.4} mm",
-                            di,
-                            name(i),
-                            name(i + 1),
-                            median
-                        )
-                    };
-                    return Err(dcm_err(source, what));
-                }
-            }
-            // The slices must stack along the normal (no gantry tilt / shear).
-            let i0 = items[0].ipp.unwrap();
-            for (i, it) in items.iter().enumerate() {
-                let q = it.ipp.unwrap();
-                let dq = [q[0] - i0[0], q[1] - i0[1], q[2] - i0[2]];
-                let (sr, sc) = (dot(dq, row_dir), dot(dq, col_dir));
-                if sr.abs() > 0.05 * ps[1] || sc.abs() > 0.05 * ps[0] {
-                    return Err(Error::unsupported(
-                        source,
-                        format!(
-                            "DICOM slices do not stack along the slice normal ({} is shifted by {:.4}, {:.4} mm in plane: gantry tilt?)",
-                            name(i), sr, sc
-                        ),
-                    ));
-                }
-            }
-            sz = step;
-        } else if n > 1 {
-            if headers.len() > 1 {
-                let missing = items.iter().find(|i| i.ipp.is_none()).unwrap();
+        };
+        let mut d: Vec<f64> = p.windows(2).map(|w| w[1] - w[0]).collect();
+        for (i, &di) in d.iter().enumerate() {
+            if di.abs() < 1e-4 {
                 return Err(dcm_err(
-                    &headers[missing.plane.file].path,
-                    "ImagePositionPatient missing: slices cannot be ordered",
+                    source,
+                    format!("two slices at the same position {:.4} mm along the normal: {} and {} (several acquisitions in one series?)", p[i], name(i), name(i + 1)),
                 ));
             }
-            // Multi-frame without per-frame positions: frames in stored order.
-            sz = h0.spacing_between.or(h0.slice_thickness).unwrap_or(1.0);
-        } else {
-            sz = h0.spacing_between.or(h0.slice_thickness).unwrap_or(1.0);
         }
-        let dims = check_dims(source, [fmt.cols as u64, fmt.rows as u64, n as u64], (fmt.bits_allocated / 8) as usize)?;
-        let origin = items[0].ipp.unwrap_or([0.0; 3]);
-        let orientation = if g0.iop.is_some() {
-            Orientation { axes: [row_dir, col_dir, normal], origin, source: OrientationSource::Dicom }
-        } else {
-            Orientation::assumed()
-        };
-        let planes: Vec<PlaneRef> = items.into_iter().map(|i| i.plane).collect();
-        let files: Vec<PathBuf> = headers.iter().map(|h| h.path.clone()).collect();
-        let multi = if h0.frames > 1 { Some(open_multiframe(h0, &fmt)?) } else { None };
-        Ok(DicomReader {
-            meta: VolumeMeta { dims, spacing: [ps[1], ps[0], sz], dtype: dtype_of(&fmt), source: source.to_path_buf() },
-            orientation,
-            files,
-            planes,
-            fmt,
-            multi,
-            series_uid: h0.series_uid.clone(),
-            buf: Vec::new(),
-        })
+        let step = (p[n - 1] - p[0]) / (n - 1) as f64;
+        d.sort_by(f64::total_cmp);
+        let median = d[d.len() / 2];
+        let tol = 0.01 * median;
+        for i in 0..n - 1 {
+            let di = p[i + 1] - p[i];
+            if (di - median).abs() > tol {
+                let mult = (di / median).round();
+                let what = if mult >= 2.0 && (di - mult * median).abs() <= tol * mult {
+                    format!(
+                        "gap in the series: {:.4} mm between slices at {:.4} mm ({}) and {:.4} mm ({}), the usual step is {:.4} mm (about {} missing slice(s))",
+                        di, p[i], name(i), p[i + 1], name(i + 1), median, mult as i64 - 1
+                    )
+                } else {
+                    format!(
+                        "uneven slice spacing: {:.4} mm between {} and {}, the usual step is {:.4} mm",
+                        di,
+                        name(i),
+                        name(i + 1),
+                        median
+                    )
+                };
+                return Err(dcm_err(source, what));
+            }
+        }
+        // The slices must stack along the normal (no gantry tilt / shear).
+        let i0 = items[0].ipp.unwrap();
+        for (i, it) in items.iter().enumerate() {
+            let q = it.ipp.unwrap();
+            let dq = [q[0] - i0[0], q[1] - i0[1], q[2] - i0[2]];
+            let (sr, sc) = (dot(dq, row_dir), dot(dq, col_dir));
+            if sr.abs() > 0.05 * ps[1] || sc.abs() > 0.05 * ps[0] {
+                return Err(Error::unsupported(
+                    source,
+                    format!(
+                        "DICOM slices do not stack along the slice normal ({} is shifted by {:.4}, {:.4} mm in plane: gantry tilt?)",
+                        name(i), sr, sc
+                    ),
+                ));
+            }
+        }
+        sz = step;
+    } else if n > 1 {
+        if headers.len() > 1 {
+            let missing = items.iter().find(|i| i.ipp.is_none()).unwrap();
+            return Err(dcm_err(
+                &headers[missing.plane.file].path,
+                "ImagePositionPatient missing: slices cannot be ordered",
+            ));
+        }
+        // Multi-frame without per-frame positions: frames in stored order.
+        sz = h0.spacing_between.or(h0.slice_thickness).unwrap_or(1.0);
+    } else {
+        sz = h0.spacing_between.or(h0.slice_thickness).unwrap_or(1.0);
     }
+    let origin = items[0].ipp.unwrap_or([0.0; 3]);
+    Ok((items.into_iter().map(|i| i.plane).collect(), sz, origin))
+}
 
-    /// The patient frame (LPS): row and column cosines, slice normal, first slice position.
-    pub fn orientation(&self) -> &Orientation {
-        &self.orientation
-    }
-    pub fn series_uid(&self) -> &str {
-        &self.series_uid
-    }
-    /// File (and frame, 0-based) that plane `z` comes from.
-    pub fn plane_source(&self, z: usize) -> Option<(&Path, u32)> {
-        self.planes.get(z).map(|p| (self.files[p.file].as_path(), p.frame))
-    }
-
-    fn frame_bytes(&self) -> usize {
-        self.fmt.rows as usize * self.fmt.cols as usize * (self.fmt.bits_allocated / 8) as usize
-    }
+fn file_len(p: &Path) -> Result<u64> {
+    Ok(std::fs::metadata(p).map_err(|e| Error::io(p, e))?.len())
 }
 
 fn describe(s: &SeriesInfo) -> String {
@@ -746,9 +806,16 @@ impl PlaneReader for DicomReader {
         }
         f
     }
+    fn resident_bytes(&self) -> u64 {
+        self.resident
+    }
+    /// The patient frame (LPS): row and column cosines, slice normal, first slice position.
+    fn orientation(&self) -> Orientation {
+        self.orientation.clone()
+    }
     fn read_plane(&mut self, z: usize, out: &mut [f32]) -> Result<()> {
         use dicom_pixeldata::PixelDecoder;
-        check_plane_args(&self.meta, z, out)?;
+        check_plane_request(&self.meta, z, out)?;
         let p = self.planes[z].clone();
         let path = self.files[p.file].clone();
         let fb = self.frame_bytes();

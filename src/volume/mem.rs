@@ -1,7 +1,7 @@
 //! A volume held in memory (x fastest), as a [`PlaneReader`]: for tests, benchmarks and tools
 //! that synthesise small volumes and prepare them without a file.
 
-use super::{Dtype, PlaneReader, VolumeMeta};
+use super::meta::{Dtype, PlaneReader, VolumeMeta};
 use crate::synth::Field;
 use crate::{Error, Result};
 use std::path::PathBuf;

@@ -3,13 +3,9 @@
 //! The header is parsed by hand (348 bytes for NIfTI-1, 540 for NIfTI-2, byte order from
 //! `sizeof_hdr`); voxels stream sequentially, gzip included, without holding the volume.
 
-use super::formats::{
-    check_dims, check_plane_args, convert_samples, plane_offset, read_up_to, Compression, Orientation,
-    OrientationSource, SeqStream,
-};
-use super::{Dtype, PlaneReader, VolumeMeta};
+use super::io::{check_dims, check_plane_request, plane_offset, read_up_to, Compression, Rescale, SeqStream};
+use super::meta::{Dtype, Orientation, OrientationSource, PlaneReader, VolumeMeta, RAS_TO_LPS};
 use crate::{Error, Result};
-use std::fs::File;
 use std::io::BufReader;
 use std::path::{Path, PathBuf};
 
@@ -56,6 +52,19 @@ pub fn sniff(head: &[u8]) -> bool {
         }
     }
     false
+}
+
+/// True when `head` starts a gzip stream whose decompressed start is a NIfTI header (`.nii.gz`).
+pub fn sniff_gzip(path: &Path, head: &[u8]) -> bool {
+    if !head.starts_with(&[0x1f, 0x8b]) {
+        return false;
+    }
+    let mut buf = [0u8; 348];
+    let n = super::io::open_regular(path)
+        .ok()
+        .and_then(|(f, _)| read_up_to(&mut flate2::read::MultiGzDecoder::new(BufReader::new(f)), &mut buf).ok())
+        .unwrap_or(0);
+    sniff(&buf[..n])
 }
 
 struct Rd<'a> {
@@ -257,7 +266,7 @@ impl NiftiHeader {
     pub fn orientation(&self) -> Orientation {
         if self.sform_code > 0 {
             let s = self.srow;
-            if let Some(o) = Orientation::from_affine(s, true, OrientationSource::NiftiSform) {
+            if let Some(o) = Orientation::from_affine(s, RAS_TO_LPS, OrientationSource::NiftiSform) {
                 return o;
             }
         }
@@ -281,7 +290,7 @@ impl NiftiHeader {
             m[0][3] = qx;
             m[1][3] = qy;
             m[2][3] = qz;
-            if let Some(o) = Orientation::from_affine(m, true, OrientationSource::NiftiQform) {
+            if let Some(o) = Orientation::from_affine(m, RAS_TO_LPS, OrientationSource::NiftiQform) {
                 return o;
             }
         }
@@ -295,15 +304,14 @@ pub struct NiftiReader {
     header: NiftiHeader,
     orientation: Orientation,
     stream: SeqStream,
+    compression: Compression,
     data_offset: u64,
     plane_bytes: usize,
-    slope: f64,
-    inter: f64,
-    buf: Vec<u8>,
+    rescale: Rescale,
 }
 
 fn read_header_bytes(path: &Path, gz: bool) -> Result<Vec<u8>> {
-    let f = File::open(path).map_err(|e| Error::io(path, e))?;
+    let f = super::io::open_regular(path)?.0;
     let mut buf = vec![0u8; 540];
     let n = if gz {
         let mut d = flate2::read::MultiGzDecoder::new(BufReader::new(f));
@@ -318,7 +326,7 @@ fn read_header_bytes(path: &Path, gz: bool) -> Result<Vec<u8>> {
 
 fn is_gzip(path: &Path) -> Result<bool> {
     let mut m = [0u8; 2];
-    let mut f = File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut f = super::io::open_regular(path)?.0;
     let n = read_up_to(&mut f, &mut m).map_err(|e| Error::io(path, e))?;
     Ok(n == 2 && m == [0x1f, 0x8b])
 }
@@ -355,7 +363,8 @@ impl NiftiReader {
                 ));
             }
         }
-        let dims = check_dims(path, dims, dtype.size())?;
+        let sizes = check_dims(path, dims, dtype)?;
+        let dims = sizes.dims;
         let mut spacing = [1.0f64; 3];
         for a in 0..3 {
             let p = h.pixdim[a + 1].abs();
@@ -399,12 +408,7 @@ impl NiftiReader {
             return Err(Error::invalid(path, format!("NIfTI vox_offset {data_offset} is invalid")));
         }
         let data_offset = data_offset as u64;
-        let plane_bytes = dims[0] * dims[1] * dtype.size();
-        let total = crate::util::checked_product(
-            path,
-            "volume size",
-            &[dims[0] as u64, dims[1] as u64, dims[2] as u64, dtype.size() as u64],
-        )?;
+        let (plane_bytes, total) = (sizes.plane_bytes, sizes.total_bytes);
         if !data_gz {
             let len = std::fs::metadata(&data_path).map_err(|e| Error::io(&data_path, e))?.len();
             let need = data_offset.checked_add(total).unwrap_or(u64::MAX);
@@ -418,32 +422,27 @@ impl NiftiReader {
                 ));
             }
         }
-        let (slope, inter) = if h.scl_slope != 0.0 && h.scl_slope.is_finite() {
-            (h.scl_slope, if h.scl_inter.is_finite() { h.scl_inter } else { 0.0 })
+        let rescale = if h.scl_slope != 0.0 && h.scl_slope.is_finite() {
+            Rescale { slope: h.scl_slope, inter: if h.scl_inter.is_finite() { h.scl_inter } else { 0.0 } }
         } else {
-            (1.0, 0.0)
+            Rescale::NONE
         };
         let compression = if data_gz { Compression::Gzip } else { Compression::None };
         let orientation = h.orientation();
         Ok(NiftiReader {
             meta: VolumeMeta { dims, spacing, dtype, source: path.to_path_buf() },
             stream: SeqStream::new(&data_path, 0, compression),
+            compression,
             header: h,
             orientation,
             data_offset,
             plane_bytes,
-            slope,
-            inter,
-            buf: Vec::new(),
+            rescale,
         })
     }
 
     pub fn header(&self) -> &NiftiHeader {
         &self.header
-    }
-    /// The patient frame (sform, else qform, else assumed), in LPS.
-    pub fn orientation(&self) -> &Orientation {
-        &self.orientation
     }
 }
 
@@ -468,12 +467,16 @@ impl PlaneReader for NiftiReader {
         f.add_file(self.stream.path(), "the NIfTI image file of the input");
         f
     }
+    fn resident_bytes(&self) -> u64 {
+        SeqStream::resident_bytes(self.compression)
+    }
+    /// The patient frame (sform, else qform, else assumed), in LPS.
+    fn orientation(&self) -> Orientation {
+        self.orientation.clone()
+    }
     fn read_plane(&mut self, z: usize, out: &mut [f32]) -> Result<()> {
-        check_plane_args(&self.meta, z, out)?;
+        check_plane_request(&self.meta, z, out)?;
         let off = plane_offset(&self.meta.source, self.data_offset, z, self.plane_bytes)?;
-        self.buf.resize(self.plane_bytes, 0);
-        self.stream.read_at(off, &mut self.buf)?;
-        convert_samples(&self.buf, self.meta.dtype, self.header.big_endian, self.slope, self.inter, out);
-        Ok(())
+        self.stream.read_samples(off, self.meta.dtype, self.header.big_endian, self.rescale, out)
     }
 }

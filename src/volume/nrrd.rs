@@ -1,7 +1,9 @@
 //! NRRD volumes (magic `NRRD0001`..`NRRD0005`). Consumes an attached `.nrrd` or a detached `.nhdr`
 //! header with its data file; produces z-planes of f32. Raw data is read by offset through
-//! [`RawReader`]; gzip data is decoded as a stream (one plane buffer, never the whole volume), and a
-//! backwards plane request reopens the stream. Also writes the NRRD header that `fv-synth` emits.
+//! [`RawReader`]; gzip data is decoded as a stream ([`SeqStream`]: through one 1 MiB chunk, never
+//! a plane or the whole volume), and a backwards plane request reopens the stream. The patient
+//! frame comes from `space` + `space directions` + `space origin`. Also writes the NRRD header that
+//! `fv-synth` emits.
 //!
 //! Supported: `type` (every NRRD spelling of 8/16/32-bit integers, float, double), `dimension` 3 (or
 //! 4 with a leading axis of size 1), `sizes`, `spacings` or `space directions` (spacing = norm of the
@@ -9,8 +11,11 @@
 //! directory), `byte skip` (−1 for raw), `line skip`, comments and key/value pairs. Everything else
 //! that changes how bytes are read is refused with an `Unsupported` error naming it.
 
-use super::raw::{check_plane_request, check_spacing, decode_samples, open_regular, volume_sizes, RawReader};
-use super::{Dtype, PlaneReader, VolumeMeta};
+use super::io::{
+    check_dims, check_plane_request, check_spacing, open_regular, plane_offset, Compression, Rescale, SeqStream,
+};
+use super::meta::{Dtype, Orientation, OrientationSource, PlaneReader, VolumeMeta};
+use super::raw::RawReader;
 use crate::{Error, Result};
 use std::fs::File;
 use std::io::{BufRead, BufReader, Read, Seek, SeekFrom};
@@ -19,8 +24,6 @@ use std::path::{Path, PathBuf};
 /// Longest header we read before deciding the file is not a sane NRRD header.
 const MAX_HEADER_BYTES: u64 = 1 << 20;
 
-/// Bytes decoded per gzip read: bounds the reader's memory independently of the plane size.
-const GZIP_CHUNK: usize = 1 << 20;
 /// Deflate cannot compress better than about 1032:1, so sizes claiming more than this many
 /// decompressed bytes per compressed byte are wrong (and must not drive an allocation).
 const MAX_DEFLATE_RATIO: u64 = 1032;
@@ -46,6 +49,8 @@ pub struct NrrdHeader {
     pub space_directions: Option<[[f64; 3]; 3]>,
     /// `space origin`, when given.
     pub space_origin: Option<[f64; 3]>,
+    /// `space` (e.g. `left-posterior-superior`), lower case, when given.
+    pub space: Option<String>,
     pub big_endian: bool,
     pub encoding: Encoding,
     /// File holding the data: the header itself (attached) or the resolved detached data file.
@@ -55,6 +60,25 @@ pub struct NrrdHeader {
     pub line_skip: u64,
     /// −1: the data is the last bytes of the (raw) file.
     pub byte_skip: i64,
+}
+
+impl NrrdHeader {
+    /// The patient frame: `space directions` (and `space origin`) in an anatomical `space`
+    /// converted to LPS; assumed when either is missing or the space is not anatomical.
+    pub fn orientation(&self) -> Orientation {
+        // Signs that take the space's coordinates to LPS.
+        let to_lps = match self.space.as_deref() {
+            Some("left-posterior-superior" | "lps") => [1.0, 1.0, 1.0],
+            Some("right-anterior-superior" | "ras") => [-1.0, -1.0, 1.0],
+            Some("left-anterior-superior" | "las") => [1.0, -1.0, 1.0],
+            _ => return Orientation::assumed(),
+        };
+        let Some(d) = self.space_directions else { return Orientation::assumed() };
+        let o = self.space_origin.unwrap_or([0.0; 3]);
+        // Affine columns are the axis vectors (d[a] is axis a's direction times its spacing).
+        let m = [0, 1, 2].map(|r| [d[0][r], d[1][r], d[2][r], o[r]]);
+        Orientation::from_affine(m, to_lps, OrientationSource::Nrrd).unwrap_or_else(Orientation::assumed)
+    }
 }
 
 fn bad(path: &Path, what: impl Into<String>) -> Error {
@@ -221,6 +245,7 @@ pub fn parse_header(path: &Path) -> Result<NrrdHeader> {
     let mut spacings: Option<Vec<f64>> = None;
     let mut directions: Option<Vec<Option<Vec<f64>>>> = None;
     let mut origin: Option<Vec<f64>> = None;
+    let mut space: Option<String> = None;
     let mut endian: Option<bool> = None;
     let mut encoding = None;
     let mut data_file: Option<String> = None;
@@ -284,6 +309,7 @@ pub fn parse_header(path: &Path) -> Result<NrrdHeader> {
             "space origin" => {
                 origin = parse_vector(path, "space origin", &desc.split_whitespace().collect::<String>())?;
             }
+            "space" => space = Some(desc.to_ascii_lowercase()),
             "endian" => {
                 endian = Some(match desc.to_ascii_lowercase().as_str() {
                     "little" => false,
@@ -350,7 +376,7 @@ pub fn parse_header(path: &Path) -> Result<NrrdHeader> {
         dims[a] = usize::try_from(s).map_err(|_| bad(path, format!("sizes: {s} is too large")))?;
     }
     // Validates positivity and that the byte count fits in 64 bits.
-    let (_, _, total) = volume_sizes(path, dims, dtype)?;
+    let total = check_dims(path, dims.map(|d| d as u64), dtype)?.total_bytes;
 
     let big_endian = match endian {
         Some(b) => b,
@@ -423,6 +449,7 @@ pub fn parse_header(path: &Path) -> Result<NrrdHeader> {
         spacing,
         space_directions,
         space_origin,
+        space,
         big_endian,
         encoding,
         data_path,
@@ -454,16 +481,15 @@ fn skip_lines(path: &Path, file: &File, start: u64, lines: u64) -> Result<u64> {
     Ok(pos)
 }
 
-/// Streaming gzip decoder positioned at some plane.
-struct GzipStream {
-    decoder: flate2::read::MultiGzDecoder<BufReader<File>>,
-    /// Next plane the decoder will produce.
-    next_z: usize,
-}
-
 enum Inner {
     Raw(RawReader),
-    Gzip { stream: Option<GzipStream>, buf: Vec<u8>, gz_start: u64, plane_bytes: usize, total: u64 },
+    /// Gzip data decoded as a stream; `skip` decompressed bytes (NRRD's byte skip) come first.
+    Gzip {
+        stream: SeqStream,
+        skip: u64,
+        plane_bytes: usize,
+        total: u64,
+    },
 }
 
 /// A NRRD volume read plane by plane.
@@ -479,7 +505,8 @@ impl NrrdReader {
         let dp = header.data_path.clone();
         let (file, len) = open_regular(&dp)?;
         let start = skip_lines(&dp, &file, header.data_start, header.line_skip)?;
-        let (_, plane_bytes, total) = volume_sizes(path, header.dims, header.dtype)?;
+        let sizes = check_dims(path, header.dims.map(|d| d as u64), header.dtype)?;
+        let (plane_bytes, total) = (sizes.plane_bytes, sizes.total_bytes);
         let meta =
             VolumeMeta { dims: header.dims, spacing: header.spacing, dtype: header.dtype, source: path.to_path_buf() };
         let inner = match header.encoding {
@@ -505,15 +532,9 @@ impl NrrdReader {
                 )?)
             }
             Encoding::Gzip => {
-                check_gzip(&dp, &file, start, len, total, header.byte_skip as u64)?;
-                Inner::Gzip {
-                    stream: None,
-                    // A whole number of samples of any type (8 divides 2^20).
-                    buf: vec![0u8; plane_bytes.min(GZIP_CHUNK)],
-                    gz_start: start,
-                    plane_bytes,
-                    total,
-                }
+                let skip = header.byte_skip as u64;
+                check_gzip(&dp, &file, start, len, total, skip)?;
+                Inner::Gzip { stream: SeqStream::new(&dp, start, Compression::Gzip), skip, plane_bytes, total }
             }
         };
         Ok(NrrdReader { meta, header, inner })
@@ -535,20 +556,6 @@ fn gzip_error(path: &Path, e: std::io::Error, got: u64, want: u64) -> Error {
         }
         _ => Error::io(path, e),
     }
-}
-
-/// Opens a decoder at `start` and discards `skip` decompressed bytes (NRRD applies byte skip after
-/// decompression for compressed encodings).
-fn open_gzip(path: &Path, start: u64, skip: u64, total: u64) -> Result<flate2::read::MultiGzDecoder<BufReader<File>>> {
-    let (mut file, _) = open_regular(path)?;
-    file.seek(SeekFrom::Start(start)).map_err(|e| Error::io(path, e))?;
-    let mut dec = flate2::read::MultiGzDecoder::new(BufReader::with_capacity(1 << 16, file));
-    let n = std::io::copy(&mut (&mut dec).take(skip), &mut std::io::sink())
-        .map_err(|e| gzip_error(path, e, 0, skip + total))?;
-    if n < skip {
-        return Err(bad(path, format!("gzip data ends after {n} bytes, inside the byte skip of {skip}")));
-    }
-    Ok(dec)
 }
 
 /// Cheap checks at open: the gzip magic, and the size footer (ISIZE, length mod 2^32 of the last
@@ -577,7 +584,9 @@ fn check_gzip(path: &Path, file: &File, start: u64, len: u64, total: u64, skip: 
     if u32::from_le_bytes(foot) as u64 == want & 0xffff_ffff {
         return Ok(());
     }
-    let mut dec = open_gzip(path, start, 0, total)?;
+    let mut f = file.try_clone().map_err(|e| Error::io(path, e))?;
+    f.seek(SeekFrom::Start(start)).map_err(|e| Error::io(path, e))?;
+    let mut dec = flate2::read::MultiGzDecoder::new(BufReader::with_capacity(1 << 16, f));
     let mut got = 0u64;
     let mut buf = vec![0u8; 1 << 16];
     loop {
@@ -614,84 +623,33 @@ impl PlaneReader for NrrdReader {
         f
     }
 
+    fn resident_bytes(&self) -> u64 {
+        match &self.inner {
+            Inner::Raw(r) => r.resident_bytes(),
+            Inner::Gzip { .. } => SeqStream::resident_bytes(Compression::Gzip),
+        }
+    }
+
+    fn orientation(&self) -> Orientation {
+        self.header.orientation()
+    }
+
     fn read_plane(&mut self, z: usize, out: &mut [f32]) -> Result<()> {
         check_plane_request(&self.meta, z, out)?;
         let (dtype, big) = (self.meta.dtype, self.header.big_endian);
-        let dp = &self.header.data_path;
-        let skip = self.header.byte_skip.max(0) as u64;
         match &mut self.inner {
             Inner::Raw(r) => r.read_plane(z, out),
-            Inner::Gzip { stream, buf, gz_start, plane_bytes, total } => {
-                if stream.as_ref().map_or(true, |s| s.next_z > z) {
-                    *stream = None;
-                    *stream = Some(GzipStream { decoder: open_gzip(dp, *gz_start, skip, *total)?, next_z: 0 });
-                }
-                let s = stream.as_mut().expect("stream just opened");
-                let nz = self.meta.dims[2];
-                if let Err(e) = advance_gzip(s, z, nz, buf, *plane_bytes, *total, dp, dtype, big, out) {
-                    // A failed stream is in an unknown position: start over on the next request.
-                    *stream = None;
-                    return Err(e);
+            Inner::Gzip { stream, skip, plane_bytes, total } => {
+                let at = plane_offset(&self.header.data_path, *skip, z, *plane_bytes)?;
+                stream.read_samples(at, dtype, big, Rescale::NONE, out)?;
+                if z + 1 == self.meta.dims[2] {
+                    // The stream must end exactly after the last plane.
+                    stream.expect_end(*skip + *total)?;
                 }
                 Ok(())
             }
         }
     }
-}
-
-/// Decodes planes until plane `z`, which is converted into `out`; earlier planes are discarded.
-/// Works through `chunk` (a whole number of samples) so no plane-sized byte buffer is needed.
-#[allow(clippy::too_many_arguments)]
-fn advance_gzip(
-    s: &mut GzipStream,
-    z: usize,
-    nz: usize,
-    chunk: &mut [u8],
-    plane_bytes: usize,
-    total: u64,
-    dp: &Path,
-    dtype: Dtype,
-    big: bool,
-    out: &mut [f32],
-) -> Result<()> {
-    let size = dtype.size();
-    while s.next_z <= z {
-        let mut off = 0usize;
-        while off < plane_bytes {
-            let n = chunk.len().min(plane_bytes - off);
-            let done = s.next_z as u64 * plane_bytes as u64 + off as u64;
-            read_full(&mut s.decoder, &mut chunk[..n])
-                .map_err(|(e, got)| gzip_error(dp, e, done + got as u64, total))?;
-            if s.next_z == z {
-                decode_samples(dtype, big, &chunk[..n], &mut out[off / size..(off + n) / size]);
-            }
-            off += n;
-        }
-        s.next_z += 1;
-        if s.next_z == nz {
-            // The stream must end exactly after the last plane.
-            let mut one = [0u8; 1];
-            let extra = s.decoder.read(&mut one).map_err(|e| gzip_error(dp, e, total, total))?;
-            if extra != 0 {
-                return Err(bad(dp, format!("gzip data holds more than the expected {total} bytes")));
-            }
-        }
-    }
-    Ok(())
-}
-
-/// `read_exact` that reports how many bytes arrived before an error.
-fn read_full(r: &mut impl Read, buf: &mut [u8]) -> std::result::Result<(), (std::io::Error, usize)> {
-    let mut got = 0;
-    while got < buf.len() {
-        match r.read(&mut buf[got..]) {
-            Ok(0) => return Err((std::io::ErrorKind::UnexpectedEof.into(), got)),
-            Ok(n) => got += n,
-            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-            Err(e) => return Err((e, got)),
-        }
-    }
-    Ok(())
 }
 
 /// The NRRD0004 header `fv-synth` writes: raw encoding, little endian, `space directions` (diagonal,

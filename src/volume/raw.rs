@@ -1,116 +1,23 @@
 //! Headerless raw volumes. Consumes a file of `dims` voxels of one [`Dtype`] (x fastest) after an
 //! optional fixed-length header; produces z-planes of f32 via positioned reads (`pread`), so planes
-//! can be read in any order without a seek cursor. Also holds the sample decoding and the
-//! regular-file checks shared with the other readers.
+//! can be read in any order without a seek cursor. NRRD's raw encoding reads through it too.
 
-use super::{Dtype, PlaneReader, RawOptions, VolumeMeta};
+use super::io::{check_dims, check_plane_request, check_spacing, convert_samples, open_regular, Rescale};
+use super::meta::{Dtype, PlaneReader, VolumeMeta};
 use crate::{Error, Result};
 use std::fs::File;
 use std::os::unix::fs::FileExt;
 use std::path::{Path, PathBuf};
 
-/// Opens `path` for reading after checking it is a regular file. Stat comes first because opening a
-/// FIFO would block until a writer appears, and a directory "opens" fine on Linux but reads fail
-/// with a confusing EISDIR later. Returns the file and its length in bytes.
-pub fn open_regular(path: &Path) -> Result<(File, u64)> {
-    let md = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
-    check_regular(path, &md)?;
-    // O_NONBLOCK: if the path was replaced by a FIFO in between, open returns instead of hanging.
-    let file = {
-        use std::os::unix::fs::OpenOptionsExt;
-        std::fs::OpenOptions::new()
-            .read(true)
-            .custom_flags(libc::O_NONBLOCK)
-            .open(path)
-            .map_err(|e| Error::io(path, e))?
-    };
-    // Re-check on the opened handle: the path may have been replaced in between.
-    let md = file.metadata().map_err(|e| Error::io(path, e))?;
-    check_regular(path, &md)?;
-    Ok((file, md.len()))
-}
-
-fn check_regular(path: &Path, md: &std::fs::Metadata) -> Result<()> {
-    use std::os::unix::fs::FileTypeExt;
-    let ft = md.file_type();
-    if ft.is_file() {
-        return Ok(());
-    }
-    let what = if ft.is_dir() {
-        "is a directory, expected a volume file"
-    } else if ft.is_fifo() {
-        "is a FIFO (named pipe); volumes must be regular files because planes are read by offset"
-    } else if ft.is_socket() {
-        "is a socket, expected a regular volume file"
-    } else if ft.is_block_device() || ft.is_char_device() {
-        "is a device, expected a regular volume file"
-    } else {
-        "is not a regular file"
-    };
-    Err(Error::invalid(path, what))
-}
-
-/// Converts `bytes` (whole samples of `dtype`, in the given byte order) to f32 into `out`.
-/// `bytes.len()` must be `out.len() * dtype.size()`; callers size both from validated dims.
-pub fn decode_samples(dtype: Dtype, big_endian: bool, bytes: &[u8], out: &mut [f32]) {
-    assert_eq!(bytes.len(), out.len() * dtype.size(), "decode_samples: length mismatch");
-    macro_rules! conv {
-        ($t:ty, $n:expr) => {
-            for (o, c) in out.iter_mut().zip(bytes.chunks_exact($n)) {
-                let a: [u8; $n] = c.try_into().expect("chunk size");
-                let v = if big_endian { <$t>::from_be_bytes(a) } else { <$t>::from_le_bytes(a) };
-                *o = v as f32;
-            }
-        };
-    }
-    match dtype {
-        Dtype::U8 => {
-            for (o, &b) in out.iter_mut().zip(bytes) {
-                *o = b as f32;
-            }
-        }
-        Dtype::I8 => {
-            for (o, &b) in out.iter_mut().zip(bytes) {
-                *o = b as i8 as f32;
-            }
-        }
-        Dtype::U16 => conv!(u16, 2),
-        Dtype::I16 => conv!(i16, 2),
-        Dtype::U32 => conv!(u32, 4),
-        Dtype::I32 => conv!(i32, 4),
-        Dtype::F32 => conv!(f32, 4),
-        Dtype::F64 => conv!(f64, 8),
-    }
-}
-
-/// Checks dims (all > 0) and returns (voxels per plane, bytes per plane, bytes of the whole volume),
-/// each a checked product.
-pub fn volume_sizes(path: &Path, dims: [usize; 3], dtype: Dtype) -> Result<(usize, usize, u64)> {
-    if dims.contains(&0) {
-        return Err(Error::invalid(
-            path,
-            format!("every size must be positive, got {}x{}x{}", dims[0], dims[1], dims[2]),
-        ));
-    }
-    let d: Vec<u64> = dims.iter().map(|&d| d as u64).collect();
-    let plane = crate::util::checked_product(path, "plane size", &[d[0], d[1]])?;
-    let plane_bytes = crate::util::checked_product(path, "plane size in bytes", &[plane, dtype.size() as u64])?;
-    let total = crate::util::checked_product(path, "volume size in bytes", &[plane_bytes, d[2]])?;
-    let to_usize = |v: u64| {
-        usize::try_from(v)
-            .map_err(|_| Error::invalid(path, format!("plane of {v} voxels does not fit in memory addressing")))
-    };
-    Ok((to_usize(plane)?, to_usize(plane_bytes)?, total))
-}
-
-/// Checks that spacings are finite and positive.
-pub fn check_spacing(path: &Path, spacing: [f64; 3]) -> Result<()> {
-    for (a, &s) in spacing.iter().enumerate() {
-        if !(s.is_finite() && s > 0.0) {
-            return Err(Error::invalid(path, format!("spacing of axis {a} must be finite and positive, got {s}")));
-        }
-    }
-    Ok(())
+/// Options for headerless raw input (`--raw-dims` etc.).
+#[derive(Clone, Debug, Default)]
+pub struct RawOptions {
+    pub dims: Option<[usize; 3]>,
+    pub dtype: Option<Dtype>,
+    pub spacing: Option<[f64; 3]>,
+    pub big_endian: bool,
+    /// Bytes to skip at the start of the file (a header of known length).
+    pub header_bytes: u64,
 }
 
 /// A headerless raw volume read plane by plane with positioned reads.
@@ -154,7 +61,8 @@ impl RawReader {
         big_endian: bool,
         offset: u64,
     ) -> Result<RawReader> {
-        let (_, plane_bytes, total) = volume_sizes(data_path, dims, dtype)?;
+        let sizes = check_dims(data_path, dims.map(|d| d as u64), dtype)?;
+        let (plane_bytes, total) = (sizes.plane_bytes, sizes.total_bytes);
         if len < offset {
             return Err(Error::invalid(
                 data_path,
@@ -196,25 +104,6 @@ impl RawReader {
     }
 }
 
-/// Checks a plane request against the volume; shared by all readers.
-pub fn check_plane_request(meta: &VolumeMeta, z: usize, out: &[f32]) -> Result<()> {
-    let [nx, ny, nz] = meta.dims;
-    if z >= nz {
-        return Err(Error::usage(format!(
-            "plane {z} requested from a volume of {nz} planes ({})",
-            meta.source.display()
-        )));
-    }
-    if out.len() != nx * ny {
-        return Err(Error::usage(format!(
-            "plane buffer holds {} values, a {nx}x{ny} plane needs {}",
-            out.len(),
-            nx * ny
-        )));
-    }
-    Ok(())
-}
-
 impl PlaneReader for RawReader {
     fn meta(&self) -> &VolumeMeta {
         &self.meta
@@ -231,7 +120,7 @@ impl PlaneReader for RawReader {
                 Error::io(&self.data_path, e)
             }
         })?;
-        decode_samples(self.meta.dtype, self.big_endian, &self.buf, out);
+        convert_samples(&self.buf, self.meta.dtype, self.big_endian, Rescale::NONE, out);
         Ok(())
     }
 
@@ -240,44 +129,8 @@ impl PlaneReader for RawReader {
         f.add_file(&self.data_path, "the data file of the input");
         f
     }
-}
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn decode_all_types_both_endians() {
-        let mut out = [0f32; 2];
-        decode_samples(Dtype::U8, false, &[0, 255], &mut out);
-        assert_eq!(out, [0.0, 255.0]);
-        decode_samples(Dtype::I8, true, &[0x80, 0x7f], &mut out);
-        assert_eq!(out, [-128.0, 127.0]);
-        decode_samples(Dtype::U16, false, &[0x01, 0x02, 0xff, 0xff], &mut out);
-        assert_eq!(out, [513.0, 65535.0]);
-        decode_samples(Dtype::U16, true, &[0x01, 0x02, 0xff, 0xff], &mut out);
-        assert_eq!(out, [258.0, 65535.0]);
-        decode_samples(Dtype::I16, false, &[0x00, 0x80, 0xff, 0xff], &mut out);
-        assert_eq!(out, [-32768.0, -1.0]);
-        let mut b = Vec::new();
-        b.extend_from_slice(&(-7i32).to_be_bytes());
-        b.extend_from_slice(&(1i32 << 20).to_be_bytes());
-        decode_samples(Dtype::I32, true, &b, &mut out);
-        assert_eq!(out, [-7.0, 1048576.0]);
-        let mut b = Vec::new();
-        b.extend_from_slice(&4000000000u32.to_le_bytes());
-        b.extend_from_slice(&3u32.to_le_bytes());
-        decode_samples(Dtype::U32, false, &b, &mut out);
-        assert_eq!(out, [4.0e9, 3.0]);
-        let mut b = Vec::new();
-        b.extend_from_slice(&1.5f32.to_be_bytes());
-        b.extend_from_slice(&(-0.25f32).to_be_bytes());
-        decode_samples(Dtype::F32, true, &b, &mut out);
-        assert_eq!(out, [1.5, -0.25]);
-        let mut b = Vec::new();
-        b.extend_from_slice(&1e-3f64.to_le_bytes());
-        b.extend_from_slice(&(-2.0f64).to_le_bytes());
-        decode_samples(Dtype::F64, false, &b, &mut out);
-        assert_eq!(out, [1e-3f64 as f32, -2.0]);
+    fn resident_bytes(&self) -> u64 {
+        self.buf.len() as u64
     }
 }

@@ -5,8 +5,10 @@
 //! ImageJ `unit=`), z from the ImageJ `spacing=` (1 when absent), all converted to mm.
 //! One page is decoded per plane request.
 
-use super::formats::{check_dims, check_plane_args, Orientation};
-use super::{Dtype, PlaneReader, VolumeMeta};
+use super::io::{
+    check_dims, check_plane_request, convert_samples, list_dir_files, lower_name, open_regular, plane_offset, Rescale,
+};
+use super::meta::{Dtype, PlaneReader, VolumeMeta};
 use crate::{Error, Result};
 use std::cmp::Ordering;
 use std::fs::File;
@@ -17,22 +19,15 @@ use tiff::tags::Tag;
 
 type Dec = Decoder<BufReader<File>>;
 
-/// The regular, non-hidden files of `dir`, sorted by name.
-pub(crate) fn list_dir_files(dir: &Path) -> Result<Vec<PathBuf>> {
-    let mut v = Vec::new();
-    for e in std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))? {
-        let e = e.map_err(|e| Error::io(dir, e))?;
-        let name = e.file_name();
-        if name.to_string_lossy().starts_with('.') {
-            continue;
-        }
-        let p = e.path();
-        if p.is_file() {
-            v.push(p);
-        }
-    }
-    v.sort();
-    Ok(v)
+/// True when `head` (a file's first bytes) starts with a TIFF or BigTIFF byte-order mark.
+pub fn sniff(head: &[u8]) -> bool {
+    [b"II*\0", b"MM\0*", b"II+\0", b"MM\0+"].iter().any(|m| head.starts_with(&m[..]))
+}
+
+/// True when the file name ends in `.tif` or `.tiff` (any case).
+pub fn is_tiff_name(p: &Path) -> bool {
+    let n = lower_name(p);
+    n.ends_with(".tif") || n.ends_with(".tiff")
 }
 
 /// Natural order of names: digit runs compare as numbers ("s2" < "s10"), the rest case-insensitively.
@@ -76,7 +71,7 @@ fn terr(path: &Path, what: &str, e: tiff::TiffError) -> Error {
 }
 
 fn open_decoder(path: &Path) -> Result<Dec> {
-    let f = File::open(path).map_err(|e| Error::io(path, e))?;
+    let (f, _) = open_regular(path)?;
     Ok(Decoder::new(BufReader::new(f)).map_err(|e| terr(path, "header", e))?.with_limits(Limits::unlimited()))
 }
 
@@ -221,7 +216,6 @@ enum Source {
 /// TIFF plane reader.
 pub struct TiffReader {
     meta: VolumeMeta,
-    orientation: Orientation,
     source: Source,
     page: PageInfo,
     buf: Vec<u8>,
@@ -252,8 +246,9 @@ impl TiffReader {
             }
             pages += 1;
         }
-        let dims = check_dims(path, [first.width as u64, first.height as u64, pages], dtype.size())?;
-        let plane_bytes = (dims[0] * dims[1] * dtype.size()) as u64;
+        let sizes = check_dims(path, [first.width as u64, first.height as u64, pages], dtype)?;
+        let dims = sizes.dims;
+        let plane_bytes = sizes.plane_bytes as u64;
         let source = match images {
             Some(n) if n > 1 && pages == 1 => {
                 // ImageJ writes stacks over 4 GiB as one IFD followed by contiguous raw planes.
@@ -281,10 +276,9 @@ impl TiffReader {
                 let mut bo = [0u8; 2];
                 file.read_exact(&mut bo).map_err(|e| Error::io(path, e))?;
                 let big_endian = &bo == b"MM";
-                let dims = check_dims(path, [first.width as u64, first.height as u64, n], dtype.size())?;
+                let dims = check_dims(path, [first.width as u64, first.height as u64, n], dtype)?.dims;
                 return Ok(TiffReader {
                     meta: VolumeMeta { dims, spacing, dtype, source: path.to_path_buf() },
-                    orientation: Orientation::assumed(),
                     source: Source::Contiguous { file, offset, big_endian },
                     page: first,
                     buf: Vec::new(),
@@ -294,7 +288,6 @@ impl TiffReader {
         };
         Ok(TiffReader {
             meta: VolumeMeta { dims, spacing, dtype, source: path.to_path_buf() },
-            orientation: Orientation::assumed(),
             source,
             page: first,
             buf: Vec::new(),
@@ -303,8 +296,7 @@ impl TiffReader {
 
     /// Opens a directory of single-page TIFF slices, slice z = the z-th name in natural order.
     pub fn open_dir(dir: &Path) -> Result<TiffReader> {
-        let mut files: Vec<PathBuf> =
-            list_dir_files(dir)?.into_iter().filter(|p| super::formats::is_tiff_name(p)).collect();
+        let mut files: Vec<PathBuf> = list_dir_files(dir)?.into_iter().filter(|p| is_tiff_name(p)).collect();
         if files.is_empty() {
             return Err(Error::invalid(dir, "no .tif/.tiff files in the directory"));
         }
@@ -336,19 +328,13 @@ impl TiffReader {
                 ));
             }
         }
-        let dims = check_dims(dir, [first.width as u64, first.height as u64, files.len() as u64], dtype.size())?;
+        let dims = check_dims(dir, [first.width as u64, first.height as u64, files.len() as u64], dtype)?.dims;
         Ok(TiffReader {
             meta: VolumeMeta { dims, spacing, dtype, source: dir.to_path_buf() },
-            orientation: Orientation::assumed(),
             source: Source::Files { files },
             page: first,
             buf: Vec::new(),
         })
-    }
-
-    /// TIFF carries no patient frame: always the assumed identity.
-    pub fn orientation(&self) -> &Orientation {
-        &self.orientation
     }
 }
 
@@ -399,8 +385,17 @@ impl PlaneReader for TiffReader {
             _ => crate::guard::InputFiles::file(&self.meta.source, "the input"),
         }
     }
+    /// A contiguous stack reads one plane of bytes; a page decodes into a plane-sized result
+    /// (the `tiff` crate's) from compressed strips of at most about as much, plus its file buffer.
+    fn resident_bytes(&self) -> u64 {
+        let plane = (self.meta.dims[0] * self.meta.dims[1] * self.meta.dtype.size()) as u64;
+        match self.source {
+            Source::Contiguous { .. } => plane,
+            Source::Pages { .. } | Source::Files { .. } => 2 * plane + (1 << 16),
+        }
+    }
     fn read_plane(&mut self, z: usize, out: &mut [f32]) -> Result<()> {
-        check_plane_args(&self.meta, z, out)?;
+        check_plane_request(&self.meta, z, out)?;
         let path = self.meta.source.clone();
         match &mut self.source {
             Source::Pages { dec } => {
@@ -422,12 +417,12 @@ impl PlaneReader for TiffReader {
             Source::Contiguous { file, offset, big_endian } => {
                 let dt = self.meta.dtype;
                 let pb = self.meta.dims[0] * self.meta.dims[1] * dt.size();
-                let at = super::formats::plane_offset(&path, *offset, z, pb)?;
+                let at = plane_offset(&path, *offset, z, pb)?;
                 self.buf.resize(pb, 0);
                 file.seek(SeekFrom::Start(at))
                     .and_then(|_| file.read_exact(&mut self.buf))
                     .map_err(|e| Error::io(&path, e))?;
-                super::formats::convert_samples(&self.buf, dt, *big_endian, 1.0, 0.0, out);
+                convert_samples(&self.buf, dt, *big_endian, Rescale::NONE, out);
                 Ok(())
             }
         }

@@ -6,8 +6,8 @@
 //! kept while planes of it are read; when that row would exceed [`SLAB_BUDGET`] each plane
 //! decodes its chunks afresh instead.
 
-use super::formats::{check_dims, check_plane_args, convert_samples, Orientation};
-use super::{Dtype, PlaneReader, VolumeMeta};
+use super::io::{check_dims, check_plane_request, convert_samples, Rescale};
+use super::meta::{Dtype, PlaneReader, VolumeMeta};
 use crate::{Error, Result};
 use serde_json::Value;
 use std::io::Read;
@@ -326,7 +326,6 @@ pub fn list_levels(dir: &Path) -> Result<Vec<ZarrLevel>> {
 /// OME-Zarr plane reader.
 pub struct ZarrReader {
     meta: VolumeMeta,
-    orientation: Orientation,
     arr: ArrayMeta,
     /// Number of leading non-spatial axes (all of size 1).
     lead: usize,
@@ -384,7 +383,7 @@ impl ZarrReader {
         let (nz, cz) = if spatial == 3 { (arr.shape[n - 3], arr.chunks[n - 3]) } else { (1, 1) };
         let (ny, cy) = (arr.shape[n - 2], arr.chunks[n - 2]);
         let (nx, cx) = (arr.shape[n - 1], arr.chunks[n - 1]);
-        let dims = check_dims(&apath, [nx, ny, nz], arr.dtype.size())?;
+        let dims = check_dims(&apath, [nx, ny, nz], arr.dtype)?.dims;
         let chunk_bytes = crate::util::checked_product(&apath, "chunk size", &[cx, cy, cz, arr.dtype.size() as u64])?;
         if chunk_bytes > 1 << 32 {
             return Err(Error::invalid(&apath, format!("chunk {cx}×{cy}×{cz} is implausibly large")));
@@ -394,7 +393,6 @@ impl ZarrReader {
         let meta = VolumeMeta { dims, spacing: lv.spacing, dtype: arr.dtype, source: dir.to_path_buf() };
         Ok(ZarrReader {
             meta,
-            orientation: Orientation::assumed(),
             lead,
             cx: cx as usize,
             cy: cy as usize,
@@ -406,11 +404,6 @@ impl ZarrReader {
             cache: slab_bytes <= SLAB_BUDGET,
             arr,
         })
-    }
-
-    /// NGFF 0.4 carries no patient frame: always the assumed identity (axes as stored).
-    pub fn orientation(&self) -> &Orientation {
-        &self.orientation
     }
 
     fn chunk_path(&self, kz: usize, ky: usize, kx: usize) -> PathBuf {
@@ -478,8 +471,14 @@ impl PlaneReader for ZarrReader {
         f.add_dir(&self.arr.dir, "the OME-Zarr array of the input");
         f
     }
+    /// The cached chunk row, or one chunk decoded per plane (plus its compressed bytes).
+    fn resident_bytes(&self) -> u64 {
+        let chunk = self.chunk_bytes as u64;
+        let row = if self.cache { (self.ncx * self.ncy) as u64 * chunk } else { 0 };
+        row + 2 * chunk + (1 << 16)
+    }
     fn read_plane(&mut self, z: usize, out: &mut [f32]) -> Result<()> {
-        check_plane_args(&self.meta, z, out)?;
+        check_plane_request(&self.meta, z, out)?;
         let kz = z / self.cz;
         let zin = z % self.cz;
         let (nx, ny) = (self.meta.dims[0], self.meta.dims[1]);
@@ -517,7 +516,7 @@ impl PlaneReader for ZarrReader {
                     match chunk {
                         Some(c) => {
                             let s = ((zin * self.cy + yy) * self.cx) * es;
-                            convert_samples(&c[s..s + w * es], self.arr.dtype, self.arr.big_endian, 1.0, 0.0, dst);
+                            convert_samples(&c[s..s + w * es], self.arr.dtype, self.arr.big_endian, Rescale::NONE, dst);
                         }
                         None => dst.fill(fill as f32),
                     }

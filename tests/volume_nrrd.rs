@@ -14,23 +14,26 @@ fn open(path: &std::path::Path, raw: &RawOptions) -> fv::Result<Box<dyn PlaneRea
     fv::volume::open(path, &opts).map(|o| o.reader)
 }
 
-fn data_dir() -> Option<PathBuf> {
-    for p in [
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/ct-head"),
-        PathBuf::from("/work/shared/data/ct-head"),
-    ] {
-        if p.join("expected.json").exists() {
-            return Some(p);
-        }
-    }
-    eprintln!("skipping: shared/data/ct-head not found");
-    None
+/// The CT head of `shared/data`: `FV_DATA`, else `../shared/data` beside the repository (CI lays it
+/// there). Missing data fail the test: a silent skip would pass without reading a byte.
+fn data_dir() -> PathBuf {
+    let d = match std::env::var("FV_DATA") {
+        Ok(d) => PathBuf::from(d),
+        Err(_) => Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data"),
+    };
+    let d = d.join("ct-head");
+    assert!(
+        d.join("expected.json").is_file(),
+        "shared data not found at {} (set FV_DATA to the shared/data folder)",
+        d.display()
+    );
+    d
 }
 
-fn expected() -> Option<(PathBuf, serde_json::Value)> {
-    let d = data_dir()?;
+fn expected() -> (PathBuf, serde_json::Value) {
+    let d = data_dir();
     let v: serde_json::Value = serde_json::from_slice(&std::fs::read(d.join("expected.json")).unwrap()).unwrap();
-    Some((d, v))
+    (d, v)
 }
 
 /// SHA-256 of all voxels as int16 LE, x fastest, read plane by plane in increasing z.
@@ -51,7 +54,7 @@ fn voxel_sha(r: &mut dyn PlaneReader) -> String {
 }
 
 fn check_ct(file: &str) {
-    let Some((d, exp)) = expected() else { return };
+    let (d, exp) = expected();
     let mut r = open(&d.join(file), &RawOptions::default()).unwrap();
     assert_eq!(r.meta().dims, [256, 256, 108]);
     assert_eq!(r.meta().dtype, Dtype::I16);
@@ -79,7 +82,7 @@ fn ct_head_detached_raw() {
 #[test]
 fn ct_head_gzip() {
     check_ct("ct-head.nrrd");
-    let Some(d) = data_dir() else { return };
+    let d = data_dir();
     let h = parse_header(&d.join("ct-head.nrrd")).unwrap();
     let dirs = h.space_directions.unwrap();
     assert_eq!(dirs[0], [0.9570312, 0.0, 0.0]);

@@ -163,12 +163,13 @@ fn directory_fifo_and_missing_file_are_clear_errors() {
 
 #[test]
 fn ct_head_raw_matches_expected() {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/ct-head/ct-head.raw");
-    let p = if p.exists() { p } else { Path::new("/work/shared/data/ct-head/ct-head.raw").to_path_buf() };
-    if !p.exists() {
-        eprintln!("skipping: {} not found", p.display());
-        return;
-    }
+    // `FV_DATA`, else `../shared/data` beside the repository (CI lays it there); missing = fail.
+    let d = match std::env::var("FV_DATA") {
+        Ok(d) => std::path::PathBuf::from(d),
+        Err(_) => Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data"),
+    };
+    let p = d.join("ct-head/ct-head.raw");
+    assert!(p.is_file(), "shared data not found: {} (set FV_DATA to the shared/data folder)", p.display());
     let o = RawOptions { spacing: Some([0.9570312, 0.9570312, 1.5]), ..opts([256, 256, 108], Dtype::I16) };
     let mut r = open(&p, &o).unwrap();
     let mut plane = vec![0f32; 256 * 256];

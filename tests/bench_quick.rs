@@ -116,12 +116,23 @@ fn quick_tiny_suite_structure_and_known_bounds() {
         assert!(sa[sc]["pareto_rms"]["fourier_on_front"].is_boolean());
     }
 
-    // 7: the real binaries were measured
+    // 7: the real binaries were measured, and every run stayed within its --mem (BENCHMARKS)
     let mem = &e["memory"]["result"];
     for row in mem["by_size"].as_array().unwrap() {
         assert_eq!(row["prep"]["ok"], true, "{row}");
         assert_eq!(row["render"]["ok"], true, "{row}");
         assert!(row["prep"]["peak_rss_bytes"].as_u64().unwrap() > 0);
+    }
+    let budgets = mem["by_budget"].as_array().unwrap();
+    assert!(!budgets.is_empty());
+    for row in budgets {
+        let limit = num(&row["mem_mib"], "mem_mib") * 1048576.0;
+        for tool in ["prep", "render"] {
+            assert_eq!(row[tool]["ok"], true, "{tool} at --mem {}: {row}", row["mem"]);
+            let peak = num(&row[tool]["peak_rss_bytes"], "peak");
+            assert!(peak > 0.0 && peak <= limit, "{tool} at --mem {}: peak RSS {peak} B", row["mem"]);
+            assert_eq!(row[format!("{tool}_within_budget")], true, "{row}");
+        }
     }
 
     // 8: stability figures with known bounds
@@ -220,4 +231,32 @@ fn small_dimension_with_border_renders() {
     assert!(img.ch.iter().all(|c| c.iter().all(|v| v.is_finite())));
     assert_eq!(rp.slice_count(), 1, "one resampled slice lies exactly on the one-sample axis");
     assert!(img.ch[3].iter().sum::<f32>() > 0.0, "the one-sample slab is drawn");
+}
+
+/// BENCHMARKS, experiment 3 (full suite, the sizes the document reports): the Fourier
+/// (derivative-theorem) normals have the lowest mean error of all resamplers in every case (ρ_ml and
+/// ρ_mlext, border 0 and 1), and a one-voxel border lowers the Fourier error on both. The angles are
+/// deterministic; the run takes about a minute of CPU.
+#[test]
+fn gradient_accuracy_full_suite_as_documented() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_fv-bench"))
+        .args(["--suite", "full", "--only", "3", "-o"])
+        .arg(dir.path())
+        .output()
+        .expect("run fv-bench");
+    assert!(out.status.success(), "fv-bench failed:\n{}", String::from_utf8_lossy(&out.stderr));
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("results.json")).unwrap()).unwrap();
+    let g = &v["experiments"]["gradient_accuracy"]["result"]["results"];
+    let mean = |ds: &str, b: &str, m: &str| num(&g[ds][b][m]["mean_deg"], "mean angle");
+    for ds in ["rho_ml", "rho_mlext"] {
+        for b in ["border0", "border1"] {
+            let f = mean(ds, b, "fourier");
+            for m in ["linear", "catmull-rom", "bspline", "cubic-4ef"] {
+                assert!(f < mean(ds, b, m), "{ds} {b}: fourier {f}° is not below {m} {}°", mean(ds, b, m));
+            }
+            assert_eq!(g[ds][b]["lowest_mean"], "fourier", "{ds} {b}");
+        }
+        assert!(mean(ds, "border1", "fourier") < mean(ds, "border0", "fourier"), "{ds}: border 1 helps Fourier");
+    }
 }

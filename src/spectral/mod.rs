@@ -4,6 +4,7 @@
 //! what a caller asks for.
 
 pub mod czt;
+pub mod es;
 pub mod naive;
 pub mod slice2d;
 pub mod window2d;

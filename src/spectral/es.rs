@@ -218,7 +218,7 @@ mod tests {
     fn evaluates_the_interpolant_at_arbitrary_points() {
         let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(11);
         for n in [1usize, 2, 3, 4, 5, 7, 8, 13, 16, 41, 64] {
-            for (w, sigma) in [(7usize, 2.0f64), (6, 2.5), (5, 4.0), (8, 2.0)] {
+            for (w, sigma) in [(7usize, 2.0f64), (6, 2.5), (5, 4.0), (8, 2.0), (8, 1.5), (8, 1.25)] {
                 let m = crate::spectral::next_smooth((sigma * n as f64).ceil() as usize);
                 let k = EsKernel::new(w, m as f64 / n as f64).unwrap();
                 let c: Vec<C64> = (0..n).map(|_| C64::new(r.gen_range(-1.0..1.0), r.gen_range(-1.0..1.0))).collect();
@@ -239,8 +239,11 @@ mod tests {
                     }
                     worst = worst.max((s - naive::interpolant(&c, t)).norm() / scale);
                 }
-                // measured worst cases ×3 (relative to Σ|c|/N): 7 taps at σ = 2 reach 7e-7, 8 taps 2.5e-7
+                // measured worst cases ×3 (relative to Σ|c|/N): 7 taps at σ = 2 reach 7e-7; 8 taps 2.1e-7 at σ = 2,
+                // 1.6e-6 at σ = 1.5, 2.3e-5 at σ = 1.25
                 let bound = match w {
+                    8 if sigma < 1.4 => 1e-4,
+                    8 if sigma < 1.9 => 5e-6,
                     8 => 1e-6,
                     7 => 2e-6,
                     6 => 1e-5,

@@ -97,6 +97,9 @@ pub struct SlicePlan {
     col_len: usize,
     row_len: usize,
     scratch_len: usize,
+    /// Optional real even factors per signed frequency (index k + n/2) along fast and slow,
+    /// multiplied into every field (the deapodization of a kernel evaluation, `spectral::es`).
+    axis_factors: Option<[Vec<f64>; 2]>,
 }
 
 fn bad(what: impl Into<String>) -> Error {
@@ -222,7 +225,25 @@ impl SlicePlan {
             col_len,
             row_len,
             scratch_len,
+            axis_factors: None,
         })
+    }
+
+    /// The same plan with a real even factor f(k) per signed frequency on each axis (`fast[k +
+    /// n_fast/2]`, `slow[k + n_slow/2]`, so lengths n_fast/2·2 + 1 and n_slow/2·2 + 1) applied to
+    /// every field: the output becomes the inverse transform of f_fast(k_f)·f_slow(k_s)·X. Errors on
+    /// wrong lengths or non-finite values.
+    pub fn with_axis_factors(mut self, fast: Vec<f64>, slow: Vec<f64>) -> Result<Self> {
+        for (name, v, n) in [("fast", &fast, self.spec.n_fast), ("slow", &slow, self.spec.n_slow)] {
+            if v.len() != 2 * (n / 2) + 1 {
+                return Err(bad(format!("{name} factors: {} values for an axis of {n}", v.len())));
+            }
+            if !v.iter().all(|x| x.is_finite()) {
+                return Err(bad(format!("{name} factors are not finite")));
+            }
+        }
+        self.axis_factors = Some([fast, slow]);
+        Ok(self)
     }
 
     pub fn spec(&self) -> SliceSpec {
@@ -325,13 +346,16 @@ impl SlicePlan {
 
         // per-entry factors: [plain | with derivative], weight included (f64 → f32 once)
         let c32 = |z: C64| C32::new(z.re as f32, z.im as f32);
+        let axis = |a: usize, k: i64, n: usize| -> f64 {
+            self.axis_factors.as_ref().map_or(1.0, |f| f[a][(k + (n / 2) as i64) as usize])
+        };
         for (j, en) in self.map_fast.iter().enumerate() {
-            let p = shift_phase(shift_fast, en.k, sp.m_fast) * en.w as f64;
+            let p = shift_phase(shift_fast, en.k, sp.m_fast) * (en.w as f64 * axis(0, en.k, sp.n_fast));
             ff[j] = c32(p);
             ff[nfm + j] = c32(p * deriv_factor(en.k, sp.n_fast));
         }
         for (j, en) in self.map_slow.iter().enumerate() {
-            let p = shift_phase(shift_slow, en.k, sp.m_slow) * en.w as f64;
+            let p = shift_phase(shift_slow, en.k, sp.m_slow) * (en.w as f64 * axis(1, en.k, sp.n_slow));
             fs[j] = c32(p);
             fs[nsm + j] = c32(p * deriv_factor(en.k, sp.n_slow));
         }

@@ -6,6 +6,7 @@
 pub mod czt;
 pub mod es;
 pub mod naive;
+pub mod points;
 pub mod slice2d;
 pub mod window2d;
 

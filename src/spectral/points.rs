@@ -1,0 +1,203 @@
+//! Evaluation of a band-limited real slice at arbitrary points (the image-space slice evaluation of
+//! the exact image, #10): an oversampled grid from the deapodized half-spectrum (zero padding with
+//! the 1/φ̂ factors of [`EsKernel`], `spectral::slice2d`), then the kernel's w × w taps around each
+//! point (`spectral::es`, NUMERICS §4/§5 conventions).
+//!
+//! Consumes the slice's half-spectrum `[n_slow][n_fast/2+1]` (and the ∂K spectrum when asked for)
+//! and produces grid fields on `m_fast × m_slow` points (m = ⌈σn⌉ made smooth); a point at stored
+//! coordinates (t_f, t_s) then reads grid coordinates (t_f·m_f/n_f, t_s·m_s/n_s), periodically. The
+//! density, its derivatives per stored sample along fast and slow (separate grids by the derivative
+//! theorem, so they are as exact as the density) and e are all interpolated with the same taps.
+//! Accuracy (relative to the slice's scale): ≤ 6e-6 with 8 taps at σ = 1.5, ≤ 6e-7 at σ = 2
+//! (tests below, and `es` tests in 1D).
+
+use super::es::{EsKernel, LANES};
+use super::next_smooth;
+use super::slice2d::{SliceFields, SliceOut, SlicePlan, SliceSpec};
+use crate::{Error, Result, C32};
+
+/// Stored sizes, oversampling and kernel width of a view's slices.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PointSpec {
+    pub n_fast: usize,
+    pub n_slow: usize,
+    /// Minimum oversampling (grid points per stored sample), ≥ 1.25.
+    pub sigma: f64,
+    /// Kernel taps per axis, 2..=8.
+    pub width: usize,
+}
+
+/// The per-view plan: grid sizes, kernels per axis and the grid transform.
+pub struct PointPlan {
+    spec: PointSpec,
+    m: [usize; 2],
+    /// grid points per stored sample, exactly m/n per axis
+    rate: [f64; 2],
+    kernel: [EsKernel; 2],
+    grid: SlicePlan,
+}
+
+/// The taps of one point: first grid index and weights per axis.
+#[derive(Clone, Copy, Debug)]
+pub struct Taps {
+    pub q: [i64; 2],
+    pub w: [[f32; LANES]; 2],
+}
+
+impl PointPlan {
+    pub fn new(spec: PointSpec, fields: SliceFields) -> Result<PointPlan> {
+        if spec.n_fast == 0 || spec.n_slow == 0 {
+            return Err(Error::invalid("<point evaluation>", "empty slice"));
+        }
+        let m = [spec.n_fast, spec.n_slow].map(|n| next_smooth(((spec.sigma * n as f64) - 1e-9).ceil().max(1.0) as usize));
+        let rate = [m[0] as f64 / spec.n_fast as f64, m[1] as f64 / spec.n_slow as f64];
+        let kernel = [EsKernel::new(spec.width, rate[0])?, EsKernel::new(spec.width, rate[1])?];
+        let grid = SlicePlan::new(SliceSpec { n_fast: spec.n_fast, n_slow: spec.n_slow, m_fast: m[0], m_slow: m[1] }, fields)?
+            .with_axis_factors(kernel[0].deapodization(spec.n_fast, m[0]), kernel[1].deapodization(spec.n_slow, m[1]))?;
+        Ok(PointPlan { spec, m, rate, kernel, grid })
+    }
+
+    pub fn spec(&self) -> PointSpec {
+        self.spec
+    }
+
+    /// Grid size (fast, slow).
+    pub fn grid_size(&self) -> [usize; 2] {
+        self.m
+    }
+
+    pub fn scratch_len(&self) -> usize {
+        self.grid.scratch_len()
+    }
+
+    /// Grid rows whose values a point at stored slow coordinate `t` reads (periodic: mod m_slow).
+    pub fn rows_of(&self, t: f64) -> std::ops::Range<i64> {
+        let tau = t * self.rate[1];
+        let q0 = (tau - self.spec.width as f64 / 2.0).floor() as i64 + 1;
+        q0..q0 + self.spec.width as i64
+    }
+
+    /// The grid fields for the rows marked in `mask` (length m_slow; unmarked rows are left
+    /// unspecified), `scale` as SlicePlan's (1/(N_x N_y N_z) gives the volume's values).
+    pub fn grid(
+        &self,
+        d: &[C32],
+        e: Option<&[C32]>,
+        mask: &[bool],
+        scale: f32,
+        out: &mut SliceOut,
+        scratch: &mut [C32],
+    ) -> Result<()> {
+        self.grid.execute_masked(d, e, 0.0, 0.0, 0..self.m[1], Some(mask), scale, out, scratch)
+    }
+
+    /// The taps of the point at stored coordinates (t_fast, t_slow).
+    #[inline]
+    pub fn taps(&self, t_fast: f64, t_slow: f64) -> Taps {
+        let (qf, wf) = self.kernel[0].weights(t_fast * self.rate[0]);
+        let (qs, ws) = self.kernel[1].weights(t_slow * self.rate[1]);
+        Taps { q: [qf, qs], w: [wf, ws] }
+    }
+
+    /// Σ w_s[b]·w_f[a]·grid[(q_s + b) mod m_s][(q_f + a) mod m_f] for one grid field `[m_s][m_f]`.
+    #[inline]
+    pub fn interpolate(&self, field: &[f32], t: &Taps) -> f32 {
+        let (mf, ms) = (self.m[0] as i64, self.m[1] as i64);
+        let w = self.spec.width;
+        let mut acc = [0.0f32; LANES];
+        if t.q[0] >= 0 && t.q[0] + LANES as i64 <= mf {
+            let c0 = t.q[0] as usize;
+            for b in 0..w {
+                let row = (t.q[1] + b as i64).rem_euclid(ms) as usize * self.m[0];
+                let r = &field[row + c0..row + c0 + LANES];
+                let wb = t.w[1][b];
+                for a in 0..LANES {
+                    acc[a] += wb * r[a];
+                }
+            }
+        } else {
+            for b in 0..w {
+                let row = (t.q[1] + b as i64).rem_euclid(ms) as usize * self.m[0];
+                let wb = t.w[1][b];
+                for (a, v) in acc.iter_mut().enumerate().take(w) {
+                    *v += wb * field[row + (t.q[0] + a as i64).rem_euclid(mf) as usize];
+                }
+            }
+        }
+        let mut s = 0.0f32;
+        for a in 0..LANES {
+            s += acc[a] * t.w[0][a];
+        }
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::spectral::naive;
+    use crate::C64;
+    use rand::{Rng, SeedableRng};
+
+    /// Random real slice [s][f] → (full f64 spectrum, f fastest; half C32 spectrum [s][f/2+1]).
+    fn random_slice(nf: usize, ns: usize, r: &mut impl Rng) -> (Vec<C64>, Vec<C32>) {
+        let x: Vec<f64> = (0..nf * ns).map(|_| r.gen_range(-1.0..1.0)).collect();
+        let full = naive::rdft2(&x, [nf, ns]);
+        let hf = nf / 2 + 1;
+        let half = (0..ns)
+            .flat_map(|s| (0..hf).map(move |f| (s, f)))
+            .map(|(s, f)| C32::new(full[f + nf * s].re as f32, full[f + nf * s].im as f32))
+            .collect();
+        (full, half)
+    }
+
+    /// Every field at random points (inside and outside one period) against the exact interpolant
+    /// and its derivatives, on sizes 1, 2, odd, even and prime, for both kernels the renderer uses.
+    #[test]
+    fn matches_the_exact_interpolant_at_random_points() {
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let all = SliceFields { d: true, d_fast: true, d_slow: true, e: true };
+        for (nf, ns) in [(1usize, 1usize), (2, 2), (1, 7), (3, 5), (8, 4), (13, 16), (41, 41), (64, 37)] {
+            for (sigma, width, tol) in [(1.5, 8, 6e-6), (2.0, 8, 6e-7)] {
+                let (full_d, half_d) = random_slice(nf, ns, &mut r);
+                let (full_e, half_e) = random_slice(nf, ns, &mut r);
+                let plan = PointPlan::new(PointSpec { n_fast: nf, n_slow: ns, sigma, width }, all).unwrap();
+                let [mf, ms] = plan.grid_size();
+                let mut scratch = vec![C32::new(f32::NAN, 7.0); plan.scratch_len()];
+                let mut g = SliceOut::default();
+                plan.grid(&half_d, Some(&half_e), &vec![true; ms], 1.0 / (nf * ns) as f32, &mut g, &mut scratch).unwrap();
+                assert_eq!(g.d.len(), mf * ms);
+                let scale: f64 = 1.0; // random data in [−1, 1]
+                let mut worst = [0.0f64; 4];
+                for _ in 0..300 {
+                    let t = [r.gen_range(-1.5 * nf as f64..2.5 * nf as f64), r.gen_range(-1.5 * ns as f64..2.5 * ns as f64)];
+                    let tp = plan.taps(t[0], t[1]);
+                    let got = [&g.d, &g.d_fast, &g.d_slow, &g.e].map(|f| plan.interpolate(f, &tp) as f64);
+                    let want = [
+                        naive::interpolant_nd(&full_d, &[nf, ns], &t, &[false, false]).re,
+                        naive::interpolant_nd(&full_d, &[nf, ns], &t, &[true, false]).re,
+                        naive::interpolant_nd(&full_d, &[nf, ns], &t, &[false, true]).re,
+                        naive::interpolant_nd(&full_e, &[nf, ns], &t, &[false, false]).re,
+                    ];
+                    for c in 0..4 {
+                        // derivatives scale with the frequency: relative to 2π·max(n)/2 per sample
+                        let s = if c == 1 || c == 2 { std::f64::consts::PI * nf.max(ns) as f64 } else { scale };
+                        worst[c] = worst[c].max((got[c] - want[c]).abs() / s.max(1.0));
+                    }
+                }
+                for c in 0..4 {
+                    assert!(worst[c] < tol, "{nf}×{ns} σ {sigma}: field {c} error {:.2e}", worst[c]);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn rows_of_covers_the_taps() {
+        let plan = PointPlan::new(PointSpec { n_fast: 9, n_slow: 10, sigma: 2.0, width: 8 }, SliceFields { d: true, ..Default::default() }).unwrap();
+        for t in [-3.2, 0.0, 0.49, 5.5, 9.99] {
+            let tp = plan.taps(1.0, t);
+            assert_eq!(plan.rows_of(t), tp.q[1]..tp.q[1] + 8);
+        }
+    }
+}

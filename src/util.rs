@@ -272,3 +272,9 @@ pub fn parse_cli<T: clap::Parser>() -> Result<Option<T>> {
         }
     }
 }
+
+/// The worker threads of the current rayon pool ("all cores" outside any pool): what a caller
+/// that does not choose a thread count passes to the plans.
+pub fn all_threads() -> usize {
+    rayon::current_num_threads().max(1)
+}

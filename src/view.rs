@@ -1,11 +1,19 @@
-//! The orthographic camera (the contract tests and users rely on). Consumes the view options and the
-//! volume's geometry; produces a [`Camera`] that maps image pixels to world-space rays.
+//! The camera (the contract tests and users rely on). Consumes the view options and the volume's
+//! geometry; produces a [`Camera`] that maps image pixels to world-space rays.
 //!
 //! Contract: voxel (i,j,k) of the original volume has its centre at world point (i·s_x, j·s_y, k·s_z);
 //! C is the centre of the box spanned by the voxel centres (or `--center`); right r = normalize(d × up),
-//! true up u = r × d; pixel (p_x, p_y), p_y = 0 the top row, is the ray through
-//! C + ((p_x + 0.5 − W/2)/Z)·s·r + ((H/2 − p_y − 0.5)/Z)·s·u along d, with Z the zoom (pixels per
-//! voxel) and s the smallest spacing.
+//! true up u = r × d; pixel (p_x, p_y), p_y = 0 the top row, has the image-plane point
+//! P = C + ((p_x + 0.5 − W/2)/Z)·s·r + ((H/2 − p_y − 0.5)/Z)·s·u, with Z the zoom (pixels per voxel)
+//! and s the smallest spacing.
+//! - Orthographic: the ray through P along d; depth = signed distance along d from the plane through C.
+//! - Perspective (`--perspective FOV`, the vertical field of view): the eye E = C − D·d with
+//!   D = (H·s/(2Z)) / tan(FOV/2), so that the image plane through C spans the field of view; the ray
+//!   of a pixel starts at E with direction normalize(P − E); depth = distance from E along the ray.
+//!   `--eye X,Y,Z` places the eye instead: d = normalize(C − E), D = |C − E|, and the field of view
+//!   follows from D, the zoom and the image size.
+//! Only the box spanned by the voxel centres contributes (and, in perspective, only what lies in
+//! front of the eye).
 
 use crate::{Error, Result};
 use glam::DVec3;
@@ -38,6 +46,20 @@ impl VolumeBox {
     }
 }
 
+/// How rays leave the camera.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Projection {
+    Orthographic,
+    /// Vertical field of view in degrees (0 < FOV < 180); the eye sits behind C along −d.
+    Perspective {
+        fov_deg: f64,
+    },
+    /// The eye at a world point; the view direction is from the eye to C (`dir` is ignored).
+    Eye {
+        eye: [f64; 3],
+    },
+}
+
 /// What the user asked for (already parsed).
 #[derive(Clone, Debug, PartialEq)]
 pub struct ViewSpec {
@@ -49,8 +71,10 @@ pub struct ViewSpec {
     pub center: Option<[f64; 3]>,
     /// Pixels per voxel of the smallest spacing.
     pub zoom: f64,
-    /// Image size; None = the smallest image holding the whole box.
+    /// Image size; None = the smallest image holding the whole box (in perspective: the same
+    /// size as the orthographic view, i.e. the box's section through C fits).
     pub size: Option<[usize; 2]>,
+    pub projection: Projection,
 }
 
 impl ViewSpec {
@@ -88,6 +112,8 @@ pub struct Camera {
     pub s: f64,
     pub width: usize,
     pub height: usize,
+    /// The eye, for a perspective camera.
+    pub eye: Option<DVec3>,
 }
 
 /// Largest image side we accept (keeps every pixel count far from overflow).
@@ -95,11 +121,41 @@ pub const MAX_IMAGE_SIDE: usize = 1 << 15;
 
 impl Camera {
     pub fn new(spec: &ViewSpec, vol: &VolumeBox) -> Result<Camera> {
-        let d = DVec3::from_array(spec.dir);
+        let c = match spec.center {
+            Some(c) => {
+                let c = DVec3::from_array(c);
+                if !c.is_finite() {
+                    return Err(Error::usage("--center must be finite"));
+                }
+                c
+            }
+            None => vol.center(),
+        };
+        let d = match spec.projection {
+            Projection::Eye { eye } => {
+                let e = DVec3::from_array(eye);
+                if !e.is_finite() {
+                    return Err(Error::usage(format!("--eye {eye:?} must be finite")));
+                }
+                let v = c - e;
+                if !(v.length() > 1e-9 * (1.0 + c.length())) {
+                    return Err(Error::usage("--eye must differ from the look-at point (--center)"));
+                }
+                v
+            }
+            _ => DVec3::from_array(spec.dir),
+        };
         if !d.is_finite() || d.length() < 1e-12 {
             return Err(Error::usage(format!("--view-dir {:?} must be a finite non-zero vector", spec.dir)));
         }
         let d = d.normalize();
+        if let Projection::Perspective { fov_deg } = spec.projection {
+            if !(fov_deg.is_finite() && fov_deg > 0.0 && fov_deg < 180.0) {
+                return Err(Error::usage(format!(
+                    "--perspective {fov_deg} must be a field of view in (0, 180) degrees"
+                )));
+            }
+        }
         if !(spec.zoom.is_finite() && spec.zoom > 0.0) {
             return Err(Error::usage(format!("--zoom {} must be a positive number", spec.zoom)));
         }
@@ -119,16 +175,6 @@ impl Camera {
         }
         let r = rc.normalize();
         let u = r.cross(d);
-        let c = match spec.center {
-            Some(c) => {
-                let c = DVec3::from_array(c);
-                if !c.is_finite() {
-                    return Err(Error::usage("--center must be finite"));
-                }
-                c
-            }
-            None => vol.center(),
-        };
         let s = vol.min_spacing();
         let (width, height) = match spec.size {
             Some([w, h]) => (w, h),
@@ -161,7 +207,33 @@ impl Camera {
                 "image size {width}x{height} exceeds {MAX_IMAGE_SIDE} pixels per side; lower --zoom or give --size"
             )));
         }
-        Ok(Camera { d, r, u, c, zoom: spec.zoom, s, width, height })
+        let eye = match spec.projection {
+            Projection::Orthographic => None,
+            Projection::Perspective { fov_deg } => {
+                let dist = (height as f64 * s / (2.0 * spec.zoom)) / (0.5 * fov_deg.to_radians()).tan();
+                Some(c - dist * d)
+            }
+            Projection::Eye { eye } => Some(DVec3::from_array(eye)),
+        };
+        Ok(Camera { d, r, u, c, zoom: spec.zoom, s, width, height, eye })
+    }
+
+    /// The ray of image position (x, y) (pixel centres at p + 0.5): its origin (the image-plane point
+    /// for orthographic views, the eye in perspective) and its unnormalised direction (d, or P − E).
+    pub fn ray(&self, x: f64, y: f64) -> (DVec3, DVec3) {
+        let p = self.plane_point(x, y);
+        match self.eye {
+            None => (p, self.d),
+            Some(e) => (e, p - e),
+        }
+    }
+
+    /// The vertical field of view in degrees of a perspective camera.
+    pub fn fov_deg(&self) -> Option<f64> {
+        self.eye.map(|e| {
+            let dist = (self.c - e).dot(self.d);
+            2.0 * ((self.height as f64 * self.s / (2.0 * self.zoom)) / dist).atan().to_degrees()
+        })
     }
 
     /// World point on the image plane through C for the image position (x, y) in pixel units, where
@@ -172,9 +244,13 @@ impl Camera {
             + ((self.height as f64 / 2.0 - y) / self.zoom) * self.s * self.u
     }
 
-    /// Depth of a world point: signed distance along d from the image plane through C.
+    /// Depth of a world point: orthographic, the signed distance along d from the image plane
+    /// through C; perspective, the distance from the eye.
     pub fn depth(&self, p: DVec3) -> f64 {
-        (p - self.c).dot(self.d)
+        match self.eye {
+            None => (p - self.c).dot(self.d),
+            Some(e) => (p - e).length(),
+        }
     }
 }
 
@@ -187,7 +263,8 @@ mod tests {
     #[test]
     fn basis_is_right_handed_and_orthonormal() {
         for dir in [[1.0, 1.0, 1.0], [0.0, 0.0, -1.0], [0.3, -2.0, 0.1], [0.0, 0.0, 1.0]] {
-            let spec = ViewSpec { dir, up: None, center: None, zoom: 1.0, size: None };
+            let spec =
+                ViewSpec { dir, up: None, center: None, zoom: 1.0, size: None, projection: Projection::Orthographic };
             let c = Camera::new(&spec, &vol()).unwrap();
             assert!((c.r.dot(c.u)).abs() < 1e-12 && (c.r.dot(c.d)).abs() < 1e-12);
             assert!((c.r.cross(c.u) - (-c.d)).length() < 1e-12, "r × u = −d (camera looks along d)");
@@ -195,7 +272,14 @@ mod tests {
     }
     #[test]
     fn centre_pixel_ray_passes_through_c() {
-        let spec = ViewSpec { dir: [0.0, 1.0, 0.0], up: None, center: None, zoom: 2.0, size: Some([10, 6]) };
+        let spec = ViewSpec {
+            dir: [0.0, 1.0, 0.0],
+            up: None,
+            center: None,
+            zoom: 2.0,
+            size: Some([10, 6]),
+            projection: Projection::Orthographic,
+        };
         let c = Camera::new(&spec, &vol()).unwrap();
         assert!((c.plane_point(5.0, 3.0) - c.c).length() < 1e-12);
         // one pixel right moves s/Z along r; y grows downwards
@@ -206,7 +290,14 @@ mod tests {
     }
     #[test]
     fn default_size_holds_box() {
-        let spec = ViewSpec { dir: [1.0, 0.0, 0.0], up: None, center: None, zoom: 1.0, size: None };
+        let spec = ViewSpec {
+            dir: [1.0, 0.0, 0.0],
+            up: None,
+            center: None,
+            zoom: 1.0,
+            size: None,
+            projection: Projection::Orthographic,
+        };
         let c = Camera::new(&spec, &vol()).unwrap();
         // box 40 (y) × 79 (z) voxels: pixel centres must reach ±20, ±39.5
         assert!(c.width as f64 >= 41.0 && c.height as f64 >= 80.0);
@@ -214,7 +305,14 @@ mod tests {
     }
     #[test]
     fn bad_options() {
-        let mut spec = ViewSpec { dir: [0.0, 0.0, 0.0], up: None, center: None, zoom: 1.0, size: None };
+        let mut spec = ViewSpec {
+            dir: [0.0, 0.0, 0.0],
+            up: None,
+            center: None,
+            zoom: 1.0,
+            size: None,
+            projection: Projection::Orthographic,
+        };
         assert!(Camera::new(&spec, &vol()).is_err());
         spec.dir = [1.0, 0.0, 0.0];
         spec.zoom = 0.0;

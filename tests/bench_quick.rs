@@ -207,17 +207,25 @@ fn small_dimension_with_border_renders() {
     let h = fvs.header();
     let geom = fv::factor::StoredGeom::from(h);
     let opts = RenderOptions {
-        view: fv::view::ViewSpec { dir: [0.4, -0.3, 1.0], up: None, center: None, zoom: 2.0, size: Some([40, 40]) },
+        view: fv::view::ViewSpec {
+            dir: [0.4, -0.3, 1.0],
+            up: None,
+            center: None,
+            zoom: 2.0,
+            size: Some([40, 40]),
+            projection: fv::view::Projection::Orthographic,
+        },
         step: 0.5,
         iso: None,
         shading: true,
         aov_normal: true,
         aov_depth: true,
         resampler: Resampler::Fourier,
+        warp: fv::plan::Warp::Cubic4ef,
         zoom_in: ZoomIn::Slices,
         slice_eval: SliceEval::Auto,
         mem: 1 << 30,
-        threads: 0,
+        threads: fv::util::all_threads(),
     };
     let rp = RenderPlan::new(&geom, &opts).unwrap();
     let look = fv::render::Appearance {

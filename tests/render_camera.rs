@@ -89,17 +89,25 @@ fn iso_depth_matches_an_independent_ray_caster() {
     ];
     for v in views {
         let o = RenderOptions {
-            view: ViewSpec { dir: v, up: None, center: None, zoom: 2.0, size: None },
+            view: ViewSpec {
+                dir: v,
+                up: None,
+                center: None,
+                zoom: 2.0,
+                size: None,
+                projection: fv::view::Projection::Orthographic,
+            },
             step: 0.05,
             iso: Some(iso),
             shading: false,
             aov_normal: false,
             aov_depth: true,
             resampler: Resampler::Fourier,
+            warp: fv::plan::Warp::Cubic4ef,
             zoom_in: ZoomIn::Slices,
             slice_eval: SliceEval::Auto,
             mem: 1 << 30,
-            threads: 0,
+            threads: fv::util::all_threads(),
         };
         let plan = RenderPlan::new(&geom, &o).unwrap();
         let look = Appearance {
@@ -119,7 +127,7 @@ fn iso_depth_matches_an_independent_ray_caster() {
                 if !all_hit {
                     continue;
                 }
-                let Some(t) = first_hit(&field, &plan.cam, px as f64 + 0.5, py as f64 + 0.5, iso, dims, sp) else {
+                let Some(t) = first_hit(&field, &plan.cam(), px as f64 + 0.5, py as f64 + 0.5, iso, dims, sp) else {
                     continue;
                 };
                 // depth of the ray point at parameter t: (o + t d − C)·d = t
@@ -130,7 +138,7 @@ fn iso_depth_matches_an_independent_ray_caster() {
         errs.sort_by(|a, b| a.partial_cmp(b).unwrap());
         let median = errs[errs.len() / 2];
         let worst = errs[0].abs().max(errs[errs.len() - 1].abs());
-        assert!(worst < 0.02, "view {v:?} (K = {}): depth error up to {worst}", plan.k_axis);
-        assert!(median.abs() < 0.005, "view {v:?} (K = {}): median depth error {median}", plan.k_axis);
+        assert!(worst < 0.02, "view {v:?} (K = {}): depth error up to {worst}", plan.k_axis());
+        assert!(median.abs() < 0.005, "view {v:?} (K = {}): median depth error {median}", plan.k_axis());
     }
 }

@@ -13,17 +13,25 @@ use fv::view::ViewSpec;
 
 fn opts(dir: [f64; 3], zoom: f64, step: f64) -> RenderOptions {
     RenderOptions {
-        view: ViewSpec { dir, up: None, center: None, zoom, size: None },
+        view: ViewSpec {
+            dir,
+            up: None,
+            center: None,
+            zoom,
+            size: None,
+            projection: fv::view::Projection::Orthographic,
+        },
         step,
         iso: None,
         shading: true,
         aov_normal: true,
         aov_depth: false,
         resampler: Resampler::Fourier,
+        warp: fv::plan::Warp::Cubic4ef,
         zoom_in: ZoomIn::Slices,
         slice_eval: SliceEval::Auto,
         mem: 1 << 30,
-        threads: 0,
+        threads: fv::util::all_threads(),
     }
 }
 
@@ -85,8 +93,8 @@ fn bandlimited_matches_exact_function_on_every_axis() {
         // measured 6.3e-6). `-- --nocapture` prints the figures.
         for c in 0..7 {
             let (d, tol) = (max_diff(&a, &b, c), if c < 4 { 1e-6 } else { 2e-5 });
-            eprintln!("view {v:?} (K = {}): channel {c} max diff {d:e}", plan.k_axis);
-            assert!(d < tol, "view {v:?} (K = {}): channel {c} differs by {d} (tolerance {tol})", plan.k_axis);
+            eprintln!("view {v:?} (K = {}): channel {c} max diff {d:e}", plan.k_axis());
+            assert!(d < tol, "view {v:?} (K = {}): channel {c} differs by {d} (tolerance {tol})", plan.k_axis());
         }
     }
 }
@@ -127,11 +135,13 @@ fn identical_for_any_threads_and_memory() {
             o.slice_eval = eval;
             o.threads = threads;
             o.mem = mem;
-            let mut plan = RenderPlan::new(&geom, &o).unwrap();
             if mem < 1 << 30 {
-                // as when the budget is too small for the store: the same data through a scratch file
-                plan.memory.slices_in_ram = false;
+                // a budget too small for the K-stage output in RAM: the same data through a scratch file
+                let big = RenderPlan::new(&geom, &o).unwrap();
+                o.mem = big.memory().phases[1].total() - big.k_stage().store_bytes() / 2;
             }
+            let plan = RenderPlan::new(&geom, &o).unwrap();
+            assert_eq!(plan.k_stage().in_ram(), mem >= 1 << 30, "{}", plan.describe());
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
             let (img, _) = pool.install(|| render::render_file(&fvs, &plan, &look(range), dir.path(), true)).unwrap();
             results.push(img);
@@ -172,7 +182,7 @@ fn continuous_across_principal_axis_switch() {
         o.view.size = Some([120, 120]);
         let plan = RenderPlan::new(&geom, &o).unwrap();
         let (img, _) = render::render_file(&fvs, &plan, &l, dir.path(), true).unwrap();
-        (plan.k_axis, img)
+        (plan.k_axis(), img)
     };
     let mean_diff = |a: &Planes, b: &Planes| {
         let n = a.ch[0].len() as f32;
@@ -244,9 +254,10 @@ fn zoomed_window_by_chirp_z_matches_exact_and_zero_padding() {
                 (plan, img)
             };
             let (plan, czt) = run(SliceEval::ChirpZ, [40, 36]);
-            assert_eq!(plan.slice_eval, SliceEval::ChirpZ);
+            assert_eq!(plan.zoomed().unwrap().eval, SliceEval::ChirpZ);
             assert!(
-                plan.inter_w < plan.inter_full[0] && plan.inter_h < plan.inter_full[1],
+                plan.warp_layout().unwrap().size[0] < plan.warp_layout().unwrap().full[0]
+                    && plan.warp_layout().unwrap().size[1] < plan.warp_layout().unwrap().full[1],
                 "view {v:?}: the intermediate image is a window"
             );
             let (_, pad) = run(SliceEval::ZeroPad, [40, 36]);
@@ -286,11 +297,12 @@ fn plan_chooses_the_slice_evaluation_by_cost() {
     let mut o = opts([1.0, 0.7, 0.5], 8.0, 1.0);
     o.view.size = Some([256, 256]);
     let p = RenderPlan::new(&geom, &o).unwrap();
-    assert_eq!(p.slice_eval, SliceEval::ChirpZ, "{}", p.describe());
-    assert!(p.inter_w < 600 && p.inter_h < 600, "window {}×{}", p.inter_w, p.inter_h);
+    assert_eq!(p.zoomed().unwrap().eval, SliceEval::ChirpZ, "{}", p.describe());
+    let win = p.warp_layout().unwrap().size;
+    assert!(win[0] < 600 && win[1] < 600, "window {}×{}", win[0], win[1]);
     let o1 = opts([1.0, 0.7, 0.5], 1.0, 1.0);
     let p1 = RenderPlan::new(&geom, &o1).unwrap();
-    assert_eq!(p1.slice_eval, SliceEval::ZeroPad, "{}", p1.describe());
+    assert_eq!(p1.zoomed().unwrap().eval, SliceEval::ZeroPad, "{}", p1.describe());
     let mut o2 = opts([1.0, 0.7, 0.5], 0.5, 1.0);
     o2.slice_eval = SliceEval::ChirpZ;
     assert!(RenderPlan::new(&geom, &o2).is_err());
@@ -326,8 +338,8 @@ fn halved_axis_with_small_tiles_reads_what_it_needs() {
     let range = [h.value_min, h.value_max];
     for v in [[1.0, 0.2, 0.1], [-1.0, 0.3, -0.4], [1.0, -0.5, 0.6]] {
         let plan = RenderPlan::new(&geom, &opts(v, 2.0, 0.7)).unwrap();
-        assert_eq!(plan.k_axis, 0);
-        assert!(fv::render::kpencil::mirror_y0(10, plan.h_i, 3) > 0, "the split read is exercised");
+        assert_eq!(plan.k_axis(), 0);
+        assert!(fv::plan::kstage::mirror_y0(10, plan.samples().h_i(), 3) > 0, "the split read is exercised");
         let l = look(range);
         let (a, _) = render::render_file(&small, &plan, &l, dir.path(), true).unwrap();
         let (b, _) = render::render_file(&whole, &plan, &l, dir.path(), true).unwrap();
@@ -355,13 +367,22 @@ fn chirp_z_uses_the_exact_zoom() {
             o.view.size = Some([30, 28]);
             o.slice_eval = SliceEval::ChirpZ;
             let plan = RenderPlan::new(&geom, &o).unwrap();
-            let want = [5.3 * spacing[plan.perm[0]] / smin, 5.3 * spacing[plan.perm[1]] / smin];
+            let want = [5.3 * spacing[plan.perm()[0]] / smin, 5.3 * spacing[plan.perm()[1]] / smin];
             for t in 0..2 {
-                assert!((plan.zeta[t] - want[t]).abs() < 1e-12, "{:?} vs {want:?}\n{}", plan.zeta, plan.describe());
+                assert!(
+                    (plan.zoomed().unwrap().zeta[t] - want[t]).abs() < 1e-12,
+                    "{:?} vs {want:?}\n{}",
+                    plan.zoomed().unwrap().zeta,
+                    plan.describe()
+                );
             }
             o.slice_eval = SliceEval::ZeroPad;
             let pad = RenderPlan::new(&geom, &o).unwrap();
-            assert_ne!(pad.zeta, plan.zeta, "zero padding rounds the zoom to a padded length");
+            assert_ne!(
+                pad.zoomed().unwrap().zeta,
+                plan.zoomed().unwrap().zeta,
+                "zero padding rounds the zoom to a padded length"
+            );
             let (a, _) = render::render_file(&fvs, &plan, &l, dir.path(), true).unwrap();
             let (b, _) = render::render_field(&field, &plan, &l, range, true).unwrap();
             assert!(b.ch[3].iter().sum::<f32>() > 1.0);

@@ -69,6 +69,7 @@ fn run() -> fv::Result<()> {
                 center: None,
                 zoom: 2.0,
                 size: None,
+                projection: fv::view::Projection::Orthographic,
             },
             step: 0.5,
             iso,
@@ -76,10 +77,11 @@ fn run() -> fv::Result<()> {
             aov_normal: false,
             aov_depth: false,
             resampler: Resampler::Fourier,
+            warp: fv::plan::Warp::Exact,
             zoom_in: ZoomIn::Slices,
             slice_eval: SliceEval::Auto,
             mem: 512 << 20,
-            threads: 0,
+            threads: fv::util::all_threads(),
         };
         let plan = RenderPlan::new(&geom, &opts)?;
         let (img, rep) = render::render_file(&fvs, &plan, &look, &dir, false)?;
@@ -88,8 +90,8 @@ fn run() -> fv::Result<()> {
         eprintln!(
             "fv-demo: wrote {} ({}x{}; K stage {:.2}s, slices {:.2}s, warp {:.2}s)",
             out.display(),
-            plan.width,
-            plan.height,
+            plan.width(),
+            plan.height(),
             rep.seconds_k_stage,
             rep.seconds_slices,
             rep.seconds_warp

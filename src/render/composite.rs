@@ -1,10 +1,16 @@
-//! Compositing. Consumes, per resampled slice in front-to-back order, the real fields on the slice's
-//! padded pixel grid (density, and the stored-index derivatives ∂I, ∂J, ∂K when gradients are needed)
-//! with their placement in the intermediate image; produces the intermediate image: premultiplied
-//! RGBA plus iso state and AOV accumulators. Gradient → shading → transfer function → front-to-back
-//! "over" with the opacity corrected for the true step (NUMERICS §8). Each pixel sees the slices in plan
-//! order whatever the thread count, so the result is bit-identical for any `--threads`.
-//! Next stage: `render::warp`.
+//! Compositing. Consumes, per resampled slice in front-to-back order, the samples of the slice
+//! (density, and the stored-index derivatives ∂I, ∂J, ∂K when gradients are needed) at the pixels
+//! of the image being composited (the intermediate image of the 4EF path: a slice's zoomed grid
+//! placed at an offset, [`Compositor::composite`]; the final image of the exact path: one sample
+//! per pixel ray, `render::pixels`); produces premultiplied RGBA plus iso state and AOV
+//! accumulators. Gradient → shading → transfer function → front-to-back "over" with the opacity
+//! corrected for the true step (NUMERICS §8).
+//!
+//! Determinism: DVR slices are composited in fixed groups ([`crate::plan::GROUP`]) into a partial
+//! image that starts transparent, and partials are combined in plan order ([`Compositor::combine`]);
+//! a pixel whose accumulated opacity reached [`OPAQUE`] at a group boundary takes no later group.
+//! Iso mode keeps the first crossing, which does not depend on grouping. Each pixel sees the same
+//! operations in the same order whatever the thread count or the number of processes.
 
 use crate::plan::RenderPlan;
 use crate::render::shade::Shading;
@@ -12,16 +18,18 @@ use crate::render::tf::Lut;
 use glam::Vec3;
 use rayon::prelude::*;
 
-/// Accumulated opacity above which a pixel is finished (half an 8-bit LSB, NUMERICS §8).
-pub const OPAQUE: f32 = 1.0 - 1.0 / 510.0;
+/// Accumulated opacity above which a pixel is finished: what the rest of the ray could still add
+/// is below 1/4096 (a sixteenth of an 8-bit step; NUMERICS §8 bounds the change by 1 − OPAQUE).
+pub const OPAQUE: f32 = 1.0 - 1.0 / 4096.0;
 
-/// The fields of one slice, as the slice sources produce them: `[row][stride]` arrays for rows
+/// The fields of one slice on its zoomed grid (4EF path): `[row][stride]` arrays for rows
 /// `row0..row0+rows` of the padded slice grid, element `r·stride + (mf − col0)` for slice column mf.
-pub struct SliceFields<'a> {
+pub struct GridSamples<'a> {
     pub d: &'a [f32],
-    pub gi: &'a [f32],
-    pub gj: &'a [f32],
-    pub gk: &'a [f32],
+    /// ∂/∂I, ∂/∂J, ∂/∂K per stored sample (empty without gradients).
+    pub d_i: &'a [f32],
+    pub d_j: &'a [f32],
+    pub d_k: &'a [f32],
     pub stride: usize,
     pub col0: usize,
     pub row0: usize,
@@ -43,8 +51,8 @@ pub struct Compositor {
     /// World gradient = (gI·gx_scale[0], …) scattered into world axes perm.
     pub perm: [usize; 3],
     pub inv_spacing: [f32; 3],
+    /// The orthographic view direction (perspective rays bring their own).
     pub view_dir: Vec3,
-    pub step_ratio: f32,
     pub iso: Option<f32>,
     pub iso_rgb: [f32; 3],
     pub need_gradient: bool,
@@ -52,7 +60,7 @@ pub struct Compositor {
     pub aov_depth: bool,
     /// |∇f| (world units) below which a sample is unshaded (ambient only).
     pub grad_floor: f32,
-    /// depth = dc[0] + dc[1]·u_pix + dc[2]·v_pix + dc[3]·k
+    /// 4EF path: depth = dc[0] + dc[1]·u_pix + dc[2]·v_pix + dc[3]·k
     pub depth_coef: [f64; 4],
     /// Signed stored-k distance between consecutive slices in traversal order.
     pub k_step: f64,
@@ -73,53 +81,59 @@ impl Compositor {
         iso_rgb: [f32; 3],
         unit_step: f64,
     ) -> Compositor {
+        let comp = plan.comp();
         // The TF's opacities are per `unit_step` voxels of the smallest spacing (docs/TF.md).
-        let step_ratio = plan.step_ratio / unit_step;
-        let g = &plan.geom;
+        let step_ratio = comp.step_ratio / unit_step;
+        let g = plan.geom();
         let mut nch = 4;
         let ch_iso = nch;
-        if plan.iso.is_some() {
-            nch += 1 + if plan.need_gradient { 3 } else { 0 };
+        if comp.iso.is_some() {
+            nch += comp.iso_state;
         }
         let ch_normal = nch;
-        if plan.aov_normal {
+        if comp.aov_normal {
             nch += 3;
         }
         let ch_depth = nch;
-        if plan.aov_depth {
+        if comp.aov_depth {
             nch += 1;
         }
-        debug_assert_eq!(nch, plan.intermediate_channels());
-        // depth is affine in (u_pix, v_pix, k): evaluate at 4 points (u_pix, v_pix in the window,
-        // whose pixel 0 is inter_origin of the full intermediate image).
-        let o = plan.inter_origin;
-        let depth_at = |u: f64, v: f64, k: f64| {
-            let (u, v) = (u + o[0] as f64, v + o[1] as f64);
-            let n = plan.fac.stored_from_uvk(g, [u / plan.zeta[0], v / plan.zeta[1]], k);
-            plan.cam.depth(g.world_from_stored(n))
+        debug_assert_eq!(nch, comp.channels());
+        // 4EF path: depth is affine in (u_pix, v_pix, k) of the intermediate window.
+        let depth_coef = match (plan.warp_layout(), plan.zoomed()) {
+            (Some(w), Some(z)) => {
+                let o = w.origin;
+                let depth_at = |u: f64, v: f64, k: f64| {
+                    let (u, v) = (u + o[0] as f64, v + o[1] as f64);
+                    let n = plan.fac().stored_from_uvk(g, [u / z.zeta[0], v / z.zeta[1]], k);
+                    plan.cam().depth(g.world_from_stored(n))
+                };
+                let d0 = depth_at(0.0, 0.0, 0.0);
+                [d0, depth_at(1.0, 0.0, 0.0) - d0, depth_at(0.0, 1.0, 0.0) - d0, depth_at(0.0, 0.0, 1.0) - d0]
+            }
+            _ => [0.0; 4],
         };
-        let d0 = depth_at(0.0, 0.0, 0.0);
-        let depth_coef = [d0, depth_at(1.0, 0.0, 0.0) - d0, depth_at(0.0, 1.0, 0.0) - d0, depth_at(0.0, 0.0, 1.0) - d0];
-        let smin = plan.cam.s as f32;
+        let smin = plan.cam().s as f32;
         // NUMERICS §9: a gradient below 1e-6 of the data range per voxel (plus an f32 floor) is noise.
         let grad_floor = ((1e-6 * data_range + 10.0 * f32::EPSILON as f64 * (mean.abs() + data_range)) as f32) / smin;
+        let d = plan.cam().d;
+        let k = plan.samples();
         Compositor {
             // Opacity per unit step → per true step, once per table entry instead of per sample.
             lut: lut.corrected(step_ratio as f32),
             shading,
             mean: mean as f32,
-            perm: plan.perm,
+            perm: plan.perm(),
             inv_spacing: std::array::from_fn(|a| (1.0 / g.spacing[a]) as f32),
-            view_dir: Vec3::new(plan.cam.d.x as f32, plan.cam.d.y as f32, plan.cam.d.z as f32),
-            step_ratio: step_ratio as f32,
-            iso: plan.iso.map(|v| v as f32),
+            view_dir: Vec3::new(d.x as f32, d.y as f32, d.z as f32),
+            iso: comp.iso.map(|v| v as f32),
             iso_rgb,
-            need_gradient: plan.need_gradient,
-            aov_normal: plan.aov_normal,
-            aov_depth: plan.aov_depth,
+            need_gradient: comp.need_gradient,
+            aov_normal: comp.aov_normal,
+            aov_depth: comp.aov_depth,
             grad_floor,
             depth_coef,
-            k_step: if plan.front_to_back_increasing_k { 1.0 } else { -1.0 } * plan.n_k as f64 / plan.k_pad as f64,
+            k_step: if comp.k_increasing { 1.0 } else { -1.0 } * k.n_k() as f64 / k.k_pad() as f64,
             nch,
             ch_iso,
             ch_normal,
@@ -127,95 +141,31 @@ impl Compositor {
         }
     }
 
-    /// A fresh intermediate image: interleaved channels, `nch` per pixel.
+    /// A fresh accumulator image: interleaved channels, `nch` per pixel.
     pub fn new_image(&self, w: usize, h: usize) -> Vec<f32> {
         let mut img = vec![0.0f32; w * h * self.nch];
-        if self.iso.is_some() {
-            for px in img.chunks_exact_mut(self.nch) {
-                px[self.ch_iso] = f32::NAN; // no previous sample yet
-            }
-        }
+        self.reset(&mut img);
         img
     }
 
-    fn world_gradient(&self, gi: f32, gj: f32, gk: f32) -> Vec3 {
-        let mut g = [0.0f32; 3];
-        g[self.perm[0]] = gi * self.inv_spacing[self.perm[0]];
-        g[self.perm[1]] = gj * self.inv_spacing[self.perm[1]];
-        g[self.perm[2]] = gk * self.inv_spacing[self.perm[2]];
-        Vec3::from_array(g)
+    /// Resets accumulator pixels to "nothing composited" (transparent; no previous iso sample).
+    pub fn reset(&self, px: &mut [f32]) {
+        px.fill(0.0);
+        if self.iso.is_some() {
+            for p in px.chunks_exact_mut(self.nch) {
+                p[self.ch_iso] = f32::NAN;
+            }
+        }
     }
 
-    /// Composites one slice into the intermediate image `img` of width `w`. `done` is the
-    /// [`Coverage`](super::coverage::Coverage) mask of the same rows as `img` (`[v][u]`, 1 =
-    /// finished): finished pixels are not sampled, and pixels that become opaque are marked.
-    pub fn composite(&self, img: &mut [f32], done: &mut [u8], w: usize, f: &SliceFields) {
-        let nch = self.nch;
-        let h = img.len() / (w * nch);
-        debug_assert_eq!(done.len(), w * h);
-        // intermediate rows touched: v = ms + off[1] for ms in row0..row0+rows
-        let v0 = (f.row0 as i64 + f.off[1]).max(0) as usize;
-        let v1 = ((f.row0 + f.rows) as i64 + f.off[1]).clamp(0, h as i64) as usize;
-        if v0 >= v1 {
-            return;
-        }
-        let u_lo = (f.cols.start as i64 + f.off[0]).max(0) as usize;
-        let u_hi = ((f.cols.end as i64) + f.off[0]).clamp(0, w as i64) as usize;
-        let img_rows = img[v0 * w * nch..v1 * w * nch].par_chunks_mut(w * nch);
-        let done_rows = done[v0 * w..v1 * w].par_chunks_mut(w);
-        img_rows.zip(done_rows).enumerate().for_each(|(dv, (row, drow))| {
-            let v = v0 + dv;
-            let ms = (v as i64 - f.off[1]) as usize;
-            let r = ms - f.row0;
-            // slice index of intermediate column u_lo; every per-row slice below is u_lo..u_hi
-            let s0 = r * f.stride + (u_lo as i64 - f.off[0]) as usize - f.col0;
-            let s1 = s0 + (u_hi - u_lo);
-            let drow = &mut drow[u_lo..u_hi];
-            let px_row = &mut row[u_lo * nch..u_hi * nch];
-            let d = &f.d[s0..s1];
-            match self.iso {
-                Some(iso) if self.need_gradient => {
-                    let (gi, gj, gk) = (&f.gi[s0..s1], &f.gj[s0..s1], &f.gk[s0..s1]);
-                    for (q, (px, done)) in px_row.chunks_exact_mut(nch).zip(drow.iter_mut()).enumerate() {
-                        if *done != 0 {
-                            continue;
-                        }
-                        let val = d[q] + self.mean;
-                        if self.iso_step(px, val, [gi[q], gj[q], gk[q]], iso, u_lo + q, v, f.k) {
-                            *done = 1;
-                        }
-                    }
-                }
-                Some(iso) => {
-                    for (q, (px, done)) in px_row.chunks_exact_mut(nch).zip(drow.iter_mut()).enumerate() {
-                        if *done != 0 {
-                            continue;
-                        }
-                        let val = d[q] + self.mean;
-                        if self.iso_step(px, val, [0.0; 3], iso, u_lo + q, v, f.k) {
-                            *done = 1;
-                        }
-                    }
-                }
-                None => {
-                    for (q, (px, done)) in px_row.chunks_exact_mut(nch).zip(drow.iter_mut()).enumerate() {
-                        if *done != 0 {
-                            continue;
-                        }
-                        let val = d[q] + self.mean;
-                        let grad = if self.need_gradient {
-                            Some(self.world_gradient(f.gi[s0 + q], f.gj[s0 + q], f.gk[s0 + q]))
-                        } else {
-                            None
-                        };
-                        self.dvr_sample(px, val, grad, u_lo + q, v, f.k);
-                        if px[3] >= OPAQUE {
-                            *done = 1;
-                        }
-                    }
-                }
-            }
-        });
+    /// Slice-index gradient (per stored sample along I, J, K) → world gradient.
+    #[inline]
+    pub fn world_gradient(&self, graw: [f32; 3]) -> Vec3 {
+        let mut g = [0.0f32; 3];
+        g[self.perm[0]] = graw[0] * self.inv_spacing[self.perm[0]];
+        g[self.perm[1]] = graw[1] * self.inv_spacing[self.perm[1]];
+        g[self.perm[2]] = graw[2] * self.inv_spacing[self.perm[2]];
+        Vec3::from_array(g)
     }
 
     fn normal_of(&self, g: Vec3) -> Option<Vec3> {
@@ -227,28 +177,29 @@ impl Compositor {
         }
     }
 
-    fn shade(&self, rgb: [f32; 3], grad: Option<Vec3>) -> [f32; 3] {
+    fn shade(&self, rgb: [f32; 3], grad: Option<Vec3>, view: Vec3) -> [f32; 3] {
         match (&self.shading, grad.and_then(|g| self.normal_of(g))) {
-            (Some(s), Some(n)) => s.shade(rgb, n.to_array(), self.view_dir.to_array()),
+            (Some(s), Some(n)) => s.shade(rgb, n.to_array(), view.to_array()),
             (Some(s), None) => s.ambient_only(rgb),
             (None, _) => rgb,
         }
     }
 
-    fn depth(&self, u: usize, v: usize, k: f64) -> f32 {
-        let c = &self.depth_coef;
-        (c[0] + c[1] * u as f64 + c[2] * v as f64 + c[3] * k) as f32
-    }
-
+    /// One DVR sample into `px`: the density `val` (mean included), the world gradient, the
+    /// sample's depth, the ray's direction and, for rays whose step differs from the plan's
+    /// (perspective), the ratio of their step to the plan's (the opacity is corrected by
+    /// α′ = 1 − (1 − α_plan)^ratio). Nothing changes where the TF is transparent.
     #[inline]
-    #[allow(clippy::too_many_arguments)]
-    fn dvr_sample(&self, px: &mut [f32], val: f32, grad: Option<Vec3>, u: usize, v: usize, k: f64) {
+    pub fn dvr(&self, px: &mut [f32], val: f32, grad: Option<Vec3>, depth: f32, view: Vec3, ratio: Option<f32>) {
         let rgba = self.lut.lookup(val);
-        let a = rgba[3];
+        let a = match ratio {
+            None => rgba[3],
+            Some(r) => self.lut.rescaled_alpha(rgba[3], r),
+        };
         if !(a > 0.0) {
             return;
         }
-        let rgb = self.shade([rgba[0], rgba[1], rgba[2]], grad);
+        let rgb = self.shade([rgba[0], rgba[1], rgba[2]], grad, view);
         let w = (1.0 - px[3]) * a;
         px[0] += w * rgb[0];
         px[1] += w * rgb[1];
@@ -262,46 +213,22 @@ impl Compositor {
             }
         }
         if self.aov_depth {
-            px[self.ch_depth] += w * self.depth(u, v, k);
+            px[self.ch_depth] += w * depth;
         }
     }
 
-    /// One iso-mode sample: records (val, raw slice gradient) as the ray's previous sample, or, at
-    /// the first crossing, shades the surface there; returns true when the pixel is finished. The
-    /// gradient is kept in slice (I, J, K) index units and turned into world units only at the hit
-    /// (the map is linear, so interpolating first is the same surface normal).
-    #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
-    fn iso_step(&self, px: &mut [f32], val: f32, graw: [f32; 3], iso: f32, u: usize, v: usize, k: f64) -> bool {
-        let ci = self.ch_iso;
-        let prev = px[ci];
+    /// The fraction t ∈ [0, 1] of the way from the previous sample `prev` to `val` where the ray
+    /// crosses the iso value, or None (no previous sample, or no crossing).
+    #[inline]
+    pub fn iso_crossing(&self, prev: f32, val: f32, iso: f32) -> Option<f32> {
         let crossed = !prev.is_nan() && ((prev < iso) != (val < iso) || val == iso);
-        if !crossed {
-            px[ci] = val;
-            if self.need_gradient {
-                px[ci + 1] = graw[0];
-                px[ci + 2] = graw[1];
-                px[ci + 3] = graw[2];
-            }
-            return false;
-        }
-        self.iso_hit(px, prev, val, graw, iso, u, v, k);
-        true
+        crossed.then(|| if val != prev { ((iso - prev) / (val - prev)).clamp(0.0, 1.0) } else { 1.0 })
     }
 
-    #[inline(never)]
-    #[allow(clippy::too_many_arguments)]
-    fn iso_hit(&self, px: &mut [f32], prev: f32, val: f32, graw: [f32; 3], iso: f32, u: usize, v: usize, k: f64) {
-        let ci = self.ch_iso;
-        // Root between the two bracketing samples, by linear interpolation of the density.
-        let t = if val != prev { ((iso - prev) / (val - prev)).clamp(0.0, 1.0) } else { 1.0 };
-        let g = if self.need_gradient {
-            let lerp = |c: usize| px[ci + 1 + c] + (graw[c] - px[ci + 1 + c]) * t;
-            Some(self.world_gradient(lerp(0), lerp(1), lerp(2)))
-        } else {
-            None
-        };
-        let rgb = self.shade(self.iso_rgb, g);
+    /// Shades an iso hit into `px` (opaque): the surface colour lit with the world gradient `g`.
+    #[inline]
+    pub fn iso_shade(&self, px: &mut [f32], g: Option<Vec3>, depth: f32, view: Vec3) {
+        let rgb = self.shade(self.iso_rgb, g, view);
         px[0] = rgb[0];
         px[1] = rgb[1];
         px[2] = rgb[2];
@@ -311,8 +238,107 @@ impl Compositor {
             px[self.ch_normal..self.ch_normal + 3].copy_from_slice(&n.to_array());
         }
         if self.aov_depth {
-            // The previous sample lies one slice step back along the traversal.
-            px[self.ch_depth] = self.depth(u, v, k - (1.0 - t) as f64 * self.k_step);
+            px[self.ch_depth] = depth;
         }
+    }
+
+    /// `acc ← acc over part` for one pixel of DVR accumulators (RGBA premultiplied; the normal
+    /// and depth accumulators are opacity-weighted sums, combined the same way).
+    #[inline]
+    pub fn combine(&self, acc: &mut [f32], part: &[f32]) {
+        let t = 1.0 - acc[3];
+        for c in 0..4 {
+            acc[c] += t * part[c];
+        }
+        if self.aov_normal {
+            for c in self.ch_normal..self.ch_normal + 3 {
+                acc[c] += t * part[c];
+            }
+        }
+        if self.aov_depth {
+            acc[self.ch_depth] += t * part[self.ch_depth];
+        }
+    }
+
+    /// Whether a pixel of the accumulators is finished (opaque, or an iso hit).
+    #[inline]
+    pub fn finished(&self, px: &[f32]) -> bool {
+        px[3] >= OPAQUE
+    }
+
+    fn depth_4ef(&self, u: usize, v: usize, k: f64) -> f32 {
+        let c = &self.depth_coef;
+        (c[0] + c[1] * u as f64 + c[2] * v as f64 + c[3] * k) as f32
+    }
+
+    /// Composites one slice's zoomed grid (4EF path) into the image `img` of width `w` (the
+    /// group's partial image for DVR, the accumulators for iso). `done` marks pixels finished
+    /// before the group (`[v][u]`, 1 = finished or never read by the warp): they are not sampled;
+    /// pixels that become opaque in `img` take no more samples.
+    pub fn composite(&self, img: &mut [f32], done: &[u8], w: usize, f: &GridSamples) {
+        let nch = self.nch;
+        let h = img.len() / (w * nch);
+        debug_assert_eq!(done.len(), w * h);
+        // intermediate rows touched: v = ms + off[1] for ms in row0..row0+rows
+        let v0 = (f.row0 as i64 + f.off[1]).max(0) as usize;
+        let v1 = ((f.row0 + f.rows) as i64 + f.off[1]).clamp(0, h as i64) as usize;
+        if v0 >= v1 {
+            return;
+        }
+        let u_lo = (f.cols.start as i64 + f.off[0]).max(0) as usize;
+        let u_hi = ((f.cols.end as i64) + f.off[0]).clamp(0, w as i64) as usize;
+        if u_lo >= u_hi {
+            return;
+        }
+        let img_rows = img[v0 * w * nch..v1 * w * nch].par_chunks_mut(w * nch);
+        let done_rows = done[v0 * w..v1 * w].par_chunks(w);
+        img_rows.zip(done_rows).enumerate().for_each(|(dv, (row, drow))| {
+            let v = v0 + dv;
+            let ms = (v as i64 - f.off[1]) as usize;
+            let r = ms - f.row0;
+            // slice index of intermediate column u_lo; every per-row slice below is u_lo..u_hi
+            let s0 = r * f.stride + (u_lo as i64 - f.off[0]) as usize - f.col0;
+            let s1 = s0 + (u_hi - u_lo);
+            let drow = &drow[u_lo..u_hi];
+            let px_row = &mut row[u_lo * nch..u_hi * nch];
+            let d = &f.d[s0..s1];
+            let view = self.view_dir;
+            for (q, (px, &done)) in px_row.chunks_exact_mut(nch).zip(drow).enumerate() {
+                if done != 0 || px[3] >= OPAQUE {
+                    continue;
+                }
+                let val = d[q] + self.mean;
+                let graw = if self.need_gradient { [f.d_i[s0 + q], f.d_j[s0 + q], f.d_k[s0 + q]] } else { [0.0; 3] };
+                match self.iso {
+                    Some(iso) => {
+                        let ci = self.ch_iso;
+                        match self.iso_crossing(px[ci], val, iso) {
+                            None => {
+                                px[ci] = val;
+                                if self.need_gradient {
+                                    px[ci + 1..ci + 4].copy_from_slice(&graw);
+                                }
+                            }
+                            Some(t) => {
+                                // the gradient kept in slice index units, interpolated linearly to
+                                // the root, turned into world units only at the hit
+                                let g = self.need_gradient.then(|| {
+                                    let lerp = |c: usize| px[ci + 1 + c] + (graw[c] - px[ci + 1 + c]) * t;
+                                    self.world_gradient([lerp(0), lerp(1), lerp(2)])
+                                });
+                                // the previous sample lies one slice step back along the traversal
+                                let depth = self.depth_4ef(u_lo + q, v, f.k - (1.0 - t) as f64 * self.k_step);
+                                self.iso_shade(px, g, depth, view);
+                            }
+                        }
+                    }
+                    None => {
+                        let g = self.need_gradient.then(|| self.world_gradient(graw));
+                        let depth = if self.aov_depth { self.depth_4ef(u_lo + q, v, f.k) } else { 0.0 };
+                        self.dvr(px, val, g, depth, view, None);
+                    }
+                }
+            }
+        });
     }
 }

@@ -59,7 +59,7 @@ impl Coverage {
         let mut hi = vec![0usize; h];
         let finite = a.iter().flatten().all(|v| v.is_finite());
         if out_w > 0 && out_h > 0 && finite {
-            let poly = crate::plan::image_corners(a, out_w, out_h);
+            let poly = crate::plan::image::image_corners(a, out_w, out_h);
             let s = s as f64;
             for j in 0..h {
                 if let Some([u0, u1]) = band_extent(&poly, j as f64 - s - 1.0, j as f64 + s + 1.0) {
@@ -76,6 +76,11 @@ impl Coverage {
         }
         let open_rows = (0..h).filter(|&j| lo[j] < hi[j]).count();
         Coverage { w, h, done, lo, hi, open_rows }
+    }
+
+    /// Every pixel of a `w × h` image unfinished (the exact image: each pixel is an output pixel).
+    pub fn all(w: usize, h: usize) -> Coverage {
+        Coverage { w, h, done: vec![0u8; w * h], lo: vec![0; h], hi: vec![w; h], open_rows: if w > 0 { h } else { 0 } }
     }
 
     /// Nothing left to sample.

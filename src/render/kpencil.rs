@@ -8,7 +8,7 @@
 //! (NUMERICS §3 case B): P[k] = H[k, p, q] for k ≤ N_x/2, conj H[N_x − k, −p, −q] above, for
 //! p = 0..N_y/2 (y becomes the halved axis I of the slices).
 
-use crate::plan::RenderPlan;
+use crate::plan::kstage::{mirror_rows, mirror_y0, BoxPart, KStage};
 use crate::render::slicestore::SliceStore;
 use crate::spectral::{axis_map_full, deriv_factor, MapEntry};
 use crate::store::Fvs;
@@ -18,83 +18,6 @@ use rustfft::{Fft, FftPlanner};
 use std::sync::Arc;
 
 const ZERO: C32 = C32 { re: 0.0, im: 0.0 };
-
-/// Which buffer of the K stage a box read goes to.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum BoxPart {
-    /// The band's own rows (all three K cases).
-    Direct,
-    /// K = x only: the mirrored z-rows at y = N_y − (h_i − 1) .. N_y (the partners of y = 1..h_i).
-    MirrorHigh,
-    /// K = x only: the mirrored z-rows at y = 0.
-    MirrorZero,
-}
-
-/// The half-spectrum boxes `[lo, hi)` the K stage reads for the band of J-rows `j0..j1`, in order;
-/// boxes of the same part are laid out one after another in that part's buffer. K = z or y: one
-/// box. K = x (the Hermitian rebuild): of the band's z-rows only y < h_i = N_y/2 + 1, and of the
-/// mirrored rows (N_z − q) mod N_z only the partners y = 0 and y ≥ [`mirror_y0`] — half the tile
-/// rows of reading every z-row whole twice (the mirrored rows are not aligned with the tiles' z
-/// extent, so a band's mirror box still shares tile rows with its neighbours': measured 1.2–1.6× the
-/// file, docs/BENCHMARKS.md).
-pub fn band_boxes(
-    plan: &RenderPlan,
-    half: [usize; 3],
-    tile: [usize; 3],
-    j0: usize,
-    j1: usize,
-) -> Vec<(BoxPart, [usize; 3], [usize; 3])> {
-    let [hx, ny, nz] = half;
-    match plan.k_axis {
-        2 => vec![(BoxPart::Direct, [0, j0, 0], [hx, j1, nz])],
-        1 => vec![(BoxPart::Direct, [0, 0, j0], [hx, ny, j1])],
-        _ => {
-            let y0 = mirror_y0(ny, plan.h_i, tile[1]);
-            let runs = runs(&mirror_rows(nz, j0, j1));
-            let mut v = vec![(BoxPart::Direct, [0, 0, j0], [hx, plan.h_i, j1])];
-            v.extend(runs.iter().map(|&(a, b)| (BoxPart::MirrorHigh, [0, y0, a], [hx, ny, b])));
-            if y0 > 0 {
-                v.extend(runs.iter().map(|&(a, b)| (BoxPart::MirrorZero, [0, 0, a], [hx, 1, b])));
-            }
-            v
-        }
-    }
-}
-
-/// First y of the K = x mirror box: the partners N_y − i of i = 1..h_i start at N_y − h_i + 1; when
-/// that lies in the first tile row anyway, the box starts at 0 and also holds y = 0 (a separate
-/// y = 0 box would read that tile row twice).
-pub fn mirror_y0(ny: usize, h_i: usize, tile_y: usize) -> usize {
-    let y0 = ny + 1 - h_i;
-    if y0 / tile_y.max(1) == 0 {
-        0
-    } else {
-        y0
-    }
-}
-
-/// Maximal runs [a, b) of consecutive values in a sorted list.
-fn runs(v: &[usize]) -> Vec<(usize, usize)> {
-    let mut out = Vec::new();
-    let mut i = 0;
-    while i < v.len() {
-        let mut j = i + 1;
-        while j < v.len() && v[j] == v[j - 1] + 1 {
-            j += 1;
-        }
-        out.push((v[i], v[j - 1] + 1));
-        i = j;
-    }
-    out
-}
-
-/// The mirrored z-rows of a band (sorted, unique) — the row order of the mirror buffers.
-fn mirror_rows(nz: usize, j0: usize, j1: usize) -> Vec<usize> {
-    let mut m: Vec<usize> = (j0..j1).map(|q| (nz - q) % nz).collect();
-    m.sort_unstable();
-    m.dedup();
-    m
-}
 
 /// One K pencil: the resampling rule `map` (N_K → K′) into `dens` and, when `der` is given, with the
 /// derivative factors `dfac` into `der`, each followed by the inverse FFT of length K′ (`ifft`).
@@ -121,28 +44,28 @@ pub fn pencil_transform(
     ifft.process_with_scratch(dens, scratch);
 }
 
-/// Runs the K stage into a new slice store.
+/// Runs the K stage recipe `plan` into a new slice store.
 pub fn run(
     fvs: &Fvs,
-    plan: &RenderPlan,
+    plan: &KStage,
     scratch: &std::path::Path,
     progress: &indicatif::ProgressBar,
 ) -> Result<SliceStore> {
     let h = fvs.header();
     let (nx, ny, nz) = (h.dims[0], h.dims[1], h.dims[2]);
     let hx = nx / 2 + 1;
-    let n_k = plan.n_k;
-    let k_pad = plan.k_pad;
-    let (first, end) = (plan.slice_first, plan.slice_end);
-    let used = end - first;
+    let n_k = plan.n_k();
+    let k_pad = plan.k_pad();
+    let (first, end) = (plan.first(), plan.end());
+    let used = end.saturating_sub(first);
     if used == 0 {
         // No resampled slice lies inside the volume: nothing to stream, an empty picture.
-        return SliceStore::new(plan.k_volumes(), plan.h_i * plan.n_j, first, 0, true, scratch);
+        return SliceStore::new(plan.volumes(), plan.slice_elems(), first, 0, true, scratch);
     }
-    let h_i = plan.h_i;
-    let n_j = plan.n_j;
-    let nvol = plan.k_volumes();
-    let mut store = SliceStore::new(nvol, h_i * n_j, first, used, plan.memory.slices_in_ram, scratch)?;
+    let h_i = plan.h_i();
+    let n_j = plan.n_j();
+    let nvol = plan.volumes();
+    let mut store = SliceStore::new(nvol, h_i * n_j, first, used, plan.in_ram(), scratch)?;
 
     let map: Vec<MapEntry> = axis_map_full(n_k, k_pad);
     let dfac: Vec<C32> = map
@@ -153,7 +76,7 @@ pub fn run(
         })
         .collect();
     let ifft: Arc<dyn Fft<f32>> = FftPlanner::new().plan_fft_inverse(k_pad);
-    let band = plan.memory.k_band.max(1);
+    let band = plan.band().max(1);
     let half = h.half_dims();
     // [Direct, MirrorHigh, MirrorZero] buffers
     let mut bufs: [Vec<C32>; 3] = [Vec::new(), Vec::new(), Vec::new()];
@@ -168,7 +91,7 @@ pub fn run(
         interrupt::check()?;
         let j1 = (j0 + band).min(n_j);
         let nb = j1 - j0;
-        let boxes = band_boxes(plan, half, h.tile, j0, j1);
+        let boxes = plan.band_boxes(half, h.tile, j0, j1);
         let part_len = |p: BoxPart| -> usize {
             boxes.iter().filter(|b| b.0 == p).map(|(_, lo, hi)| (0..3).map(|a| hi[a] - lo[a]).product::<usize>()).sum()
         };
@@ -182,7 +105,7 @@ pub fn run(
                 at += n;
             }
         }
-        if plan.k_axis == 0 {
+        if plan.axis() == 0 {
             mrows = mirror_rows(nz, j0, j1);
         }
         let [boxbuf, mhigh, mzero] = &bufs;
@@ -196,7 +119,7 @@ pub fn run(
                 let j = j0 + r;
                 for i in 0..h_i {
                     // Gather the stored pencil along K for (I bin i, J row j).
-                    match plan.k_axis {
+                    match plan.axis() {
                         2 => {
                             for (k, p) in pencil.iter_mut().enumerate() {
                                 *p = boxbuf[(k * nb + r) * hx + i];

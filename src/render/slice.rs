@@ -27,22 +27,26 @@ pub struct Placement {
     pub rows: Range<usize>,
 }
 
+/// Slice m's placement on the 4EF path's zoomed grid (an empty placement on the exact path).
 pub fn placement(plan: &RenderPlan, m: usize) -> Placement {
-    let g = &plan.geom;
+    let g = plan.geom();
     let k = plan.slice_k(m);
-    let c = plan.fac.slice_offset(g, k);
+    let (Some(zg), Some(lay)) = (plan.zoomed(), plan.warp_layout()) else {
+        return Placement { m, k, a: [0.0; 2], off: [0; 2], cols: 0..0, rows: 0..0 };
+    };
+    let c = plan.fac().slice_offset(g, k);
     let mut a = [0.0; 2];
     let mut off = [0i64; 2];
     let mut ranges = [0..0, 0..0];
-    let sizes = [plan.m_i, plan.m_j];
-    let inter = [plan.inter_w, plan.inter_h];
+    let sizes = zg.m;
+    let inter = lay.size;
     for t in 0..2 {
-        let ax = plan.perm[t];
-        let z = plan.zeta[t];
+        let ax = plan.perm()[t];
+        let z = zg.zeta[t];
         let big_a = z * c[t];
         let sd = big_a.floor();
         a[t] = big_a - sd;
-        off[t] = sd as i64 - plan.inter_origin[t];
+        off[t] = sd as i64 - lay.origin[t];
         let b = g.border[ax] as f64;
         let lo = (z * b + a[t] - 1e-9).ceil().max(0.0);
         let hi = (z * (b + g.dims_orig[ax] as f64 - 1.0) + a[t] + 1e-9).floor();
@@ -88,26 +92,28 @@ pub struct FourierSource<'a> {
 
 impl<'a> FourierSource<'a> {
     pub fn new(rp: &RenderPlan, store: &'a SliceStore) -> Result<Self> {
-        let g = rp.need_gradient;
+        let g = rp.comp().need_gradient;
         let fields = Wanted { d: true, d_fast: g, d_slow: g, e: g };
-        let transform = match rp.slice_eval {
+        let zg = rp.zoomed().ok_or_else(|| crate::Error::usage("the zoomed-grid slice source needs --warp 4ef"))?;
+        let (n_i, n_j) = (rp.samples().n_i(), rp.samples().n_j());
+        let transform = match zg.eval {
             SliceEval::ChirpZ => {
                 let spec = WindowSpec {
-                    n_fast: rp.n_i,
-                    n_slow: rp.n_j,
-                    zeta_fast: rp.zeta[0],
-                    zeta_slow: rp.zeta[1],
-                    max_cols: rp.slice_window[0].max(1),
-                    max_rows: rp.slice_window[1].max(1),
+                    n_fast: n_i,
+                    n_slow: n_j,
+                    zeta_fast: zg.zeta[0],
+                    zeta_slow: zg.zeta[1],
+                    max_cols: zg.window[0].max(1),
+                    max_rows: zg.window[1].max(1),
                 };
                 Transform::Window(Box::new(WindowPlan::new(spec, fields)?))
             }
             _ => {
-                let spec = SliceSpec { n_fast: rp.n_i, n_slow: rp.n_j, m_fast: rp.m_i, m_slow: rp.m_j };
+                let spec = SliceSpec { n_fast: n_i, n_slow: n_j, m_fast: zg.m[0], m_slow: zg.m[1] };
                 Transform::Pad(Box::new(SlicePlan::new(spec, fields)?))
             }
         };
-        let n = rp.geom.dims;
+        let n = rp.geom().dims;
         Ok(FourierSource {
             store,
             transform,
@@ -191,19 +197,20 @@ impl SliceSource for AnalyticSource<'_> {
         _scratch: &mut Vec<C32>,
     ) -> Result<()> {
         let rp = self.plan;
-        let g = &rp.geom;
+        let g = rp.geom();
         let w = p.cols.len();
-        let grad = rp.need_gradient;
+        let grad = rp.comp().need_gradient;
+        let zeta = rp.zoomed().map_or([1.0; 2], |z| z.zeta);
         reset_fields(out, rows.len(), p.cols.clone(), grad);
-        let perm = rp.perm;
+        let perm = rp.perm();
         let kk = p.k - g.border[perm[2]] as f64;
         for (r, ms) in rows.clone().enumerate() {
             if !mask.map_or(true, |m| m[r]) {
                 continue;
             }
-            let j = (ms as f64 - p.a[1]) / rp.zeta[1] - g.border[perm[1]] as f64;
+            let j = (ms as f64 - p.a[1]) / zeta[1] - g.border[perm[1]] as f64;
             for mf in p.cols.clone() {
-                let i = (mf as f64 - p.a[0]) / rp.zeta[0] - g.border[perm[0]] as f64;
+                let i = (mf as f64 - p.a[0]) / zeta[0] - g.border[perm[0]] as f64;
                 let mut idx = [0.0; 3];
                 idx[perm[0]] = i;
                 idx[perm[1]] = j;

@@ -3,9 +3,12 @@
 //! derivative (NUMERICS §2, samples outside the volume are the zero border). Consumes the `.fvs`
 //! file: the stored volume is first recovered exactly (an inverse transform along K with no resampling,
 //! then a native-size inverse 2D per slice, computed on demand and cached for the few slices a kernel
-//! touches); produces the same per-slice fields as the Fourier source, on the same sample positions.
+//! touches); produces the same per-slice fields as the Fourier source, on the same sample positions:
+//! on the zoomed grid of the 4EF path ([`SliceSource`]) or at each pixel's ray crossing of the
+//! exact image ([`PointSource`]: the slab at k, then the kernel's taps around each (i, j)).
 
 use crate::plan::RenderPlan;
+use crate::render::pixels::{PointSource, Sample};
 use crate::render::slice::{reset_fields, Placement, SliceSource};
 use crate::render::slicestore::SliceStore;
 use crate::resample::Kernel;
@@ -35,17 +38,11 @@ impl<'a> SpatialSource<'a> {
         scratch: &std::path::Path,
         pb: &indicatif::ProgressBar,
     ) -> Result<Self> {
-        // The identity K "resampling": every stored slice, density only.
-        let mut native = plan.clone();
-        native.k_pad = plan.n_k;
-        native.slice_first = 0;
-        native.slice_end = plan.n_k;
-        native.need_gradient = false;
-        let bytes = (plan.h_i * plan.n_j * plan.n_k * 8) as u64;
-        native.memory.slices_in_ram = bytes.saturating_mul(2) <= plan.mem;
-        let store = crate::render::kpencil::run(fvs, &native, scratch, pb)?;
-        let spec = SliceSpec { n_fast: plan.n_i, n_slow: plan.n_j, m_fast: plan.n_i, m_slow: plan.n_j };
-        let n = plan.geom.dims;
+        // The plan's K stage for a spatial kernel is the identity: every stored slice, density only.
+        let store = crate::render::kpencil::run(fvs, plan.k_stage(), scratch, pb)?;
+        let k = plan.k_stage();
+        let spec = SliceSpec { n_fast: k.n_i(), n_slow: k.n_j(), m_fast: k.n_i(), m_slow: k.n_j() };
+        let n = plan.geom().dims;
         Ok(SpatialSource {
             plan,
             kernel,
@@ -53,13 +50,13 @@ impl<'a> SpatialSource<'a> {
             native: SlicePlan::new(spec, Wanted { d: true, d_fast: false, d_slow: false, e: false })?,
             scale: (1.0 / (n[0] as f64 * n[1] as f64 * n[2] as f64)) as f32,
             cache: Mutex::new(HashMap::new()),
-            cache_cap: 4 * kernel.support() + 2 * plan.memory.batch + 4,
+            cache_cap: 4 * kernel.support() + 2 * plan.memory().in_flight + 4,
         })
     }
 
     /// The spatial stored slice at K index n (zero outside [0, N_K)).
     fn spatial(&self, n: i64, scratch: &mut Vec<C32>) -> Result<Option<Arc<Vec<f32>>>> {
-        if n < 0 || n >= self.plan.n_k as i64 {
+        if n < 0 || n >= self.plan.k_stage().n_k() as i64 {
             return Ok(None);
         }
         let n = n as usize;
@@ -69,7 +66,7 @@ impl<'a> SpatialSource<'a> {
         let mut buf = Vec::new();
         let spec = self.store.slice(n, &mut buf)?;
         let mut out = SliceOut::default();
-        self.native.execute(spec, None, 0.0, 0.0, 0..self.plan.n_j, self.scale, &mut out, scratch)?;
+        self.native.execute(spec, None, 0.0, 0.0, 0..self.plan.k_stage().n_j(), self.scale, &mut out, scratch)?;
         let s = Arc::new(out.d);
         let mut c = self.cache.lock().expect("cache lock");
         if c.len() >= self.cache_cap {
@@ -80,6 +77,96 @@ impl<'a> SpatialSource<'a> {
         }
         c.insert(n, s.clone());
         Ok(Some(s))
+    }
+}
+
+/// The stored volume interpolated along K at one slice position: values `[J][I]` and ∂K.
+#[derive(Default)]
+pub struct Slab {
+    v: Vec<f32>,
+    dk: Vec<f32>,
+}
+
+impl SpatialSource<'_> {
+    /// The slab at stored K position `k` (and its K derivative when `grad`), by the kernel's taps
+    /// along K over the stored slices (zero outside the stored volume).
+    fn slab(&self, k: f64, grad: bool, out: &mut Slab, scratch: &mut Vec<C32>) -> Result<()> {
+        let ks = self.plan.k_stage();
+        let len = ks.n_i() * ks.n_j();
+        let s2 = 2 * self.kernel.support();
+        let mut wk = [0.0f32; 6];
+        let mut dwk = [0.0f32; 6];
+        let k0 = self.kernel.weights(k, &mut wk[..s2], Some(&mut dwk[..s2]));
+        out.v.clear();
+        out.v.resize(len, 0.0);
+        out.dk.clear();
+        if grad {
+            out.dk.resize(len, 0.0);
+        }
+        for t in 0..s2 {
+            if let Some(s) = self.spatial(k0 + t as i64, scratch)? {
+                let (w, dw) = (wk[t], dwk[t]);
+                for (o, v) in out.v.iter_mut().zip(s.iter()) {
+                    *o += w * v;
+                }
+                if grad {
+                    for (o, v) in out.dk.iter_mut().zip(s.iter()) {
+                        *o += dw * v;
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+impl PointSource for SpatialSource<'_> {
+    type Grid = Slab;
+
+    fn scratch(&self) -> Vec<C32> {
+        vec![C32::new(0.0, 0.0); self.native.scratch_len()]
+    }
+
+    fn prepare(&self, _m: usize, k: f64, _j: &[[f64; 2]], grid: &mut Slab, scratch: &mut Vec<C32>) -> Result<()> {
+        self.slab(k, self.plan.comp().need_gradient, grid, scratch)
+    }
+
+    /// The kernel's separable taps around (i, j) on the slab (zero outside the stored slice).
+    fn sample(&self, slab: &Slab, i: f64, j: f64, grad: bool) -> Sample {
+        let ks = self.plan.k_stage();
+        let (ni, nj) = (ks.n_i() as i64, ks.n_j() as i64);
+        let s2 = 2 * self.kernel.support();
+        let (mut wi, mut dwi, mut wj, mut dwj) = ([0.0f32; 6], [0.0f32; 6], [0.0f32; 6], [0.0f32; 6]);
+        let i0 = self.kernel.weights(i, &mut wi[..s2], Some(&mut dwi[..s2]));
+        let j0 = self.kernel.weights(j, &mut wj[..s2], Some(&mut dwj[..s2]));
+        let mut s = Sample::default();
+        for b in 0..s2 {
+            let jj = j0 + b as i64;
+            if jj < 0 || jj >= nj {
+                continue;
+            }
+            let row = jj as usize * ni as usize;
+            let (mut hv, mut hd, mut hk) = (0.0f32, 0.0f32, 0.0f32);
+            for a in 0..s2 {
+                let ii = i0 + a as i64;
+                if ii < 0 || ii >= ni {
+                    continue;
+                }
+                let x = slab.v[row + ii as usize];
+                hv += wi[a] * x;
+                if grad {
+                    hd += dwi[a] * x;
+                    hk += wi[a] * slab.dk[row + ii as usize];
+                }
+            }
+            s.d += wj[b] * hv;
+            if grad {
+                s.g[0] += wj[b] * hd;
+                s.g[1] += dwj[b] * hv;
+                s.g[2] += wj[b] * hk;
+            }
+        }
+        s
     }
 }
 
@@ -97,28 +184,14 @@ impl SliceSource for SpatialSource<'_> {
         scratch: &mut Vec<C32>,
     ) -> Result<()> {
         let rp = self.plan;
-        let (ni, nj) = (rp.n_i, rp.n_j);
+        let (ni, nj) = (rp.k_stage().n_i(), rp.k_stage().n_j());
         let s2 = 2 * self.kernel.support();
-        let grad = rp.need_gradient;
+        let grad = rp.comp().need_gradient;
+        let zeta = rp.zoomed().map_or([1.0; 2], |z| z.zeta);
         // 1. Along K: the slab at k_m, and its K derivative.
-        let mut wk = vec![0.0f32; s2];
-        let mut dwk = vec![0.0f32; s2];
-        let k0 = self.kernel.weights(p.k, &mut wk, Some(&mut dwk));
-        let mut slab = vec![0.0f32; ni * nj];
-        let mut slab_k = if grad { vec![0.0f32; ni * nj] } else { Vec::new() };
-        for t in 0..s2 {
-            if let Some(s) = self.spatial(k0 + t as i64, scratch)? {
-                let (w, dw) = (wk[t], dwk[t]);
-                for (o, v) in slab.iter_mut().zip(s.iter()) {
-                    *o += w * v;
-                }
-                if grad {
-                    for (o, v) in slab_k.iter_mut().zip(s.iter()) {
-                        *o += dw * v;
-                    }
-                }
-            }
-        }
+        let mut slab = Slab::default();
+        self.slab(p.k, grad, &mut slab, scratch)?;
+        let Slab { v: slab, dk: slab_k } = slab;
         // 2. Per column: the I taps (same for every row).
         let cols = p.cols.clone();
         let w = cols.len();
@@ -126,7 +199,7 @@ impl SliceSource for SpatialSource<'_> {
         let mut cwi = vec![0.0f32; cols.len() * s2];
         let mut cdwi = vec![0.0f32; cols.len() * s2];
         for (c, mf) in cols.clone().enumerate() {
-            let i = (mf as f64 - p.a[0]) / rp.zeta[0];
+            let i = (mf as f64 - p.a[0]) / zeta[0];
             ci0[c] = self.kernel.weights(i, &mut cwi[c * s2..(c + 1) * s2], Some(&mut cdwi[c * s2..(c + 1) * s2]));
         }
         reset_fields(out, rows.len(), cols.clone(), grad);
@@ -136,7 +209,7 @@ impl SliceSource for SpatialSource<'_> {
             if !mask.map_or(true, |m| m[r]) {
                 continue;
             }
-            let j = (ms as f64 - p.a[1]) / rp.zeta[1];
+            let j = (ms as f64 - p.a[1]) / zeta[1];
             let j0 = self.kernel.weights(j, &mut wj, Some(&mut dwj));
             for t in 0..s2 {
                 let jj = j0 + t as i64;

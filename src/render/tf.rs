@@ -357,6 +357,20 @@ impl Lut {
         m
     }
 
+    /// The opacity for a ray whose step is `ratio` times the table's: 1 − (1 − α)^ratio (computed
+    /// as −expm1(ratio·ln1p(−α)), accurate for small opacities). Used by perspective rays, whose
+    /// steps differ.
+    #[inline]
+    pub fn rescaled_alpha(&self, alpha: f32, ratio: f32) -> f32 {
+        if !(alpha > 0.0) {
+            return 0.0;
+        }
+        if alpha >= 1.0 {
+            return 1.0;
+        }
+        (-(ratio * (-alpha).ln_1p()).exp_m1()).clamp(0.0, 1.0)
+    }
+
     /// The same table with every opacity replaced by `correct_alpha(α, step_ratio)`: the per-step
     /// opacity for a compositor whose step is `step_ratio` unit steps (exact at the entries).
     pub fn corrected(&self, step_ratio: f32) -> Lut {

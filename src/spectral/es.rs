@@ -121,8 +121,7 @@ impl EsKernel {
         let half = self.w as f64 / 2.0;
         let nodes = gauss_legendre(2 * self.w + 48);
         // z = half·(x + 1)/2 on [0, half]; φ̂(ξ) = 2∫₀^half φ(z) cos(2πξz) dz
-        let pts: Vec<(f64, f64)> =
-            nodes.iter().map(|&(x, wt)| (half * (x + 1.0) / 2.0, wt * half / 2.0)).collect();
+        let pts: Vec<(f64, f64)> = nodes.iter().map(|&(x, wt)| (half * (x + 1.0) / 2.0, wt * half / 2.0)).collect();
         let vals: Vec<f64> = pts.iter().map(|&(z, _)| self.phi(z)).collect();
         xi.iter()
             .map(|&f| {

@@ -49,11 +49,16 @@ impl PointPlan {
         if spec.n_fast == 0 || spec.n_slow == 0 {
             return Err(Error::invalid("<point evaluation>", "empty slice"));
         }
-        let m = [spec.n_fast, spec.n_slow].map(|n| next_smooth(((spec.sigma * n as f64) - 1e-9).ceil().max(1.0) as usize));
+        let m =
+            [spec.n_fast, spec.n_slow].map(|n| next_smooth(((spec.sigma * n as f64) - 1e-9).ceil().max(1.0) as usize));
         let rate = [m[0] as f64 / spec.n_fast as f64, m[1] as f64 / spec.n_slow as f64];
         let kernel = [EsKernel::new(spec.width, rate[0])?, EsKernel::new(spec.width, rate[1])?];
-        let grid = SlicePlan::new(SliceSpec { n_fast: spec.n_fast, n_slow: spec.n_slow, m_fast: m[0], m_slow: m[1] }, fields)?
-            .with_axis_factors(kernel[0].deapodization(spec.n_fast, m[0]), kernel[1].deapodization(spec.n_slow, m[1]))?;
+        let grid =
+            SlicePlan::new(SliceSpec { n_fast: spec.n_fast, n_slow: spec.n_slow, m_fast: m[0], m_slow: m[1] }, fields)?
+                .with_axis_factors(
+                    kernel[0].deapodization(spec.n_fast, m[0]),
+                    kernel[1].deapodization(spec.n_slow, m[1]),
+                )?;
         Ok(PointPlan { spec, m, rate, kernel, grid })
     }
 
@@ -88,7 +93,24 @@ impl PointPlan {
         out: &mut SliceOut,
         scratch: &mut [C32],
     ) -> Result<()> {
-        self.grid.execute_masked(d, e, 0.0, 0.0, 0..self.m[1], Some(mask), scale, out, scratch)
+        self.grid_rows(d, e, 0..self.m[1], mask, scale, out, scratch)
+    }
+
+    /// As [`grid`](Self::grid) for the grid rows `rows` only (`mask` per row of `rows`); the
+    /// output holds rows `rows` (read them with [`interpolate_rows`](Self::interpolate_rows) and
+    /// `rows.start`). Every computed row is bit-identical whatever `rows` and `mask` are.
+    #[allow(clippy::too_many_arguments)]
+    pub fn grid_rows(
+        &self,
+        d: &[C32],
+        e: Option<&[C32]>,
+        rows: std::ops::Range<usize>,
+        mask: &[bool],
+        scale: f32,
+        out: &mut SliceOut,
+        scratch: &mut [C32],
+    ) -> Result<()> {
+        self.grid.execute_masked(d, e, 0.0, 0.0, rows, Some(mask), scale, out, scratch)
     }
 
     /// The taps of the point at stored coordinates (t_fast, t_slow).
@@ -99,16 +121,34 @@ impl PointPlan {
         Taps { q: [qf, qs], w: [wf, ws] }
     }
 
+    /// Offset of grid row q (periodic) in a field holding rows `row0..`; None (a caller bug: the
+    /// rows computed must cover the taps) if it is not held.
+    #[inline]
+    fn row_at(&self, q: i64, ms: i64, row0: usize, len: usize) -> Option<usize> {
+        let r = (q.rem_euclid(ms) as usize).checked_sub(row0)?;
+        let off = r * self.m[0];
+        let ok = off + self.m[0] <= len;
+        debug_assert!(ok, "grid row {q} not computed (rows from {row0})");
+        ok.then_some(off)
+    }
+
     /// Σ w_s[b]·w_f[a]·grid[(q_s + b) mod m_s][(q_f + a) mod m_f] for one grid field `[m_s][m_f]`.
     #[inline]
     pub fn interpolate(&self, field: &[f32], t: &Taps) -> f32 {
+        self.interpolate_rows(field, 0, t)
+    }
+
+    /// As [`interpolate`](Self::interpolate) for a field holding grid rows `row0..` (the rows of
+    /// [`grid_rows`](Self::grid_rows)); the taps' rows must lie in them.
+    #[inline]
+    pub fn interpolate_rows(&self, field: &[f32], row0: usize, t: &Taps) -> f32 {
         let (mf, ms) = (self.m[0] as i64, self.m[1] as i64);
         let w = self.spec.width;
         let mut acc = [0.0f32; LANES];
         if t.q[0] >= 0 && t.q[0] + LANES as i64 <= mf {
             let c0 = t.q[0] as usize;
             for b in 0..w {
-                let row = (t.q[1] + b as i64).rem_euclid(ms) as usize * self.m[0];
+                let Some(row) = self.row_at(t.q[1] + b as i64, ms, row0, field.len()) else { continue };
                 let r = &field[row + c0..row + c0 + LANES];
                 let wb = t.w[1][b];
                 for a in 0..LANES {
@@ -117,7 +157,7 @@ impl PointPlan {
             }
         } else {
             for b in 0..w {
-                let row = (t.q[1] + b as i64).rem_euclid(ms) as usize * self.m[0];
+                let Some(row) = self.row_at(t.q[1] + b as i64, ms, row0, field.len()) else { continue };
                 let wb = t.w[1][b];
                 for (a, v) in acc.iter_mut().enumerate().take(w) {
                     *v += wb * field[row + (t.q[0] + a as i64).rem_euclid(mf) as usize];
@@ -165,12 +205,16 @@ mod tests {
                 let [mf, ms] = plan.grid_size();
                 let mut scratch = vec![C32::new(f32::NAN, 7.0); plan.scratch_len()];
                 let mut g = SliceOut::default();
-                plan.grid(&half_d, Some(&half_e), &vec![true; ms], 1.0 / (nf * ns) as f32, &mut g, &mut scratch).unwrap();
+                plan.grid(&half_d, Some(&half_e), &vec![true; ms], 1.0 / (nf * ns) as f32, &mut g, &mut scratch)
+                    .unwrap();
                 assert_eq!(g.d.len(), mf * ms);
                 let scale: f64 = 1.0; // random data in [−1, 1]
                 let mut worst = [0.0f64; 4];
                 for _ in 0..300 {
-                    let t = [r.gen_range(-1.5 * nf as f64..2.5 * nf as f64), r.gen_range(-1.5 * ns as f64..2.5 * ns as f64)];
+                    let t = [
+                        r.gen_range(-1.5 * nf as f64..2.5 * nf as f64),
+                        r.gen_range(-1.5 * ns as f64..2.5 * ns as f64),
+                    ];
                     let tp = plan.taps(t[0], t[1]);
                     let got = [&g.d, &g.d_fast, &g.d_slow, &g.e].map(|f| plan.interpolate(f, &tp) as f64);
                     let want = [
@@ -194,7 +238,11 @@ mod tests {
 
     #[test]
     fn rows_of_covers_the_taps() {
-        let plan = PointPlan::new(PointSpec { n_fast: 9, n_slow: 10, sigma: 2.0, width: 8 }, SliceFields { d: true, ..Default::default() }).unwrap();
+        let plan = PointPlan::new(
+            PointSpec { n_fast: 9, n_slow: 10, sigma: 2.0, width: 8 },
+            SliceFields { d: true, ..Default::default() },
+        )
+        .unwrap();
         for t in [-3.2, 0.0, 0.49, 5.5, 9.99] {
             let tp = plan.taps(1.0, t);
             assert_eq!(plan.rows_of(t), tp.q[1]..tp.q[1] + 8);

@@ -170,11 +170,15 @@ pub struct Hit {
     /// Depth as the contract defines it (orthographic: along d from the image plane through C;
     /// perspective: distance from the eye).
     pub depth: f64,
-    /// Distance along the ray from the box entry, and the marching step used.
+    /// Distance along the ray from the box entry, and to the box exit.
     pub from_entry: f64,
+    pub to_exit: f64,
     /// Unit exact normal (world gradient direction) at the crossing.
     pub normal: V3,
     pub point: V3,
+    /// Distance along the ray to the next crossing (None: none before the box exit). A ray that
+    /// crosses twice within a sampling step grazes the surface: no sampler with that step sees it.
+    pub next: Option<f64>,
 }
 
 /// Marches `ray` with steps of `h`·s from the box entry and bisects the first sign change of
@@ -203,7 +207,27 @@ pub fn iso_hit(c: &Contract, f: &dyn Field, px: usize, py: usize, iso: f64, h: f
             let th = 0.5 * (a + b);
             let p = add(ray.o, mul(th, ray.d));
             let g = c.world_gradient(f, p);
-            return Some(Hit { depth: th + ray.t_plane, from_entry: th - t0, normal: normalize(g), point: p });
+            // the next sign change after this one
+            let mut next = None;
+            let (mut tq, mut vq) = (t, v);
+            while tq < t1 {
+                let tn = (tq + step).min(t1);
+                let vn = val(tn);
+                if (vq < 0.0) != (vn < 0.0) {
+                    next = Some(tn - th);
+                    break;
+                }
+                tq = tn;
+                vq = vn;
+            }
+            return Some(Hit {
+                depth: th + ray.t_plane,
+                from_entry: th - t0,
+                to_exit: t1 - th,
+                normal: normalize(g),
+                point: p,
+                next,
+            });
         }
         tp = t;
         vp = v;

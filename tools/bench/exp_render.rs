@@ -25,7 +25,15 @@ fn datasets() -> Vec<(&'static str, Box<dyn Field>)> {
 }
 
 fn iso_view(zoom: f64, step: f64) -> View {
-    View { dir: ISO_DIR, zoom, step, iso: Some(0.5), zoom_in: ZoomIn::Slices, threads: 0, size: None }
+    View {
+        dir: ISO_DIR,
+        zoom,
+        step,
+        iso: Some(0.5),
+        zoom_in: ZoomIn::Slices,
+        threads: fv::util::all_threads(),
+        size: None,
+    }
 }
 
 pub fn gradients(ctx: &mut Ctx, s: &Suite) -> Result<Value, String> {
@@ -126,7 +134,7 @@ pub fn zoom_quality(ctx: &mut Ctx, s: &Suite) -> Result<Value, String> {
             rows.insert(
                 format!("{name}/{label}"),
                 json!({"rms_vs_exact": scene::rms_rgba(&r.img, &exact.img), "mean_deg": st.mean, "p95_deg": st.p95,
-                       "seconds_median": r.seconds, "seconds": times, "slice_size": [r.plan.m_i, r.plan.m_j], "image": png}),
+                       "seconds_median": r.seconds, "seconds": times, "slice_size": r.plan.zoomed().map(|z| z.m), "image": png}),
             );
         }
     }
@@ -162,7 +170,7 @@ pub fn speed_accuracy(ctx: &mut Ctx, s: &Suite) -> Result<Value, String> {
             step: s.sa_ref_step,
             iso: sc.iso,
             zoom_in: ZoomIn::Slices,
-            threads: 0,
+            threads: fv::util::all_threads(),
             size: None,
         };
         let reference = scene::render_exact(sc.field.as_ref(), 0, &base, &look, p.range)?;
@@ -330,16 +338,19 @@ pub fn stage_timings(ctx: &mut Ctx, s: &Suite) -> Result<Value, String> {
             let runs = if name == "fourier" && threads == 0 { s.runs } else { 1 };
             let (r, times) = scene::render_fvs(&p, &v, name, &look, &scratch, runs)?;
             let pl = &r.plan;
+            let ks = pl.samples();
+            let (h_i, n_i, n_j, k_pad) = (ks.h_i(), ks.n_i(), ks.n_j(), ks.k_pad());
+            let [m_i, m_j] = pl.zoomed().map_or([n_i, n_j], |z| z.m);
             let slices = r.report.slices_composited;
-            let k_flops = 2.0 * pl.h_i as f64 * pl.n_j as f64 * 5.0 * pl.k_pad as f64 * (pl.k_pad as f64).log2();
+            let k_flops = 2.0 * h_i as f64 * n_j as f64 * 5.0 * k_pad as f64 * (k_pad as f64).log2();
             // four real fields per slice, two per complex transform along I′ (NUMERICS §7)
-            let s_flops = 4.0 * slice_fft_flops(pl.n_i, pl.m_i, pl.m_j) * slices as f64;
+            let s_flops = 4.0 * slice_fft_flops(n_i, m_i, m_j) * slices as f64;
             let mut row = json!({
                 "seconds_median": r.seconds, "seconds": times,
                 "seconds_k_stage": r.report.seconds_k_stage, "seconds_slices": r.report.seconds_slices, "seconds_warp": r.report.seconds_warp,
                 "slices_composited": slices, "slices_skipped": r.report.slices_skipped,
                 "per_slice_seconds": r.report.seconds_slices / slices.max(1) as f64,
-                "k_pad": pl.k_pad, "slice_size": [pl.m_i, pl.m_j], "image": [pl.width, pl.height],
+                "k_pad": k_pad, "slice_size": [m_i, m_j], "image": [pl.width(), pl.height()],
             });
             if name == "fourier" {
                 row["k_stage_fft_gflops_achieved"] = json!(k_flops / r.report.seconds_k_stage / 1e9);
@@ -347,13 +358,13 @@ pub fn stage_timings(ctx: &mut Ctx, s: &Suite) -> Result<Value, String> {
                 if throughput.is_null() {
                     let nt = if threads == 0 { rayon::current_num_threads() } else { threads };
                     let count2 = if s.tiny { 8 } else { 200 };
-                    let pencils = (2 * pl.h_i * pl.n_j).max(1);
+                    let pencils = (2 * h_i * n_j).max(1);
                     throughput = json!({
-                        "slice_fft_size": [pl.m_i, pl.m_j], "k_fft_len": pl.k_pad, "threads": nt,
-                        "rustfft_pruned_2d_c2r_gflops": fft2_throughput(pl.n_i, pl.m_i, pl.m_j, count2, nt)?,
-                        "rustfft_pruned_2d_c2r_gflops_1_thread": fft2_throughput(pl.n_i, pl.m_i, pl.m_j, count2, 1)?,
-                        "rustfft_c2c_k_gflops": fft1_throughput(pl.k_pad, pencils, nt)?,
-                        "rustfft_c2c_k_gflops_1_thread": fft1_throughput(pl.k_pad, pencils, 1)?,
+                        "slice_fft_size": [m_i, m_j], "k_fft_len": k_pad, "threads": nt,
+                        "rustfft_pruned_2d_c2r_gflops": fft2_throughput(n_i, m_i, m_j, count2, nt)?,
+                        "rustfft_pruned_2d_c2r_gflops_1_thread": fft2_throughput(n_i, m_i, m_j, count2, 1)?,
+                        "rustfft_c2c_k_gflops": fft1_throughput(k_pad, pencils, nt)?,
+                        "rustfft_c2c_k_gflops_1_thread": fft1_throughput(k_pad, pencils, 1)?,
                         "flop_convention": "complex FFT 5 n log2 n, real 2.5 n log2 n; slice = 4 fields of the pruned 2D inverse (N_I/2+1 columns)",
                     });
                 }

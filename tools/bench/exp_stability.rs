@@ -113,7 +113,7 @@ fn render_pair_inner(field: &dyn Field, border: usize, v: &View, ctx: &Ctx, name
         .fold(0f32, f32::max);
     Ok(
         json!({"finite": scene::all_finite(&r.img), "nan_values": nan, "max_abs_diff_vs_exact": maxd, "rms_vs_exact": scene::rms_rgba(&r.img, &e.img),
-              "seconds": r.seconds, "k_pad": r.plan.k_pad, "slice_size": [r.plan.m_i, r.plan.m_j], "alpha_sum": r.img.ch[3].iter().map(|&a| a as f64).sum::<f64>()}),
+              "seconds": r.seconds, "k_pad": r.plan.samples().k_pad(), "slice_size": r.plan.zoomed().map(|z| z.m), "alpha_sum": r.img.ch[3].iter().map(|&a| a as f64).sum::<f64>()}),
     )
 }
 
@@ -153,11 +153,11 @@ fn axis_switch(ctx: &Ctx, s: &Suite) -> Result<Value, String> {
                 step: 0.5,
                 iso: None,
                 zoom_in: ZoomIn::Slices,
-                threads: 0,
+                threads: fv::util::all_threads(),
                 size: Some([160, 160]),
             };
             let (r, _) = scene::render_fvs(&p, &v, "fourier", &look, &scratch, 1)?;
-            Ok((r.plan.k_axis, r.img))
+            Ok((r.plan.k_axis(), r.img))
         };
         let mean_diff = |a: &fv::render::film::Planes, b: &fv::render::film::Planes| -> f64 {
             (0..4)
@@ -194,8 +194,15 @@ pub fn stability(ctx: &mut Ctx, s: &Suite) -> Result<Value, String> {
     let switch = axis_switch(ctx, s)?;
     let bl = Bandlimited::new([12, 10, 9], 3);
     let (hz, hs) = if s.tiny { (8.0, 0.2) } else { (40.0, 0.05) };
-    let base =
-        View { dir: [0.4, -0.3, 1.0], zoom: hz, step: 0.5, iso: None, zoom_in: ZoomIn::Slices, threads: 0, size: None };
+    let base = View {
+        dir: [0.4, -0.3, 1.0],
+        zoom: hz,
+        step: 0.5,
+        iso: None,
+        zoom_in: ZoomIn::Slices,
+        threads: fv::util::all_threads(),
+        size: None,
+    };
     let huge_zoom = render_pair(&bl, 0, &base, ctx, "bl-huge-zoom")?;
     let tiny_step = render_pair(&bl, 0, &View { zoom: 2.0, step: hs / 2.0, ..base.clone() }, ctx, "bl-tiny-step")?;
     let mut small_dims = serde_json::Map::new();
@@ -208,7 +215,7 @@ pub fn stability(ctx: &mut Ctx, s: &Suite) -> Result<Value, String> {
                 step: 0.5,
                 iso: None,
                 zoom_in: ZoomIn::Slices,
-                threads: 0,
+                threads: fv::util::all_threads(),
                 size: Some([40, 40]),
             };
             let key = format!("{}x{}x{}_border{border}", dims[0], dims[1], dims[2]);
@@ -223,7 +230,7 @@ pub fn stability(ctx: &mut Ctx, s: &Suite) -> Result<Value, String> {
         step: 0.5,
         iso: None,
         zoom_in: ZoomIn::Slices,
-        threads: 0,
+        threads: fv::util::all_threads(),
         size: None,
     };
     let constant_dvr = render_pair(&c, 1, &cv, ctx, "const").unwrap_or_else(|e| json!({"error": e}));

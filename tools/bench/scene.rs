@@ -92,13 +92,21 @@ pub struct View {
 impl View {
     pub fn options(&self, resampler: Resampler) -> RenderOptions {
         RenderOptions {
-            view: ViewSpec { dir: self.dir, up: None, center: None, zoom: self.zoom, size: self.size },
+            view: ViewSpec {
+                dir: self.dir,
+                up: None,
+                center: None,
+                zoom: self.zoom,
+                size: self.size,
+                projection: fv::view::Projection::Orthographic,
+            },
             step: self.step,
             iso: self.iso,
             shading: true,
             aov_normal: true,
             aov_depth: true,
             resampler,
+            warp: fv::plan::Warp::Cubic4ef,
             zoom_in: self.zoom_in,
             slice_eval: SliceEval::Auto,
             mem: 4 << 30,
@@ -217,12 +225,12 @@ pub fn angle_errors(r: &Rendered, field: &dyn Field) -> Result<AngleStats, Strin
     let img = &r.img;
     let ch = |n: &str| img.index(n).ok_or_else(|| format!("render has no channel {n}"));
     let (a, nx, ny, nz, z) = (ch("A")?, ch("N.X")?, ch("N.Y")?, ch("N.Z")?, ch("Z")?);
-    let cam = &r.plan.cam;
+    let cam = r.plan.cam();
     let sp = field.spacing();
     let mut deg = vec![f64::NAN; img.w * img.h];
     let mut vals = Vec::new();
     let mut resid = Vec::new();
-    let iso = r.plan.iso.unwrap_or(f64::NAN);
+    let iso = r.plan.comp().iso.unwrap_or(f64::NAN);
     for y in 0..img.h {
         for x in 0..img.w {
             let p = y * img.w + x;

@@ -1,0 +1,600 @@
+//! The exact image (`--warp exact`, #10): every slice is evaluated where each pixel's own ray
+//! crosses it and the samples are composited straight into the picture — no intermediate image,
+//! no image warp. Consumes the plan's per-pixel [`Rays`] and a [`PointSource`] (Fourier: the
+//! deapodized grid and ES taps of `spectral::points`; the spatial kernels, `render::spatial`; the
+//! exact function, [`AnalyticPoints`]); produces, through [`ExactWork`], the slice stage's work.
+//!
+//! For the slice at stored K position k the ray of pixel (X, Y) = (p_x + ½, p_y + ½) crosses it at
+//! o + λ·δ with λ = (k − o_K)/δ_K. The crossing counts when it lies inside the box of the original
+//! voxel centres (and, in perspective, in front of the eye). The pixels of one image row whose
+//! crossing counts form one interval (each bound is a half-plane in (X, Y)), found per row in
+//! O(1). In iso mode the density is evaluated at every crossing, the gradient only at a hit: at the
+//! two bracketing crossings (this slice and the previous one), interpolated to the root.
+
+use crate::plan::ISO_HISTORY;
+use crate::plan::{Rays, RenderPlan};
+use crate::render::composite::{Compositor, OPAQUE};
+use crate::render::coverage::Coverage;
+use crate::render::slicestage::SliceWork;
+use crate::render::slicestore::SliceStore;
+use crate::spectral::points::{PointPlan, Taps};
+use crate::spectral::slice2d::{SliceFields, SliceOut};
+use crate::synth::Field;
+use crate::{Result, C32};
+use glam::Vec3;
+use rayon::prelude::*;
+use std::ops::Range;
+use std::sync::Mutex;
+
+/// Tolerance of the inside test, in stored samples (the same the tests' reference uses).
+const INSIDE_TOL: f64 = 1e-9;
+
+/// Values of one crossing: density (mean removed) and, when asked, the derivatives per stored
+/// sample along I, J, K.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Sample {
+    pub d: f32,
+    pub g: [f32; 3],
+}
+
+/// Evaluates slices at arbitrary points (I, J in stored index units).
+pub trait PointSource: Sync {
+    /// What an evaluated slice holds.
+    type Grid: Send + Sync + Default;
+    fn scratch(&self) -> Vec<C32>;
+    /// Prepares slice m (stored K position k) for points whose J coordinate lies in `j_range`
+    /// (stored units; only the needed part need be computed). Returns false if nothing is needed.
+    fn prepare(
+        &self,
+        m: usize,
+        k: f64,
+        j_ranges: &[[f64; 2]],
+        grid: &mut Self::Grid,
+        scratch: &mut Vec<C32>,
+    ) -> Result<()>;
+    /// The density at (i, j) of a prepared slice; with `grad`, also the three derivatives.
+    fn sample(&self, grid: &Self::Grid, i: f64, j: f64, grad: bool) -> Sample;
+}
+
+/// The per-slice geometry of the crossings: the original extent in stored I, J and the K position.
+struct Crossing {
+    k: f64,
+    lo: [f64; 2],
+    hi: [f64; 2],
+}
+
+/// Points of an iso hit's gradient stencil: the crossings at slices m−P … m+P−1 around a root
+/// between slices m−1 and m (P = [`ISO_HISTORY`]).
+const STENCIL: usize = 2 * ISO_HISTORY;
+
+/// An iso hit waiting for the gradients at the crossings after it.
+#[derive(Clone, Debug)]
+struct Pending {
+    x: usize,
+    /// The root, in slice steps after the crossing at m−1.
+    s: f32,
+    depth: f32,
+    view: Vec3,
+    /// Gradients (I, J, K per stored sample) at consecutive stencil positions `lo`, lo + 1, …
+    /// (position 0 is the crossing at m−1).
+    g: [[f32; 3]; STENCIL],
+    lo: i32,
+    n: usize,
+}
+
+impl Pending {
+    /// The gradient at the root: the Lagrange interpolant through the collected points.
+    fn gradient(&self) -> [f32; 3] {
+        let x = self.s as f64;
+        let mut out = [0.0f64; 3];
+        for a in 0..self.n {
+            let xa = (self.lo + a as i32) as f64;
+            let mut l = 1.0;
+            for b in 0..self.n {
+                if b != a {
+                    let xb = (self.lo + b as i32) as f64;
+                    l *= (x - xb) / (xa - xb);
+                }
+            }
+            for c in 0..3 {
+                out[c] += l * self.g[a][c] as f64;
+            }
+        }
+        out.map(|v| v as f32)
+    }
+}
+
+/// The root s ∈ [0, 1] of the cubic Hermite interpolant of the density between two crossings
+/// (values v0, v1 and derivatives per slice step d0, d1), by safeguarded bisection on the bracket
+/// the sign change guarantees; O(h⁴) where the linear root is O(h²).
+fn hermite_root(v0: f64, v1: f64, d0: f64, d1: f64) -> f64 {
+    let f = |s: f64| {
+        let (s2, s3) = (s * s, s * s * s);
+        (2.0 * s3 - 3.0 * s2 + 1.0) * v0 + (s3 - 2.0 * s2 + s) * d0 + (-2.0 * s3 + 3.0 * s2) * v1 + (s3 - s2) * d1
+    };
+    if v0 == 0.0 {
+        return 0.0;
+    }
+    let (mut a, mut b) = (0.0f64, 1.0f64);
+    let neg0 = v0 < 0.0;
+    for _ in 0..40 {
+        let m = 0.5 * (a + b);
+        if (f(m) < 0.0) == neg0 {
+            a = m
+        } else {
+            b = m
+        }
+    }
+    0.5 * (a + b)
+}
+
+/// The exact image's slice work over any point source.
+pub struct ExactWork<'a, S: PointSource> {
+    pub plan: &'a RenderPlan,
+    pub rays: &'a Rays,
+    pub src: &'a S,
+    pub comp: &'a Compositor,
+    /// Iso hits waiting for later crossings, per image row (each row's list is touched only by the
+    /// task compositing that row, in slice order).
+    pending: Vec<Mutex<Vec<Pending>>>,
+}
+
+/// An evaluated slice of the exact image.
+#[derive(Default)]
+pub struct ExactBuf<G> {
+    m: usize,
+    grid: G,
+}
+
+impl<'a, S: PointSource> ExactWork<'a, S> {
+    /// None when the plan has no exact image stage.
+    pub fn new(plan: &'a RenderPlan, src: &'a S, comp: &'a Compositor) -> Option<ExactWork<'a, S>> {
+        let rays = plan.rays()?;
+        let pending = (0..rays.height).map(|_| Mutex::new(Vec::new())).collect();
+        Some(ExactWork { plan, rays, src, comp, pending })
+    }
+
+    /// Shades a completed hit into its pixel.
+    fn settle(&self, px: &mut [f32], p: &Pending) {
+        let g = self.comp.world_gradient(p.gradient());
+        self.comp.iso_shade(px, Some(g), p.depth, p.view);
+        px[self.comp.ch_iso + 1] = 0.0;
+    }
+
+    fn crossing(&self, m: usize) -> Crossing {
+        let g = self.plan.geom();
+        let perm = self.plan.perm();
+        let ext = |t: usize| {
+            let a = perm[t];
+            let b = g.border[a] as f64;
+            (b, b + g.dims_orig[a] as f64 - 1.0)
+        };
+        let (li, hi_i) = ext(0);
+        let (lj, hj) = ext(1);
+        Crossing { k: self.plan.slice_k(m), lo: [li, lj], hi: [hi_i, hj] }
+    }
+
+    /// The ray parameter λ and the crossing (i, j) of pixel position (x, y) with the plane at k
+    /// (None behind a perspective eye or on a ray parallel to the slices).
+    #[inline]
+    fn cross(&self, x: f64, y: f64, k: f64) -> Option<(f64, f64, f64)> {
+        let perm = self.plan.perm();
+        let o = self.rays.origin_at(x, y);
+        let d = self.rays.dir_at(x, y);
+        let dk = d[perm[2]];
+        if dk == 0.0 {
+            return None;
+        }
+        let lam = (k - o[perm[2]]) / dk;
+        if self.rays.perspective && !(lam > 0.0) {
+            return None;
+        }
+        Some((lam, o[perm[0]] + lam * d[perm[0]], o[perm[1]] + lam * d[perm[1]]))
+    }
+
+    fn inside(c: &Crossing, i: f64, j: f64) -> bool {
+        i >= c.lo[0] - INSIDE_TOL && i <= c.hi[0] + INSIDE_TOL && j >= c.lo[1] - INSIDE_TOL && j <= c.hi[1] + INSIDE_TOL
+    }
+
+    /// The pixels of row y whose crossing with the slice may count (a superset by one pixel each
+    /// side of the exact interval; each pixel is tested exactly when sampled).
+    fn row_span(&self, c: &Crossing, y: usize) -> Option<Range<usize>> {
+        let perm = self.plan.perm();
+        let w = self.rays.width;
+        let yc = y as f64 + 0.5;
+        // coordinate t of the crossing at (X, yc): t(X) = o_t + (k − o_K)·δ_t/δ_K. Orthographic: affine
+        // in X; perspective: (a + bX)/(e + fX) with e + fX of one sign over the image. Each bound
+        // lo ≤ t ≤ hi is then linear in X after multiplying by the denominator.
+        let o0 = self.rays.origin_at(0.0, yc);
+        let o1 = self.rays.origin_at(1.0, yc);
+        let d0 = self.rays.dir_at(0.0, yc);
+        let d1 = self.rays.dir_at(1.0, yc);
+        let (kk, ka, kb) = (perm[2], perm[0], perm[1]);
+        let (mut xlo, mut xhi) = (0.0f64, w as f64);
+        // numerator N_t(X) = (o_t δ_K + (k − o_K) δ_t) and denominator δ_K(X), both affine in X
+        let lin = |f: &dyn Fn(&[f64; 3], &[f64; 3]) -> f64| -> (f64, f64) {
+            let a = f(&o0, &d0);
+            (a, f(&o1, &d1) - a)
+        };
+        let (den_a, den_b) = lin(&|_, d| d[kk]);
+        let sign = if den_a + den_b * (0.5 * w as f64) >= 0.0 { 1.0 } else { -1.0 };
+        for (t, bounds) in [(ka, (c.lo[0], c.hi[0])), (kb, (c.lo[1], c.hi[1]))] {
+            let (num_a, num_b) = lin(&|o, d| o[t] * d[kk] + (c.k - o[kk]) * d[t]);
+            // lo·den ≤ num ≤ hi·den (times sign): two linear constraints p + qX ≥ 0
+            for (p, q) in [
+                (sign * (num_a - bounds.0 * den_a), sign * (num_b - bounds.0 * den_b)),
+                (sign * (bounds.1 * den_a - num_a), sign * (bounds.1 * den_b - num_b)),
+            ] {
+                let tol = 1e-7 * (p.abs() + q.abs() * w as f64 + 1.0);
+                if q.abs() < 1e-300 {
+                    if p < -tol {
+                        return None;
+                    }
+                } else if q > 0.0 {
+                    xlo = xlo.max((-p - tol) / q);
+                } else {
+                    xhi = xhi.min((-p + tol) / q);
+                }
+            }
+        }
+        if !(xhi >= xlo) {
+            return None;
+        }
+        // pixel x has X = x + ½
+        let a = (xlo - 0.5).ceil().max(0.0) as usize;
+        let b = ((xhi - 0.5).floor() + 1.0).min(w as f64).max(0.0) as usize;
+        // one more pixel each side against rounding (each is tested exactly)
+        let a = a.saturating_sub(1);
+        let b = (b + 1).min(w);
+        (a < b).then_some(a..b)
+    }
+
+    /// The rows of the image the slice may touch (a conservative superset).
+    fn row_bounds(&self, c: &Crossing) -> Range<usize> {
+        let h = self.rays.height;
+        let first = (0..h).find(|&y| self.row_span(c, y).is_some());
+        match first {
+            None => 0..0,
+            Some(a) => {
+                let b = (a..h).rev().find(|&y| self.row_span(c, y).is_some()).unwrap_or(a);
+                a..b + 1
+            }
+        }
+    }
+}
+
+impl<S: PointSource> SliceWork for ExactWork<'_, S> {
+    type Buf = ExactBuf<S::Grid>;
+
+    fn scratch(&self) -> Vec<C32> {
+        self.src.scratch()
+    }
+
+    fn history(&self) -> usize {
+        if self.comp.iso.is_some() && self.comp.need_gradient {
+            ISO_HISTORY
+        } else {
+            0
+        }
+    }
+
+    /// Hits whose rays left the volume before the whole stencil was collected: settled with the
+    /// points they have.
+    fn finish(&self, acc: &mut [f32]) {
+        let nch = self.comp.nch;
+        let w = self.rays.width;
+        for (y, list) in self.pending.iter().enumerate() {
+            for p in list.lock().expect("pending lock").drain(..) {
+                let px = &mut acc[(y * w + p.x) * nch..(y * w + p.x + 1) * nch];
+                self.settle(px, &p);
+            }
+        }
+    }
+
+    fn evaluate(&self, m: usize, cov: &Coverage, buf: &mut Self::Buf, scratch: &mut Vec<C32>) -> Result<bool> {
+        let c = self.crossing(m);
+        // the J range of the crossings of unfinished pixels, per row (the coverage's row bounds)
+        let mut j_ranges: Vec<[f64; 2]> = Vec::new();
+        for y in self.row_bounds(&c) {
+            let Some(span) = self.row_span(&c, y) else { continue };
+            let Some(open) = cov.window(y, span.start, span.end) else { continue };
+            let yc = y as f64 + 0.5;
+            let mut jr = [f64::INFINITY, f64::NEG_INFINITY];
+            for x in [open.start as f64 + 0.5, open.end as f64 - 0.5] {
+                if let Some((_, _, j)) = self.cross(x, yc, c.k) {
+                    jr = [jr[0].min(j), jr[1].max(j)];
+                }
+            }
+            if jr[0] <= jr[1] {
+                let jr = [jr[0].max(c.lo[1] - 1e-6), jr[1].min(c.hi[1] + 1e-6)];
+                match j_ranges.last_mut() {
+                    Some(last) if jr[0] <= last[1] + 1.0 && jr[1] >= last[0] - 1.0 => {
+                        *last = [last[0].min(jr[0]), last[1].max(jr[1])];
+                    }
+                    _ => j_ranges.push(jr),
+                }
+            }
+        }
+        if j_ranges.is_empty() {
+            return Ok(false);
+        }
+        buf.m = m;
+        self.src.prepare(m, c.k, &j_ranges, &mut buf.grid, scratch)?;
+        Ok(true)
+    }
+
+    fn composite(
+        &self,
+        m: usize,
+        buf: &Self::Buf,
+        prev: &[(usize, &Self::Buf)],
+        img: &mut [f32],
+        done: &[u8],
+    ) -> Range<usize> {
+        let c = self.crossing(m);
+        let rows = self.row_bounds(&c);
+        if rows.is_empty() {
+            return rows;
+        }
+        let comp = self.comp;
+        let nch = comp.nch;
+        let w = self.rays.width;
+        let prev_c: Vec<(Crossing, &S::Grid)> = prev.iter().map(|(pm, pb)| (self.crossing(*pm), &pb.grid)).collect();
+        let grad = comp.need_gradient;
+        let persp = self.rays.perspective;
+        // perspective: each ray's step relative to the plan's (the flattest ray's)
+        let perm = self.plan.perm();
+        let k_step = self.plan.samples().n_k() as f64 / self.plan.samples().k_pad() as f64;
+        let step_plan = self.plan.comp().step_world;
+        let (r0, r1) = (rows.start, rows.end);
+        img[r0 * w * nch..r1 * w * nch]
+            .par_chunks_mut(w * nch)
+            .zip(done[r0 * w..r1 * w].par_chunks(w))
+            .enumerate()
+            .for_each(|(dy, (row, drow))| {
+                let y = r0 + dy;
+                let Some(span) = self.row_span(&c, y) else { return };
+                let yc = y as f64 + 0.5;
+                for x in span {
+                    if drow[x] != 0 {
+                        continue;
+                    }
+                    let px = &mut row[x * nch..(x + 1) * nch];
+                    if px[3] >= OPAQUE {
+                        continue;
+                    }
+                    let xc = x as f64 + 0.5;
+                    let Some((lam, i, j)) = self.cross(xc, yc, c.k) else { continue };
+                    if !Self::inside(&c, i, j) {
+                        continue;
+                    }
+                    // ray length per unit λ (perspective) and the view direction
+                    let (len, view) = if persp {
+                        let wd = self.rays.world_dir_at(xc, yc);
+                        let v = Vec3::new(wd[0] as f32, wd[1] as f32, wd[2] as f32);
+                        let l = (wd[0] * wd[0] + wd[1] * wd[1] + wd[2] * wd[2]).sqrt();
+                        (l, v / l as f32)
+                    } else {
+                        (1.0, comp.view_dir)
+                    };
+                    match comp.iso {
+                        Some(iso) => {
+                            let ci = comp.ch_iso;
+                            if px[ci + 1] != 0.0 {
+                                // a pending hit: one more stencil point
+                                let mut list = self.pending[y].lock().expect("pending lock");
+                                if let Some(q) = list.iter().position(|p| p.x == x) {
+                                    let p = &mut list[q];
+                                    p.g[p.n] = self.src.sample(&buf.grid, i, j, true).g;
+                                    p.n += 1;
+                                    if p.lo + p.n as i32 == ISO_HISTORY as i32 + 1 {
+                                        let p = list.swap_remove(q);
+                                        self.settle(px, &p);
+                                    }
+                                }
+                                continue;
+                            }
+                            let s = self.src.sample(&buf.grid, i, j, grad);
+                            let val = s.d + comp.mean;
+                            let Some(t) = comp.iso_crossing(px[ci], val, iso) else {
+                                px[ci] = val;
+                                continue;
+                            };
+                            let dir = self.rays.dir_at(xc, yc);
+                            let dk = dir[perm[2]];
+                            // λ per slice step along this ray
+                            let dlam = k_step / dk.abs();
+                            if !grad {
+                                let depth = ((lam - (1.0 - t as f64) * dlam) * len) as f32;
+                                comp.iso_shade(px, None, depth, view);
+                                continue;
+                            }
+                            // the previous crossings on this ray, most recent first, while inside
+                            let mut back: Vec<[f32; 3]> = Vec::with_capacity(ISO_HISTORY);
+                            for (pc, pg) in &prev_c {
+                                let Some((_, pi, pj)) = self.cross(xc, yc, pc.k) else { break };
+                                if !Self::inside(pc, pi, pj) {
+                                    break;
+                                }
+                                back.push(self.src.sample(pg, pi, pj, true).g);
+                            }
+                            let gc = s.g;
+                            // the root by the cubic Hermite interpolant (density and its derivative
+                            // along the ray, per slice step)
+                            let along = |g: &[f32; 3]| -> f64 {
+                                (g[0] as f64 * dir[perm[0]] + g[1] as f64 * dir[perm[1]] + g[2] as f64 * dir[perm[2]])
+                                    * dlam
+                            };
+                            let root = match back.first() {
+                                Some(gp) => {
+                                    hermite_root((px[ci] - iso) as f64, (val - iso) as f64, along(gp), along(&gc))
+                                        as f32
+                                }
+                                None => t,
+                            };
+                            let depth = ((lam - (1.0 - root as f64) * dlam) * len) as f32;
+                            let mut p = Pending {
+                                x,
+                                s: root,
+                                depth,
+                                view,
+                                g: [[0.0; 3]; STENCIL],
+                                lo: 1 - back.len() as i32,
+                                n: 0,
+                            };
+                            for g in back.iter().rev() {
+                                p.g[p.n] = *g;
+                                p.n += 1;
+                            }
+                            p.g[p.n] = gc;
+                            p.n += 1;
+                            if back.is_empty() {
+                                // no earlier crossing kept: the gradient here is all there is
+                                self.settle(px, &p);
+                            } else {
+                                px[ci + 1] = 1.0;
+                                self.pending[y].lock().expect("pending lock").push(p);
+                            }
+                        }
+                        None => {
+                            let s = self.src.sample(&buf.grid, i, j, grad);
+                            let val = s.d + comp.mean;
+                            let g = grad.then(|| comp.world_gradient(s.g));
+                            let ratio = persp.then(|| {
+                                let dk = self.rays.dir_at(xc, yc)[perm[2]];
+                                ((k_step / dk.abs()) * len / step_plan) as f32
+                            });
+                            comp.dvr(px, val, g, (lam * len) as f32, view, ratio);
+                        }
+                    }
+                }
+            });
+        rows
+    }
+}
+
+/// The Fourier point source: slices from the K-stage store, each evaluated on the deapodized
+/// oversampled grid (rows as needed), sampled with the ES taps.
+pub struct FourierPoints<'a> {
+    store: &'a SliceStore,
+    plan: PointPlan,
+    scale: f32,
+    gradient: bool,
+}
+
+/// A Fourier slice's grid fields and the grid rows they hold.
+#[derive(Default)]
+pub struct PointGrid {
+    out: SliceOut,
+    rows: Range<usize>,
+}
+
+impl<'a> FourierPoints<'a> {
+    pub fn new(rp: &RenderPlan, store: &'a SliceStore) -> Result<Self> {
+        let crate::plan::SliceStage::Points(spec) = rp.slices() else {
+            return Err(crate::Error::usage("the Fourier point source needs the exact image's slice stage"));
+        };
+        let g = rp.comp().need_gradient;
+        let plan = PointPlan::new(*spec, SliceFields { d: true, d_fast: g, d_slow: g, e: g })?;
+        let n = rp.geom().dims;
+        Ok(FourierPoints { store, plan, scale: (1.0 / (n[0] as f64 * n[1] as f64 * n[2] as f64)) as f32, gradient: g })
+    }
+}
+
+impl PointSource for FourierPoints<'_> {
+    type Grid = PointGrid;
+
+    fn scratch(&self) -> Vec<C32> {
+        vec![C32::new(0.0, 0.0); self.plan.scratch_len() + self.store.buffer_len()]
+    }
+
+    fn prepare(
+        &self,
+        m: usize,
+        _k: f64,
+        j_ranges: &[[f64; 2]],
+        grid: &mut PointGrid,
+        scratch: &mut Vec<C32>,
+    ) -> Result<()> {
+        let ms = self.plan.grid_size()[1] as i64;
+        // the grid rows the taps of these J ranges read; a range that wraps takes every row
+        let mut lo = i64::MAX;
+        let mut hi = i64::MIN;
+        for r in j_ranges {
+            lo = lo.min(self.plan.rows_of(r[0]).start);
+            hi = hi.max(self.plan.rows_of(r[1]).end);
+        }
+        let rows = if lo < 0 || hi > ms { 0..ms as usize } else { lo as usize..hi as usize };
+        let mut mask = vec![false; rows.len()];
+        for r in j_ranges {
+            let (a, b) = (self.plan.rows_of(r[0]).start, self.plan.rows_of(r[1]).end);
+            for q in a..b {
+                let q = q.rem_euclid(ms) as usize;
+                if rows.contains(&q) {
+                    mask[q - rows.start] = true;
+                }
+            }
+        }
+        let at = self.plan.scratch_len().min(scratch.len());
+        let (scratch, buf) = scratch.split_at_mut(at);
+        let spec = self.store.slice_in(m, buf)?;
+        let n = self.store.slice_elems();
+        let (d, e) = if self.gradient { (&spec[..n], Some(&spec[n..2 * n])) } else { (&spec[..n], None) };
+        self.plan.grid_rows(d, e, rows.clone(), &mask, self.scale, &mut grid.out, scratch)?;
+        grid.rows = rows;
+        Ok(())
+    }
+
+    #[inline]
+    fn sample(&self, grid: &PointGrid, i: f64, j: f64, grad: bool) -> Sample {
+        let t: Taps = self.plan.taps(i, j);
+        let r0 = grid.rows.start;
+        let d = self.plan.interpolate_rows(&grid.out.d, r0, &t);
+        if !grad {
+            return Sample { d, g: [0.0; 3] };
+        }
+        Sample {
+            d,
+            g: [
+                self.plan.interpolate_rows(&grid.out.d_fast, r0, &t),
+                self.plan.interpolate_rows(&grid.out.d_slow, r0, &t),
+                self.plan.interpolate_rows(&grid.out.e, r0, &t),
+            ],
+        }
+    }
+}
+
+/// The exact function and its exact gradient at every crossing (`--analytic`).
+pub struct AnalyticPoints<'a> {
+    pub field: &'a dyn Field,
+    pub plan: &'a RenderPlan,
+}
+
+impl PointSource for AnalyticPoints<'_> {
+    /// The slice's stored K position.
+    type Grid = f64;
+
+    fn scratch(&self) -> Vec<C32> {
+        Vec::new()
+    }
+
+    fn prepare(&self, _m: usize, k: f64, _j: &[[f64; 2]], grid: &mut f64, _s: &mut Vec<C32>) -> Result<()> {
+        *grid = k;
+        Ok(())
+    }
+
+    fn sample(&self, k: &f64, i: f64, j: f64, grad: bool) -> Sample {
+        let g = self.plan.geom();
+        let perm = self.plan.perm();
+        let mut idx = [0.0; 3];
+        idx[perm[0]] = i - g.border[perm[0]] as f64;
+        idx[perm[1]] = j - g.border[perm[1]] as f64;
+        idx[perm[2]] = k - g.border[perm[2]] as f64;
+        let d = self.field.value(idx) as f32;
+        if !grad {
+            return Sample { d, g: [0.0; 3] };
+        }
+        let gr = self.field.gradient(idx);
+        Sample { d, g: [gr[perm[0]] as f32, gr[perm[1]] as f32, gr[perm[2]] as f32] }
+    }
+}

@@ -1,0 +1,231 @@
+//! The exact image (`--warp exact`) against the independent ray caster of `tests/common/raycast.rs`
+//! (the camera contract written again from the README, the exact function along each pixel's own
+//! ray): a band-limited periodic volume (smooth sizes, no border, so the stored volume is exactly
+//! the periodic signal), random views with camera roll, default odd and even image sizes, zooms
+//! 0.7 to 4, orthographic and perspective.
+//! - iso 0.5: the mean angle between fv's normal AOV and the exact normal at the exact first
+//!   crossing ≤ 0.1°, and the mean depth error ≤ 0.01 voxel;
+//! - DVR with shading: RGBA within 1e-3 of the exact function sampled where the same rays cross
+//!   the same planes (fv's slice positions) and composited by the same rules.
+
+mod common;
+use common::raycast::{self, Contract, Look, Projection as RcProjection};
+use fv::factor::StoredGeom;
+use fv::plan::{RenderOptions, RenderPlan, Resampler, SliceEval, Warp, ZoomIn};
+use fv::render::{self, film::Planes, shade::Shading, tf::TransferFunction, Appearance};
+use fv::synth::{Bandlimited, Field, Sinusoid};
+use fv::view::{Projection, ViewSpec};
+use rand::{Rng, SeedableRng};
+
+/// 0.5 + Σ a cos(2π k·x/N + φ) with every |k_a|/N_a ≤ 0.2 cycles per voxel.
+fn bandlimited(dims: [usize; 3], seed: u64) -> Bandlimited {
+    let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let kmax: Vec<i64> = dims.iter().map(|&n| (0.2 * n as f64).floor() as i64).collect();
+    let n = 8;
+    let mut terms: Vec<Sinusoid> = (0..n)
+        .map(|_| Sinusoid {
+            amplitude: r.gen_range(0.3..1.0),
+            k: [0, 1, 2].map(|a| r.gen_range(-kmax[a]..=kmax[a])),
+            phase: r.gen_range(0.0..std::f64::consts::TAU),
+        })
+        .collect();
+    let sum: f64 = terms.iter().map(|t| t.amplitude).sum();
+    for t in &mut terms {
+        t.amplitude *= 0.45 / sum;
+    }
+    Bandlimited::from_terms(dims, terms)
+}
+
+struct Prepared {
+    _dir: tempfile::TempDir,
+    fvs: fv::store::Fvs,
+    geom: StoredGeom,
+    range: [f64; 2],
+}
+
+fn prepare(field: &dyn Field) -> Prepared {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("v.fvs");
+    let mut vol = common::sample(field);
+    common::prep(&mut vol, 0, &path);
+    let fvs = fv::store::Fvs::open(&path).unwrap();
+    let h = fvs.header();
+    assert_eq!(h.dims, h.dims_orig, "the test volume must need no padding (smooth sizes)");
+    let geom = StoredGeom { dims_orig: h.dims_orig, border: h.border, dims: h.dims, spacing: h.spacing };
+    let range = [h.value_min, h.value_max];
+    Prepared { _dir: dir, fvs, geom, range }
+}
+
+#[derive(Clone, Copy, Debug)]
+struct View {
+    dir: [f64; 3],
+    up: [f64; 3],
+    zoom: f64,
+    projection: Projection,
+}
+
+fn random_views(n: usize, seed: u64, perspective: bool) -> Vec<View> {
+    let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    (0..n)
+        .map(|_| {
+            let v = |r: &mut rand_chacha::ChaCha8Rng| [0, 1, 2].map(|_| r.gen_range(-1.0..1.0f64));
+            let dir = v(&mut r);
+            // a random up (camera roll)
+            let up = v(&mut r);
+            let zoom = r.gen_range(0.7..4.0);
+            let projection = if perspective {
+                Projection::Perspective { fov_deg: r.gen_range(20.0..50.0) }
+            } else {
+                Projection::Orthographic
+            };
+            View { dir, up, zoom, projection }
+        })
+        .collect()
+}
+
+fn options(v: &View, step: f64, iso: Option<f64>) -> RenderOptions {
+    RenderOptions {
+        view: ViewSpec { dir: v.dir, up: Some(v.up), center: None, zoom: v.zoom, size: None, projection: v.projection },
+        step,
+        iso,
+        shading: true,
+        aov_normal: iso.is_some(),
+        aov_depth: iso.is_some(),
+        resampler: Resampler::Fourier,
+        warp: Warp::Exact,
+        zoom_in: ZoomIn::Slices,
+        slice_eval: SliceEval::Auto,
+        mem: 1 << 30,
+        threads: fv::util::all_threads(),
+    }
+}
+
+fn contract(field: &dyn Field, v: &View, img: &Planes) -> Contract {
+    Contract {
+        dims: field.dims(),
+        spacing: field.spacing(),
+        dir: v.dir,
+        up: Some(v.up),
+        center: None,
+        zoom: v.zoom,
+        width: img.w,
+        height: img.h,
+        projection: match v.projection {
+            Projection::Orthographic => RcProjection::Orthographic,
+            Projection::Perspective { fov_deg } => RcProjection::Perspective { fov_deg },
+            Projection::Eye { eye } => RcProjection::Eye { eye },
+        },
+    }
+}
+
+/// Iso accuracy over `views`: (mean normal error in degrees, mean |depth error| in voxels, pixels).
+fn iso_errors(p: &Prepared, field: &dyn Field, views: &[View], step: f64) -> (f64, f64, usize) {
+    let look = Appearance {
+        tf: TransferFunction::preset("grey", p.range[0], p.range[1]).unwrap(),
+        shading: Some(Shading::default()),
+        background: [0.0; 3],
+        iso_rgb: [1.0; 3],
+    };
+    let (mut sum_a, mut sum_d, mut n, mut missed) = (0.0, 0.0, 0usize, 0usize);
+    for v in views {
+        let plan = RenderPlan::new(&p.geom, &options(v, step, Some(0.5))).unwrap();
+        let (img, _) = render::render_file(&p.fvs, &plan, &look, p._dir.path(), true).unwrap();
+        let c = contract(field, v, &img);
+        let ch = |name: &str| img.names.iter().position(|x| x == name).unwrap();
+        let (nx, ny, nz, z) = (ch("N.X"), ch("N.Y"), ch("N.Z"), ch("Z"));
+        let s = field.spacing().iter().cloned().fold(f64::INFINITY, f64::min);
+        for py in 0..img.h {
+            for px in 0..img.w {
+                let q = py * img.w + px;
+                let Some(hit) = raycast::iso_hit(&c, field, px, py, 0.5, 0.01) else { continue };
+                // fv needs a sample before the crossing: skip hits within two steps of the box
+                // entry, and grazing rays (another crossing within two steps)
+                // fv needs a sample on each side of the crossing: skip hits within two steps of the
+                // box entry or exit, and grazing rays (another crossing within two steps)
+                let near = 2.0 * step * s;
+                if hit.from_entry < near || hit.to_exit < near || hit.next.is_some_and(|t| t < near) {
+                    continue;
+                }
+                if img.ch[3][q] < 0.5 {
+                    missed += 1;
+                    continue;
+                }
+                let normal = [img.ch[nx][q] as f64, img.ch[ny][q] as f64, img.ch[nz][q] as f64];
+                let ea = raycast::angle_deg(raycast::normalize(normal), hit.normal);
+                let ed = (img.ch[z][q] as f64 - hit.depth).abs() / s;
+                sum_a += ea;
+                sum_d += ed;
+                n += 1;
+            }
+        }
+    }
+    // every crossing a sampler of this step can see is found
+    assert!(missed * 1000 <= n, "{missed} of {n} hits missed");
+    (sum_a / n.max(1) as f64, sum_d / n.max(1) as f64, n)
+}
+
+/// DVR: the largest RGBA difference from the exact function on fv's own planes.
+fn dvr_error(p: &Prepared, field: &dyn Field, views: &[View], step: f64) -> f64 {
+    let tf = TransferFunction::preset("grey", p.range[0], p.range[1]).unwrap();
+    let look =
+        Appearance { tf: tf.clone(), shading: Some(Shading::default()), background: [0.0; 3], iso_rgb: [1.0; 3] };
+    let mut worst = 0.0f64;
+    for v in views {
+        let plan = RenderPlan::new(&p.geom, &options(v, step, None)).unwrap();
+        let (img, _) = render::render_file(&p.fvs, &plan, &look, p._dir.path(), true).unwrap();
+        let c = contract(field, v, &img);
+        let k = plan.samples();
+        let b = p.geom.border[plan.k_axis()] as f64;
+        let planes: Vec<f64> = (k.first()..k.end()).map(|m| k.slice_k(m) - b).collect();
+        // the reference composites every sample (no early termination): fv may stop when the rest of
+        // the ray could add less than 1 − OPAQUE
+        let rl = Look { tf: &tf, shading: Some(Shading::default()), opaque: 2.0 };
+        for py in 0..img.h {
+            for px in 0..img.w {
+                let want = raycast::dvr_on_planes(&c, field, px, py, plan.k_axis(), &planes, &rl);
+                let q = py * img.w + px;
+                for ch in 0..4 {
+                    worst = worst.max((img.ch[ch][q] as f64 - want[ch]).abs());
+                }
+            }
+        }
+    }
+    worst
+}
+
+#[test]
+fn bandlimited_iso_orthographic() {
+    for (dims, seed) in [([40usize, 36, 32], 1u64), ([35, 27, 45], 2)] {
+        let field = bandlimited(dims, seed);
+        let p = prepare(&field);
+        let (a, d, n) = iso_errors(&p, &field, &random_views(4, seed + 10, false), 0.5);
+        eprintln!("{dims:?} ortho iso: mean normal error {a:.4}°, mean depth error {d:.5} voxel over {n} pixels");
+        assert!(n > 1000, "too few hits");
+        assert!(a <= 0.1 && d <= 0.01, "{dims:?}: normal {a}°, depth {d}");
+    }
+}
+
+#[test]
+fn bandlimited_dvr_orthographic() {
+    for (dims, seed) in [([40usize, 36, 32], 3u64), ([35, 27, 45], 4)] {
+        let field = bandlimited(dims, seed);
+        let p = prepare(&field);
+        let e = dvr_error(&p, &field, &random_views(3, seed + 20, false), 0.5);
+        eprintln!("{dims:?} ortho dvr: max RGBA error {e:.2e}");
+        assert!(e <= 1e-3, "{dims:?}: {e}");
+    }
+}
+
+#[test]
+fn bandlimited_perspective() {
+    let dims = [40usize, 36, 32];
+    let field = bandlimited(dims, 5);
+    let p = prepare(&field);
+    let views = random_views(3, 30, true);
+    let (a, d, n) = iso_errors(&p, &field, &views, 0.5);
+    eprintln!("perspective iso: mean normal error {a:.4}°, mean depth error {d:.5} voxel over {n} pixels");
+    let e = dvr_error(&p, &field, &views, 0.5);
+    eprintln!("perspective dvr: max RGBA error {e:.2e}");
+    assert!(n > 1000);
+    assert!(a <= 0.1 && d <= 0.01 && e <= 1e-3, "normal {a}°, depth {d}, dvr {e}");
+}

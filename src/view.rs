@@ -328,16 +328,37 @@ mod tests {
     fn huge_zoom_without_size_is_refused() {
         // Regression: `ceil() as usize + 2` saturated and wrapped round to a 1-pixel image.
         for zoom in [1e25, 1e300, f64::MAX, 900.0] {
-            let spec = ViewSpec { dir: [1.0, 0.3, 0.2], up: None, center: None, zoom, size: None };
+            let spec = ViewSpec {
+                dir: [1.0, 0.3, 0.2],
+                up: None,
+                center: None,
+                zoom,
+                size: None,
+                projection: Projection::Orthographic,
+            };
             let e = Camera::new(&spec, &vol()).unwrap_err().to_string();
             assert!(e.contains("--zoom") && e.contains("--size"), "{e}");
         }
         // The largest accepted default size is at most MAX_IMAGE_SIDE and holds the box.
-        let spec = ViewSpec { dir: [1.0, 0.0, 0.0], up: None, center: None, zoom: 400.0, size: None };
+        let spec = ViewSpec {
+            dir: [1.0, 0.0, 0.0],
+            up: None,
+            center: None,
+            zoom: 400.0,
+            size: None,
+            projection: Projection::Orthographic,
+        };
         let c = Camera::new(&spec, &vol()).unwrap();
         assert!(c.height <= MAX_IMAGE_SIDE && c.height as f64 >= 79.0 * 400.0, "{}", c.height);
         // A far-away --center makes the same overflow.
-        let spec = ViewSpec { dir: [0.0, 1.0, 0.0], up: None, center: Some([1e300, 0.0, 0.0]), zoom: 1.0, size: None };
+        let spec = ViewSpec {
+            dir: [0.0, 1.0, 0.0],
+            up: None,
+            center: Some([1e300, 0.0, 0.0]),
+            zoom: 1.0,
+            size: None,
+            projection: Projection::Orthographic,
+        };
         assert!(Camera::new(&spec, &vol()).is_err());
     }
     #[test]

@@ -18,11 +18,13 @@ fn huge_zoom_or_far_centre_without_size_is_a_usage_error() {
     let png = d.path().join("z.png");
     let out = png.to_str().unwrap();
     for extra in [
-        &["--zoom", "1e25", "--zoom-in", "warp"][..],
-        &["--zoom", "1e300", "--zoom-in", "warp"],
-        &["--zoom", "2000", "--zoom-in", "warp"],
+        &["--zoom", "1e25", "--zoom-in", "warp", "--warp", "4ef"][..],
+        &["--zoom", "1e300", "--zoom-in", "warp", "--warp", "4ef"],
+        &["--zoom", "2000", "--zoom-in", "warp", "--warp", "4ef"],
+        &["--zoom", "1e25"],
+        &["--zoom", "2000"],
         &["--center", "1e300,0,0"],
-        &["--center", "0,0,-1e200", "--zoom-in", "warp"],
+        &["--center", "0,0,-1e200", "--zoom-in", "warp", "--warp", "4ef"],
     ] {
         let mut args = vec!["--analytic", "marschner-lobb", "-o", out, "-q"];
         args.extend(extra);
@@ -43,6 +45,8 @@ fn huge_zoom_or_far_centre_without_size_is_a_usage_error() {
         "1e6",
         "--zoom-in",
         "warp",
+        "--warp",
+        "4ef",
         "--size",
         "8x8",
     ]);

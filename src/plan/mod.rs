@@ -312,13 +312,10 @@ pub struct MemoryPlan {
     pub peak: u64,
 }
 
-#[derive(Clone, Debug, serde::Serialize)]
+#[derive(Clone, Debug)]
 pub struct RenderPlan {
-    #[serde(skip)]
     geom: StoredGeom,
-    #[serde(skip)]
     cam: Camera,
-    #[serde(skip)]
     fac: Factorization,
     resampler: Resampler,
     warp: Warp,
@@ -335,6 +332,87 @@ pub struct RenderPlan {
     threads: usize,
     mem: u64,
     memory: MemoryPlan,
+}
+
+/// `--print-plan --json`: the recipes, with the figures users read most at the top level.
+impl serde::Serialize for RenderPlan {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        #[derive(serde::Serialize)]
+        struct Memory<'a> {
+            k_band: usize,
+            slices_in_ram: bool,
+            slice_store_bytes: u64,
+            in_flight: usize,
+            phases: &'a [Phase],
+            peak: u64,
+        }
+        #[derive(serde::Serialize)]
+        struct Json<'a> {
+            resampler: &'static str,
+            warp: &'static str,
+            width: usize,
+            height: usize,
+            perspective: bool,
+            k_axis: usize,
+            perm: [usize; 3],
+            shear: [f64; 2],
+            n_k: usize,
+            k_pad: usize,
+            slice_first: usize,
+            slice_end: usize,
+            n_i: usize,
+            n_j: usize,
+            iso: Option<f64>,
+            need_gradient: bool,
+            step_world: f64,
+            step_ratio: f64,
+            samples: &'a KStage,
+            k_stage: &'a KStage,
+            slices: &'a SliceStage,
+            image: &'a ImageStage,
+            compositing: &'a Compositing,
+            threads: usize,
+            mem: u64,
+            memory: Memory<'a>,
+        }
+        let k = &self.samples;
+        Json {
+            resampler: self.resampler.name(),
+            warp: self.warp.name(),
+            width: self.width,
+            height: self.height,
+            perspective: self.cam.eye.is_some(),
+            k_axis: self.k_axis(),
+            perm: self.perm(),
+            shear: self.fac.shear,
+            n_k: k.n_k(),
+            k_pad: k.k_pad(),
+            slice_first: k.first(),
+            slice_end: k.end(),
+            n_i: k.n_i(),
+            n_j: k.n_j(),
+            iso: self.comp.iso,
+            need_gradient: self.comp.need_gradient,
+            step_world: self.comp.step_world,
+            step_ratio: self.comp.step_ratio,
+            samples: &self.samples,
+            k_stage: &self.k_stage,
+            slices: &self.slices,
+            image: &self.image,
+            compositing: &self.comp,
+            threads: self.threads,
+            mem: self.mem,
+            memory: Memory {
+                k_band: self.k_stage.band(),
+                slices_in_ram: self.k_stage.in_ram(),
+                slice_store_bytes: self.k_stage.store_bytes(),
+                in_flight: self.memory.in_flight,
+                phases: &self.memory.phases,
+                peak: self.memory.peak,
+            },
+        }
+        .serialize(s)
+    }
 }
 
 impl RenderPlan {

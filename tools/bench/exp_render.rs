@@ -25,15 +25,7 @@ fn datasets() -> Vec<(&'static str, Box<dyn Field>)> {
 }
 
 fn iso_view(zoom: f64, step: f64) -> View {
-    View {
-        dir: ISO_DIR,
-        zoom,
-        step,
-        iso: Some(0.5),
-        zoom_in: ZoomIn::Slices,
-        threads: fv::util::all_threads(),
-        size: None,
-    }
+    View { dir: ISO_DIR, zoom, step, iso: Some(0.5), zoom_in: ZoomIn::Slices, threads: 0, size: None }
 }
 
 pub fn gradients(ctx: &mut Ctx, s: &Suite) -> Result<Value, String> {
@@ -170,7 +162,7 @@ pub fn speed_accuracy(ctx: &mut Ctx, s: &Suite) -> Result<Value, String> {
             step: s.sa_ref_step,
             iso: sc.iso,
             zoom_in: ZoomIn::Slices,
-            threads: fv::util::all_threads(),
+            threads: 0,
             size: None,
         };
         let reference = scene::render_exact(sc.field.as_ref(), 0, &base, &look, p.range)?;

@@ -153,7 +153,7 @@ fn axis_switch(ctx: &Ctx, s: &Suite) -> Result<Value, String> {
                 step: 0.5,
                 iso: None,
                 zoom_in: ZoomIn::Slices,
-                threads: fv::util::all_threads(),
+                threads: 0,
                 size: Some([160, 160]),
             };
             let (r, _) = scene::render_fvs(&p, &v, "fourier", &look, &scratch, 1)?;
@@ -194,15 +194,8 @@ pub fn stability(ctx: &mut Ctx, s: &Suite) -> Result<Value, String> {
     let switch = axis_switch(ctx, s)?;
     let bl = Bandlimited::new([12, 10, 9], 3);
     let (hz, hs) = if s.tiny { (8.0, 0.2) } else { (40.0, 0.05) };
-    let base = View {
-        dir: [0.4, -0.3, 1.0],
-        zoom: hz,
-        step: 0.5,
-        iso: None,
-        zoom_in: ZoomIn::Slices,
-        threads: fv::util::all_threads(),
-        size: None,
-    };
+    let base =
+        View { dir: [0.4, -0.3, 1.0], zoom: hz, step: 0.5, iso: None, zoom_in: ZoomIn::Slices, threads: 0, size: None };
     let huge_zoom = render_pair(&bl, 0, &base, ctx, "bl-huge-zoom")?;
     let tiny_step = render_pair(&bl, 0, &View { zoom: 2.0, step: hs / 2.0, ..base.clone() }, ctx, "bl-tiny-step")?;
     let mut small_dims = serde_json::Map::new();
@@ -215,7 +208,7 @@ pub fn stability(ctx: &mut Ctx, s: &Suite) -> Result<Value, String> {
                 step: 0.5,
                 iso: None,
                 zoom_in: ZoomIn::Slices,
-                threads: fv::util::all_threads(),
+                threads: 0,
                 size: Some([40, 40]),
             };
             let key = format!("{}x{}x{}_border{border}", dims[0], dims[1], dims[2]);
@@ -230,7 +223,7 @@ pub fn stability(ctx: &mut Ctx, s: &Suite) -> Result<Value, String> {
         step: 0.5,
         iso: None,
         zoom_in: ZoomIn::Slices,
-        threads: fv::util::all_threads(),
+        threads: 0,
         size: None,
     };
     let constant_dvr = render_pair(&c, 1, &cv, ctx, "const").unwrap_or_else(|e| json!({"error": e}));

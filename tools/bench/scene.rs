@@ -110,7 +110,7 @@ impl View {
             zoom_in: self.zoom_in,
             slice_eval: SliceEval::Auto,
             mem: 4 << 30,
-            threads: self.threads,
+            threads: if self.threads == 0 { fv::util::all_threads() } else { self.threads },
         }
     }
 }

@@ -6,7 +6,7 @@ use crate::presets::ViewPreset;
 use crate::render::shade::Shading;
 use crate::render::tf::TransferFunction;
 use crate::render::Appearance;
-use crate::view::ViewSpec;
+use crate::view::{Projection, ViewSpec};
 use crate::{Error, Result};
 use std::path::{Path, PathBuf};
 
@@ -122,12 +122,24 @@ pub struct FrameArgs {
     /// Background colour behind the volume in PNG output (linear RGB 0..1; default 0,0,0).
     #[arg(long, value_name = "R,G,B", allow_hyphen_values = true, value_parser = parse_vec3)]
     pub background: Option<[f64; 3]>,
+    /// Perspective camera with this vertical field of view in degrees: the eye sits behind the
+    /// look-at point along the view direction, so that the image plane through it spans the view.
+    #[arg(long, value_name = "FOV_DEG")]
+    pub perspective: Option<f64>,
+    /// Perspective camera with the eye at this world point, looking at --center (default the
+    /// volume's centre); the field of view follows from the distance, the zoom and the size.
+    #[arg(long, value_name = "X,Y,Z", allow_hyphen_values = true, value_parser = parse_vec3)]
+    pub eye: Option<[f64; 3]>,
 }
 
 impl FrameArgs {
     /// True when any of the (mutually exclusive) ways of giving the direction is used.
     fn gives_direction(&self) -> bool {
-        self.view.is_some() || self.view_dir.is_some() || self.azimuth.is_some() || self.elevation.is_some()
+        self.view.is_some()
+            || self.view_dir.is_some()
+            || self.azimuth.is_some()
+            || self.elevation.is_some()
+            || self.eye.is_some()
     }
 
     /// These options over `base`: each field given here wins. A direction given here replaces the
@@ -149,15 +161,29 @@ impl FrameArgs {
             iso: self.iso.or(base.iso),
             shading: self.shading.or(base.shading),
             background: self.background.or(base.background),
+            // the eye is a way of giving the direction; a perspective angle is not
+            eye: dir.eye,
+            perspective: self.perspective.or(base.perspective),
+        }
+    }
+
+    /// How rays leave the camera: `--perspective` or `--eye` (not both), else orthographic.
+    pub fn projection(&self) -> Result<Projection> {
+        match (self.perspective, self.eye) {
+            (Some(_), Some(_)) => Err(Error::usage("give --perspective FOV or --eye X,Y,Z, not both")),
+            (Some(fov), None) => Ok(Projection::Perspective { fov_deg: fov }),
+            (None, Some(eye)) => Ok(Projection::Eye { eye }),
+            (None, None) => Ok(Projection::Orthographic),
         }
     }
 
     /// The view direction and the preset's up, from the one way it is given; `None` when none is.
     pub fn direction(&self) -> Result<Option<([f64; 3], Option<[f64; 3]>)>> {
         let angles = self.azimuth.is_some() || self.elevation.is_some();
-        let given = self.view.is_some() as u8 + self.view_dir.is_some() as u8 + angles as u8;
+        let given =
+            self.view.is_some() as u8 + self.view_dir.is_some() as u8 + angles as u8 + self.eye.is_some() as u8;
         if given > 1 {
-            return Err(Error::usage("give only one of --view, --view-dir or --azimuth/--elevation"));
+            return Err(Error::usage("give only one of --view, --view-dir, --azimuth/--elevation or --eye"));
         }
         if let Some(p) = self.view {
             let (d, u) = p.dir_up_lps();
@@ -195,6 +221,7 @@ impl Frame {
     pub fn new(name: impl Into<String>, args: FrameArgs, output: Option<PathBuf>) -> Result<Frame> {
         let name = name.into();
         let (dir, preset_up) = args.direction()?.unwrap_or((DEFAULT_DIR, None));
+        args.projection()?;
         if let Some(iso) = args.iso {
             if !iso.is_finite() {
                 return Err(Error::usage(format!("--iso of {name:?} must be finite")));
@@ -211,6 +238,8 @@ impl Frame {
             center: self.args.center,
             zoom: self.args.zoom.unwrap_or(DEFAULT_ZOOM),
             size: self.args.size.map(|s| s.0),
+            // validated in Frame::new
+            projection: self.args.projection().unwrap_or(Projection::Orthographic),
         }
     }
     pub fn step(&self) -> f64 {
@@ -292,6 +321,9 @@ pub fn frame_number(i: usize, n: usize) -> String {
 pub fn turntable(base: &Frame, n: usize, out: Option<&Path>) -> Result<Vec<Frame>> {
     if n == 0 || n > MAX_FRAMES {
         return Err(Error::usage(format!("--turntable {n}: expected 1..={MAX_FRAMES} frames")));
+    }
+    if base.args.eye.is_some() {
+        return Err(Error::usage("--turntable turns the view direction; --eye fixes it (use --perspective FOV)"));
     }
     if !(base.dir.iter().all(|v| v.is_finite()) && norm(base.dir) > 1e-12) {
         return Err(Error::usage(format!("view direction {:?} must be a finite non-zero vector", base.dir)));

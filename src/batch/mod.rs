@@ -17,7 +17,7 @@ pub use frames::{
 };
 
 use crate::factor::StoredGeom;
-use crate::plan::{RenderOptions, RenderPlan, Resampler, SliceEval, ZoomIn};
+use crate::plan::{RenderOptions, RenderPlan, Resampler, SliceEval, Warp, ZoomIn};
 use crate::render::film::Planes;
 use crate::render::sheet::SheetLayout;
 use crate::render::{self, Appearance, RenderReport};
@@ -40,6 +40,16 @@ impl clap::ValueEnum for Resampler {
             Resampler::Spatial(Kernel::Cubic4ef),
         ];
         &ALL
+    }
+    fn to_possible_value(&self) -> Option<PossibleValue> {
+        Some(PossibleValue::new(self.name()))
+    }
+}
+
+/// `--warp exact|4ef`.
+impl clap::ValueEnum for Warp {
+    fn value_variants<'a>() -> &'a [Self] {
+        &[Warp::Exact, Warp::Cubic4ef]
     }
     fn to_possible_value(&self) -> Option<PossibleValue> {
         Some(PossibleValue::new(self.name()))
@@ -92,11 +102,17 @@ pub struct Settings {
     /// Resampler: fourier (zero padding, phase ramps, derivative theorem) or a spatial kernel.
     #[arg(long, value_enum, default_value = "fourier")]
     pub resample: Resampler,
-    /// Where the zoom happens: on the slices (zero padding) or in the warp.
+    /// How the picture is formed: exact (every slice evaluated where each pixel's ray crosses it,
+    /// composited straight into the image) or 4ef (the thesis's intermediate image, warped with
+    /// the D0 C3 4EF filter).
+    #[arg(long, value_enum, default_value = "exact")]
+    pub warp: Warp,
+    /// With --warp 4ef: where the zoom happens, on the slices (zero padding) or in the warp.
     #[arg(long, value_enum, default_value = "slices")]
     pub zoom_in: ZoomIn,
-    /// How the Fourier slices are evaluated: auto (the cheaper by the plan's estimate), zero-pad
-    /// (the whole zoomed slice by inverse FFTs) or chirp-z (only the visible window; magnification).
+    /// With --warp 4ef: how the Fourier slices are evaluated: auto (the cheaper by the plan's
+    /// estimate), zero-pad (the whole zoomed slice by inverse FFTs) or chirp-z (only the visible
+    /// window; magnification).
     #[arg(long, value_enum, default_value = "auto")]
     pub slice_eval: SliceEval,
     /// Extra EXR channels: normal (N.X, N.Y, N.Z) and/or depth (Z), comma separated.
@@ -128,10 +144,11 @@ impl Settings {
             aov_normal: self.aov.contains(&Aov::Normal),
             aov_depth: self.aov.contains(&Aov::Depth),
             resampler: self.resample,
+            warp: self.warp,
             zoom_in: self.zoom_in,
             slice_eval: self.slice_eval,
             mem,
-            threads: self.threads,
+            threads: if self.threads == 0 { crate::util::all_threads() } else { self.threads },
         }
     }
 }
@@ -333,11 +350,11 @@ impl Batch {
         // another rank (its bytes and the decoded image). The frames are planned with the rest
         // (the image does not depend on the budget, so every rank renders the same pixels).
         let mut plans = plan_all(mem)?;
-        let frame_bytes = plans.iter().map(|p| p.width as u64 * p.height as u64 * 4 * 8).max().unwrap_or(0);
+        let frame_bytes = plans.iter().map(|p| p.width() as u64 * p.height() as u64 * 4 * 8).max().unwrap_or(0);
         let receive = if comm.size() > 1 && comm.is_root() { 2 * frame_bytes } else { 0 };
         let sheet = match &config.sheet {
             None => None,
-            Some(_) => Some(SheetLayout::new(&plans.iter().map(|p| [p.width, p.height]).collect::<Vec<_>>())?),
+            Some(_) => Some(SheetLayout::new(&plans.iter().map(|p| [p.width(), p.height()]).collect::<Vec<_>>())?),
         };
         let held = sheet.as_ref().map_or(0, |l| l.bytes()) + receive;
         if held > 0 {
@@ -466,7 +483,7 @@ impl Batch {
 fn plan_json(f: &Frame, plan: &RenderPlan, bytes_read: Option<u64>) -> Result<serde_json::Value> {
     let mut v = serde_json::to_value(plan).map_err(|e| Error::usage(e.to_string()))?;
     if let serde_json::Value::Object(m) = &mut v {
-        let c = &plan.cam;
+        let c = plan.cam();
         m.insert("frame".into(), serde_json::json!(f.name));
         m.insert("output".into(), serde_json::json!(f.output.as_ref().map(|o| o.display().to_string())));
         m.insert(
@@ -483,7 +500,7 @@ fn plan_json(f: &Frame, plan: &RenderPlan, bytes_read: Option<u64>) -> Result<se
 }
 
 fn plan_text(f: &Frame, plan: &RenderPlan, bytes_read: Option<u64>, file_bytes: Option<u64>) -> String {
-    let c = &plan.cam;
+    let c = plan.cam();
     let mut s = format!(
         "frame {}{}\ncamera: dir ({:.4}, {:.4}, {:.4}), right ({:.4}, {:.4}, {:.4}), up ({:.4}, {:.4}, {:.4}), centre ({:.3}, {:.3}, {:.3}), zoom {}\n",
         f.name,
@@ -545,41 +562,10 @@ pub fn frame_from_bytes(b: &[u8]) -> Result<Planes> {
     Ok(img)
 }
 
-/// Bytes of stored spectrum the K stage of `plan` reads from `fvs`: it reads bands of
-/// `plan.memory.k_band` rows along J, each as one box (runs of z-rows, plus the mirrored rows of
-/// the Hermitian rebuild, when K = x), and every box reads each tile it touches whole (the CRC
-/// covers the tile). Mirrors `render::kpencil::run`.
+/// Bytes of stored spectrum the K stage of `plan` reads from `fvs` (the K-stage recipe's own
+/// prediction, from the very boxes it reads).
 pub fn predicted_bytes_read(fvs: &Fvs, plan: &RenderPlan) -> u64 {
-    let h = fvs.header();
-    let half = h.half_dims();
-    let tile = h.tile;
-    let box_bytes = |lo: [usize; 3], hi: [usize; 3]| -> u64 {
-        if (0..3).any(|a| hi[a] <= lo[a]) {
-            return 0;
-        }
-        let t0: [usize; 3] = std::array::from_fn(|a| lo[a] / tile[a]);
-        let t1: [usize; 3] = std::array::from_fn(|a| (hi[a] - 1) / tile[a]);
-        let mut sum = 0;
-        for ty in t0[1]..=t1[1] {
-            for tx in t0[0]..=t1[0] {
-                for tz in t0[2]..=t1[2] {
-                    sum += fvs.tile_entry([tx, ty, tz]).map_or(0, |e| e.len);
-                }
-            }
-        }
-        sum
-    };
-    let band = plan.memory.k_band.max(1);
-    let mut total = 0;
-    for j0 in (0..plan.n_j).step_by(band) {
-        let j1 = (j0 + band).min(plan.n_j);
-        // the very boxes the K stage reads (one function for both)
-        total += crate::render::kpencil::band_boxes(plan, half, tile, j0, j1)
-            .iter()
-            .map(|(_, lo, hi)| box_bytes(*lo, *hi))
-            .sum::<u64>();
-    }
-    total
+    plan.k_stage().predicted_bytes_read(fvs)
 }
 
 #[cfg(test)]

@@ -59,8 +59,8 @@ fn run(comm: &fv::dist::Comm) -> Result<()> {
                 eprintln!(
                     "fv-render: {who}{} ({}x{}), K stage {:.3}s, slices {:.3}s ({} composited, {} skipped{}), warp {:.3}s",
                     f.output.as_ref().map(|o| o.display().to_string()).unwrap_or_else(|| format!("frame {}", f.name)),
-                    plan.width,
-                    plan.height,
+                    plan.width(),
+                    plan.height(),
                     report.seconds_k_stage,
                     report.seconds_slices,
                     report.slices_composited,

@@ -180,8 +180,7 @@ impl FrameArgs {
     /// The view direction and the preset's up, from the one way it is given; `None` when none is.
     pub fn direction(&self) -> Result<Option<([f64; 3], Option<[f64; 3]>)>> {
         let angles = self.azimuth.is_some() || self.elevation.is_some();
-        let given =
-            self.view.is_some() as u8 + self.view_dir.is_some() as u8 + angles as u8 + self.eye.is_some() as u8;
+        let given = self.view.is_some() as u8 + self.view_dir.is_some() as u8 + angles as u8 + self.eye.is_some() as u8;
         if given > 1 {
             return Err(Error::usage("give only one of --view, --view-dir, --azimuth/--elevation or --eye"));
         }

@@ -197,20 +197,38 @@ fn command_line_to_render_options() {
     let o = c.settings.options(&c.frames[0], c.settings.mem);
     assert_eq!(
         o.view,
-        crate::view::ViewSpec { dir: [1.0, -2.0, 3.0], up: None, center: None, zoom: 2.0, size: Some([30, 20]), projection: crate::view::Projection::Orthographic }
+        crate::view::ViewSpec {
+            dir: [1.0, -2.0, 3.0],
+            up: None,
+            center: None,
+            zoom: 2.0,
+            size: Some([30, 20]),
+            projection: crate::view::Projection::Orthographic
+        }
     );
     assert_eq!((o.step, o.iso, o.shading, o.aov_normal, o.aov_depth), (0.3, Some(0.5), false, true, true));
     assert_eq!(o.resampler, Resampler::Spatial(Kernel::CatmullRom));
     assert_eq!((o.zoom_in, o.slice_eval, o.mem, o.threads), (ZoomIn::Warp, SliceEval::ZeroPad, 64 << 20, 3));
+    assert_eq!(o.warp, crate::plan::Warp::Exact);
     // The defaults.
     let c = config(&["--analytic", "marschner-lobb", "-o", "a.png"]).unwrap();
     assert_eq!(c.source, SourceSpec::Analytic { name: "marschner-lobb".into(), border: 1 });
     let o = c.settings.options(&c.frames[0], c.settings.mem);
-    assert_eq!(o.view, crate::view::ViewSpec { dir: [0.0, 1.0, 0.0], up: None, center: None, zoom: 1.0, size: None, projection: crate::view::Projection::Orthographic });
+    assert_eq!(
+        o.view,
+        crate::view::ViewSpec {
+            dir: [0.0, 1.0, 0.0],
+            up: None,
+            center: None,
+            zoom: 1.0,
+            size: None,
+            projection: crate::view::Projection::Orthographic
+        }
+    );
     assert_eq!((o.step, o.iso, o.shading, o.aov_normal, o.aov_depth), (0.5, None, true, false, false));
     assert_eq!(
         (o.resampler, o.zoom_in, o.slice_eval, o.mem, o.threads),
-        (Resampler::Fourier, ZoomIn::Slices, SliceEval::Auto, 1 << 30, 0)
+        (Resampler::Fourier, ZoomIn::Slices, SliceEval::Auto, 1 << 30, crate::util::all_threads())
     );
     assert_eq!((c.print_plan, c.render, c.sheet_background), (None, true, [0.0; 3]));
     // Every resampler name parses.

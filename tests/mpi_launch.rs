@@ -344,3 +344,186 @@ fn mpirun_render_of_a_corrupt_file_ends_every_rank_with_one_message() {
     let names: Vec<String> = files(d.path()).into_iter().map(|f| f.0).collect();
     assert_eq!(names, ["bad.fvs", "t_0000.png", "v.fvs", "v.raw"], "no partial or new output");
 }
+
+/// A raw f32 blob (smooth, on a CT-like offset, a little noise): iso crossings, opaque cores.
+fn write_blob(path: &Path, dims: [usize; 3]) {
+    let mut bytes = Vec::with_capacity(dims.iter().product::<usize>() * 4);
+    let mut x_: u32 = 12345;
+    for z in 0..dims[2] {
+        for y in 0..dims[1] {
+            for x in 0..dims[0] {
+                let r2: f64 = [x, y, z]
+                    .iter()
+                    .zip(dims)
+                    .map(|(&c, n)| {
+                        let t = (c as f64 + 0.5) / n as f64 - 0.45;
+                        t * t
+                    })
+                    .sum();
+                x_ ^= x_ << 13;
+                x_ ^= x_ >> 17;
+                x_ ^= x_ << 5;
+                let v = 1000.0 + 1000.0 * (-r2 / 0.05).exp() + (x_ % 1001) as f64 / 100.0 - 5.0;
+                bytes.extend_from_slice(&(v as f32).to_le_bytes());
+            }
+        }
+    }
+    std::fs::write(path, bytes).unwrap();
+}
+
+fn prep_blob(d: &Path, dims: [usize; 3]) -> PathBuf {
+    let input = d.join("blob.raw");
+    write_blob(&input, dims);
+    let fvs = d.join("blob.fvs");
+    let mut c = Command::new(PREP);
+    c.arg(&input).args(raw_args(dims)).args(["-o", fvs.to_str().unwrap(), "-q"]);
+    ok(&run(c), "fv-prep");
+    std::fs::remove_file(&input).unwrap();
+    fvs
+}
+
+#[test]
+fn mpirun_render_of_one_frame_is_byte_identical_for_1_2_3_ranks() {
+    let _job = one_job();
+    let d = tempfile::tempdir().unwrap();
+    let fvs = prep_blob(d.path(), [26, 22, 19]);
+    let fvs = fvs.to_str().unwrap();
+    let cases: Vec<(&str, Vec<&str>)> = vec![
+        ("iso", vec!["--iso", "1500", "--view-dir", "1,0.5,0.3", "--aov", "normal,depth"]),
+        ("dvr", vec!["--tf", "ct-bone", "--shading", "on", "--azimuth", "30", "--elevation", "20"]),
+        ("win", vec!["--zoom", "3", "--size", "40x30", "--center", "12,9,8", "--shading", "on"]),
+        ("spatial", vec!["--resample", "catmull-rom", "--iso", "1500", "--azimuth", "70"]),
+        ("4ef_iso", vec!["--warp", "4ef", "--iso", "1500", "--aov", "normal,depth", "--view-dir", "1,0.5,0.3"]),
+        ("4ef_dvr", vec!["--warp", "4ef", "--shading", "on", "--aov", "normal,depth", "--azimuth", "15"]),
+        ("4ef_win", vec!["--warp", "4ef", "--iso", "1400", "--zoom", "2.5", "--size", "36x28", "--center", "10,10,9"]),
+        ("4ef_spatial", vec!["--warp", "4ef", "--resample", "cubic-4ef", "--elevation", "40"]),
+    ];
+    for (name, extra) in &cases {
+        let out_of = |tag: &str| d.path().join(format!("{name}_{tag}.exr"));
+        let args = |out: &Path| -> Vec<String> {
+            let mut v: Vec<String> =
+                [fvs, "-o", out.to_str().unwrap(), "--threads", "1", "-q"].iter().map(|s| s.to_string()).collect();
+            v.extend(extra.iter().map(|s| s.to_string()));
+            v
+        };
+        let reference = out_of("ref");
+        let mut c = Command::new(RENDER);
+        c.args(args(&reference));
+        ok(&run(c), &format!("{name}: fv-render without mpirun"));
+        let want = std::fs::read(&reference).unwrap();
+        for p in 1..=3 {
+            let out = out_of(&format!("p{p}"));
+            let a = args(&out);
+            let mut cmd = vec![RENDER];
+            cmd.extend(s(&a));
+            let o = run(mpirun(p, &cmd));
+            ok(&o, &format!("{name}: mpirun -n {p} fv-render"));
+            assert!(std::fs::read(&out).unwrap() == want, "{name}: mpirun -n {p} fv-render differs");
+        }
+    }
+    assert!(leftovers(d.path()).is_empty(), "{:?}", leftovers(d.path()));
+}
+
+#[test]
+fn mpirun_render_of_one_frame_from_a_corrupt_file_ends_every_rank_with_one_message() {
+    let _job = one_job();
+    let d = tempfile::tempdir().unwrap();
+    let fvs = prep_blob(d.path(), [20, 18, 16]);
+    let mut b = std::fs::read(&fvs).unwrap();
+    let n = b.len();
+    b[n - 100] ^= 0x40;
+    let bad = d.path().join("bad.fvs");
+    std::fs::write(&bad, &b).unwrap();
+    let out = d.path().join("one.png");
+    std::fs::write(&out, b"previous frame").unwrap();
+    for p in [2, 3] {
+        let cmd = [RENDER, bad.to_str().unwrap(), "-o", out.to_str().unwrap(), "--threads", "1", "-q"];
+        let o = run(mpirun(p, &cmd));
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(3), "{p} ranks: {err}");
+        assert_eq!(err.matches("checksum mismatch").count(), 1, "{p} ranks, one message: {err}");
+        assert_eq!(std::fs::read(&out).unwrap(), b"previous frame");
+        let names: Vec<String> = files(d.path()).into_iter().map(|f| f.0).collect();
+        assert_eq!(names, ["bad.fvs", "blob.fvs", "one.png"], "no partial or new output");
+    }
+}
+
+/// CPU seconds a process has used (user + system), from /proc.
+fn cpu_seconds(pid: u32) -> Option<f64> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    let f: Vec<&str> = stat.rsplit(')').next()?.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
+}
+
+#[test]
+fn mpirun_render_of_one_frame_with_a_rank_killed_mid_run_leaves_the_previous_output_and_no_files() {
+    let _job = one_job();
+    let d = tempfile::tempdir().unwrap();
+    let scratch = tempfile::tempdir().unwrap();
+    let fvs = prep_blob(d.path(), [96, 96, 96]);
+    let out = d.path().join("one.png");
+    std::fs::write(&out, b"previous frame").unwrap();
+    let cmd = [
+        RENDER,
+        fvs.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "--threads",
+        "1",
+        "--zoom",
+        "4",
+        "--shading",
+        "on",
+        "-q",
+        "--scratch",
+        scratch.path().to_str().unwrap(),
+    ];
+    let mut child = mpirun(2, &cmd).stderr(Stdio::piped()).stdout(Stdio::null()).spawn().unwrap();
+    // Kill rank 1 once it has worked for a while (the K stage and its exchange are under way).
+    let t0 = Instant::now();
+    let killed = loop {
+        if child.try_wait().unwrap().is_some() {
+            break false;
+        }
+        if let Some(pids) = ranks_of(child.id(), 2) {
+            if cpu_seconds(pids[1]).is_some_and(|s| s >= 0.3) {
+                // SAFETY: kill has no memory preconditions; the pid is mpirun's child.
+                unsafe { libc::kill(pids[1] as i32, libc::SIGKILL) };
+                break true;
+            }
+        }
+        assert!(t0.elapsed() < Duration::from_secs(300), "the ranks never started");
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    let o = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(killed, "the render ended before a rank could be killed: {err}");
+    assert!(!o.status.success(), "{err}");
+    assert!(err.contains("signal 9") || err.contains("Killed"), "mpirun names the killed rank: {err}");
+    assert_eq!(std::fs::read(&out).unwrap(), b"previous frame");
+    assert!(leftovers(d.path()).is_empty(), "partial output left: {:?}", leftovers(d.path()));
+    assert_eq!(std::fs::read_dir(scratch.path()).unwrap().count(), 0, "scratch left");
+}
+
+#[test]
+fn mpirun_ranks_of_one_frame_stay_within_their_memory_budget() {
+    let _job = one_job();
+    let d = tempfile::tempdir().unwrap();
+    let fvs = prep_blob(d.path(), [128, 128, 128]);
+    let png = d.path().join("one.png");
+    for (mem, extra) in [(64u64 << 20, vec!["--shading", "on"]), (48 << 20, vec!["--iso", "1500", "--warp", "4ef"])] {
+        let m = format!("{}M", mem >> 20);
+        let mut cmd: Vec<&str> =
+            vec!["/usr/bin/time", "-v", RENDER, fvs.to_str().unwrap(), "-o", png.to_str().unwrap()];
+        cmd.extend(["--threads", "1", "--mem", &m, "-q"]);
+        cmd.extend(extra.iter().copied());
+        let o = run(mpirun(2, &cmd));
+        ok(&o, "mpirun -n 2 time fv-render (one frame)");
+        let p = peaks(&String::from_utf8_lossy(&o.stderr));
+        assert_eq!(p.len(), 2, "one report per rank");
+        for (r, &b) in p.iter().enumerate() {
+            assert!(b <= mem, "fv-render {extra:?} rank {r}: peak RSS {b} > --mem {mem}");
+        }
+    }
+}

@@ -48,10 +48,15 @@ fn run(comm: &fv::dist::Comm) -> Result<()> {
     }
     let mut sheet = if comm.is_root() { batch.new_sheet()? } else { None };
     let who = if comm.size() > 1 { format!("rank {}: ", comm.rank()) } else { String::new() };
+    // One frame on several ranks: each renders its rows of it (fv::render::dist); rank 0 writes.
+    let one_frame = batch.len() == 1 && comm.size() > 1;
+    if one_frame {
+        fv::render::dist::render_batch_frame(comm, &batch, sheet.as_mut())?;
+    }
     // Whole frames per rank; rank 0 writes every output in frame order.
     fv::dist::for_each_frame(
         comm,
-        batch.len(),
+        if one_frame { 0 } else { batch.len() },
         &mut |i| {
             let (f, plan) = (&batch.config.frames[i], &batch.plans[i]);
             let (img, report) = pool.install(|| batch.render(i))?;

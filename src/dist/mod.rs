@@ -319,6 +319,39 @@ impl Comm {
         self.t.broadcast(root, buf)
     }
 
+    /// Ordered gather at `root`, status first: every rank's status is agreed before any payload
+    /// moves (so a rank that failed anywhere ends every rank by taking part in whatever step the
+    /// others are at with its error), then root calls `fold(q, bytes)` for q = 0, 1, … in rank
+    /// order, one message at a time. The outer error is one every rank has; the inner one is a
+    /// failing fold, on root only (root still receives every message), for root to carry to its
+    /// next collective step.
+    pub fn gather_ordered(
+        &self,
+        root: usize,
+        mine: Result<Vec<u8>>,
+        fold: &mut dyn FnMut(usize, Vec<u8>) -> Result<()>,
+    ) -> Result<Result<()>> {
+        let (buf, status) = match mine {
+            Ok(v) => (v, Ok(())),
+            Err(e) => (Vec::new(), Err(e)),
+        };
+        self.agree(status)?;
+        if self.rank() != root {
+            self.count_sent(buf.len());
+            self.t.send(root, buf)?;
+            return Ok(Ok(()));
+        }
+        let mut own = Some(buf);
+        let mut outcome = Ok(());
+        for q in 0..self.size() {
+            let m = if q == root { own.take().expect("own message once") } else { self.t.recv(q)? };
+            if outcome.is_ok() {
+                outcome = fold(q, m);
+            }
+        }
+        Ok(outcome)
+    }
+
     /// Ordered reduction at `root`: every rank's bytes reach the root, which calls `fold(q, bytes)`
     /// for q = 0, 1, … in rank order, holding one message at a time (so a fold that composites
     /// partial images front to back, or sums in a fixed order, gives the same result for any

@@ -51,6 +51,46 @@ pub fn run(
     scratch: &std::path::Path,
     progress: &indicatif::ProgressBar,
 ) -> Result<SliceStore> {
+    let (first, end) = (plan.first(), plan.end());
+    let used = end.saturating_sub(first);
+    if used == 0 {
+        // No resampled slice lies inside the volume: nothing to stream, an empty picture.
+        return SliceStore::new(plan.volumes(), plan.slice_elems(), first, 0, true, scratch);
+    }
+    let (h_i, nvol) = (plan.h_i(), plan.volumes());
+    let mut store = SliceStore::new(nvol, h_i * plan.n_j(), first, used, plan.in_ram(), scratch)?;
+    let mut gather: Vec<C32> = Vec::new();
+    let row_len = nvol * used * h_i;
+    run_rows(fvs, plan, 0..plan.n_j(), plan.band(), progress, &mut |j0, nb, out| {
+        // Scatter the band's rows into the slice store: rows j0..j0+nb of each slice are contiguous there.
+        gather.resize(nb * h_i, ZERO);
+        for vol in 0..nvol {
+            for m in first..end {
+                for r in 0..nb {
+                    let src = r * row_len + (vol * used + m - first) * h_i;
+                    gather[r * h_i..(r + 1) * h_i].copy_from_slice(&out[src..src + h_i]);
+                }
+                store.write(vol, m, j0 * h_i, &gather)?;
+            }
+        }
+        Ok(())
+    })?;
+    Ok(store)
+}
+
+/// The K stage for the J rows `rows` only, in bands of `band` rows: hands each band to
+/// `emit(j0, nb, out)` with `out` = `[row][vol][m − first][i]` (rows j0..j0+nb, every kept slice,
+/// (I/2+1) values each). Reads only the pencils of those rows. Each pencil is transformed alone, so
+/// a row's values do not depend on the band it was computed in (used by `render::dist`, where each
+/// rank computes its share of the rows).
+pub fn run_rows(
+    fvs: &Fvs,
+    plan: &KStage,
+    rows: std::ops::Range<usize>,
+    band: usize,
+    progress: &indicatif::ProgressBar,
+    emit: &mut dyn FnMut(usize, usize, &[C32]) -> Result<()>,
+) -> Result<()> {
     let h = fvs.header();
     let (nx, ny, nz) = (h.dims[0], h.dims[1], h.dims[2]);
     let hx = nx / 2 + 1;
@@ -58,14 +98,11 @@ pub fn run(
     let k_pad = plan.k_pad();
     let (first, end) = (plan.first(), plan.end());
     let used = end.saturating_sub(first);
-    if used == 0 {
-        // No resampled slice lies inside the volume: nothing to stream, an empty picture.
-        return SliceStore::new(plan.volumes(), plan.slice_elems(), first, 0, true, scratch);
+    if used == 0 || rows.is_empty() {
+        return Ok(());
     }
     let h_i = plan.h_i();
-    let n_j = plan.n_j();
     let nvol = plan.volumes();
-    let mut store = SliceStore::new(nvol, h_i * n_j, first, used, plan.in_ram(), scratch)?;
 
     let map: Vec<MapEntry> = axis_map_full(n_k, k_pad);
     let dfac: Vec<C32> = map
@@ -76,20 +113,19 @@ pub fn run(
         })
         .collect();
     let ifft: Arc<dyn Fft<f32>> = FftPlanner::new().plan_fft_inverse(k_pad);
-    let band = plan.band().max(1);
+    let band = band.max(1);
     let half = h.half_dims();
     // [Direct, MirrorHigh, MirrorZero] buffers
     let mut bufs: [Vec<C32>; 3] = [Vec::new(), Vec::new(), Vec::new()];
     let mut mrows: Vec<usize> = Vec::new();
     // Band output, [row][vol][m][i].
     let mut out: Vec<C32> = Vec::new();
-    let mut gather: Vec<C32> = Vec::new();
-    progress.set_length(n_j as u64);
+    progress.set_length(rows.len() as u64);
     progress.set_message("K stage");
 
-    for j0 in (0..n_j).step_by(band) {
+    for j0 in rows.clone().step_by(band) {
         interrupt::check()?;
-        let j1 = (j0 + band).min(n_j);
+        let j1 = (j0 + band).min(rows.end);
         let nb = j1 - j0;
         let boxes = plan.band_boxes(half, h.tile, j0, j1);
         let part_len = |p: BoxPart| -> usize {
@@ -156,18 +192,8 @@ pub fn run(
                 }
             },
         );
-        // Scatter the band's rows into the slice store: rows j0..j1 of each slice are contiguous there.
-        gather.resize(nb * h_i, ZERO);
-        for vol in 0..nvol {
-            for m in first..end {
-                for r in 0..nb {
-                    let src = r * row_len + (vol * used + m - first) * h_i;
-                    gather[r * h_i..(r + 1) * h_i].copy_from_slice(&out[src..src + h_i]);
-                }
-                store.write(vol, m, j0 * h_i, &gather)?;
-            }
-        }
+        emit(j0, nb, &out)?;
         progress.inc(nb as u64);
     }
-    Ok(store)
+    Ok(())
 }

@@ -7,6 +7,7 @@
 pub mod analytic;
 pub mod composite;
 pub mod coverage;
+pub mod dist;
 pub mod film;
 pub mod kpencil;
 pub mod pixels;
@@ -19,6 +20,7 @@ pub mod spatial;
 pub mod tf;
 pub mod warp;
 
+use crate::plan::kstage::KStage;
 use crate::plan::{ImageStage, RenderPlan, Resampler, WARP_KERNEL};
 use crate::store::Fvs;
 use crate::synth::Field;
@@ -27,6 +29,7 @@ use composite::Compositor;
 use coverage::Coverage;
 use film::Planes;
 use slicestage::GridWork;
+use slicestore::SliceStore;
 use std::path::Path;
 use std::time::Instant;
 
@@ -87,7 +90,42 @@ pub fn render_field(
     render(plan, Input::Field { field, range: value_range }, look, quiet)
 }
 
+/// How one process of a distributed render takes part ([`dist`]): its K stage (every process
+/// calls it at the same point; it may exchange with the others) and the rows of the accumulator
+/// image it composites (the others' rows are treated as finished).
+pub trait Share: Sync {
+    fn k_stage(&self, fvs: &Fvs, k: &KStage, scratch: &Path, pb: &indicatif::ProgressBar) -> Result<SliceStore>;
+    fn rows(&self) -> std::ops::Range<usize>;
+}
+
+/// The slice stage's accumulators of `input` with `plan` on a pool of the plan's thread count,
+/// before [`finish`]; with a `share`, only its rows are composited (a distributed render, [`dist`]).
+pub fn accumulate(
+    plan: &RenderPlan,
+    input: Input,
+    look: &Appearance,
+    quiet: bool,
+    share: Option<&dyn Share>,
+) -> Result<(Vec<f32>, Compositor, RenderReport)> {
+    let pool = crate::util::thread_pool(plan.threads())?;
+    pool.install(|| accumulate_in_pool(plan, input, look, quiet, share))
+}
+
 fn render_in_pool(plan: &RenderPlan, input: Input, look: &Appearance, quiet: bool) -> Result<(Planes, RenderReport)> {
+    let (acc, comp, mut report) = accumulate_in_pool(plan, input, look, quiet, None)?;
+    let t = Instant::now();
+    let img = finish(plan, &comp, acc);
+    report.seconds_warp = t.elapsed().as_secs_f64();
+    Ok((img, report))
+}
+
+fn accumulate_in_pool(
+    plan: &RenderPlan,
+    input: Input,
+    look: &Appearance,
+    quiet: bool,
+    share: Option<&dyn Share>,
+) -> Result<(Vec<f32>, Compositor, RenderReport)> {
     let mut report = RenderReport::default();
     let (mean, range) = match input {
         Input::File { fvs, .. } => (fvs.header().mean, [fvs.header().value_min, fvs.header().value_max]),
@@ -122,7 +160,11 @@ fn render_in_pool(plan: &RenderPlan, input: Input, look: &Appearance, quiet: boo
             None => false,
         }
     };
-    let cov = coverage(plan);
+    let mut cov = coverage(plan);
+    let k_stage = |fvs: &Fvs, scratch: &Path, pb: &indicatif::ProgressBar| match share {
+        Some(s) => s.k_stage(fvs, plan.k_stage(), scratch, pb),
+        None => kpencil::run(fvs, plan.k_stage(), scratch, pb),
+    };
     let pb = crate::util::progress(0, "K stage", quiet);
     let t0 = Instant::now();
     let acc = if cov.finished() {
@@ -131,9 +173,12 @@ fn render_in_pool(plan: &RenderPlan, input: Input, look: &Appearance, quiet: boo
         let [w, h] = plan.target_size();
         comp.new_image(w, h)
     } else {
+        if let Some(s) = share {
+            dist::keep_rows(&mut cov, plan.target_size()[1], s.rows());
+        }
         match (input, plan.resampler()) {
             (Input::File { fvs, scratch }, Resampler::Fourier) => {
-                let store = kpencil::run(fvs, plan.k_stage(), scratch, &pb)?;
+                let store = k_stage(fvs, scratch, &pb)?;
                 report.seconds_k_stage = t0.elapsed().as_secs_f64();
                 match plan.image() {
                     ImageStage::Warp(_) => {
@@ -148,7 +193,7 @@ fn render_in_pool(plan: &RenderPlan, input: Input, look: &Appearance, quiet: boo
                 }
             }
             (Input::File { fvs, scratch }, Resampler::Spatial(kernel)) => {
-                let src = spatial::SpatialSource::new(fvs, plan, kernel, scratch, &pb)?;
+                let src = spatial::SpatialSource::new(plan, kernel, k_stage(fvs, scratch, &pb)?)?;
                 report.seconds_k_stage = t0.elapsed().as_secs_f64();
                 match plan.image() {
                     ImageStage::Warp(_) => {
@@ -172,10 +217,7 @@ fn render_in_pool(plan: &RenderPlan, input: Input, look: &Appearance, quiet: boo
         }
     };
     pb.finish_and_clear();
-    let t = Instant::now();
-    let img = finish(plan, &comp, acc);
-    report.seconds_warp = t.elapsed().as_secs_f64();
-    Ok((img, report))
+    Ok((acc, comp, report))
 }
 
 /// The slice stage of the exact image over a point source.
@@ -195,7 +237,7 @@ fn exact<S: pixels::PointSource>(
 
 /// The pixels the slice stage must fill before any slice is composited: those the warp reads
 /// (4EF path), or every pixel of the picture (exact image).
-fn coverage(plan: &RenderPlan) -> Coverage {
+pub fn coverage(plan: &RenderPlan) -> Coverage {
     match plan.image() {
         ImageStage::Warp(lay) => Coverage::new(
             lay.size[0],
@@ -211,7 +253,7 @@ fn coverage(plan: &RenderPlan) -> Coverage {
 
 /// Turns the accumulators into output channels: warped to the final image (4EF path), or as they
 /// are (exact image).
-fn finish(plan: &RenderPlan, comp: &Compositor, acc: Vec<f32>) -> Planes {
+pub fn finish(plan: &RenderPlan, comp: &Compositor, acc: Vec<f32>) -> Planes {
     let [w, h] = plan.target_size();
     let nch = comp.nch;
     let iso = plan.comp().iso.is_some();

@@ -13,7 +13,6 @@ use crate::render::slice::{reset_fields, Placement, SliceSource};
 use crate::render::slicestore::SliceStore;
 use crate::resample::Kernel;
 use crate::spectral::slice2d::{SliceFields as Wanted, SliceOut, SlicePlan, SliceSpec};
-use crate::store::Fvs;
 use crate::{Result, C32};
 use std::collections::HashMap;
 use std::ops::Range;
@@ -31,15 +30,9 @@ pub struct SpatialSource<'a> {
 }
 
 impl<'a> SpatialSource<'a> {
-    pub fn new(
-        fvs: &Fvs,
-        plan: &'a RenderPlan,
-        kernel: Kernel,
-        scratch: &std::path::Path,
-        pb: &indicatif::ProgressBar,
-    ) -> Result<Self> {
-        // The plan's K stage for a spatial kernel is the identity: every stored slice, density only.
-        let store = crate::render::kpencil::run(fvs, plan.k_stage(), scratch, pb)?;
+    /// `store`: the plan's K stage for a spatial kernel, the identity (every stored slice, density
+    /// only), as `render::kpencil::run` (or a distributed K stage) computed it.
+    pub fn new(plan: &'a RenderPlan, kernel: Kernel, store: SliceStore) -> Result<Self> {
         let k = plan.k_stage();
         let spec = SliceSpec { n_fast: k.n_i(), n_slow: k.n_j(), m_fast: k.n_i(), m_slow: k.n_j() };
         let n = plan.geom().dims;

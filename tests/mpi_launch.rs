@@ -279,6 +279,7 @@ fn mpirun_render_batches_are_byte_identical_for_1_2_3_ranks() {
         vec!["--turntable", "5", "--contact-sheet", "SHEET", "--shading", "on"],
         vec!["--views", views, "--aov", "normal,depth", "--resample", "catmull-rom"],
         vec!["--views", views, "--aov", "normal,depth"],
+        vec!["--views", views, "--aov", "normal,depth", "--warp", "4ef"],
     ];
     for (i, case) in cases.iter().enumerate() {
         let run_in = |dir: &Path, p: Option<usize>| {
@@ -522,6 +523,7 @@ fn mpirun_ranks_of_one_frame_stay_within_their_memory_budget() {
         ok(&o, "mpirun -n 2 time fv-render (one frame)");
         let p = peaks(&String::from_utf8_lossy(&o.stderr));
         assert_eq!(p.len(), 2, "one report per rank");
+        eprintln!("one frame {extra:?} under --mem {m}: peak RSS per rank {p:?} bytes");
         for (r, &b) in p.iter().enumerate() {
             assert!(b <= mem, "fv-render {extra:?} rank {r}: peak RSS {b} > --mem {mem}");
         }

@@ -247,9 +247,21 @@ fn one_frame_on_p_ranks_is_byte_identical_to_one_process() {
         ),
         ("4ef spatial", vec!["--warp", "4ef", "--resample", "cubic-4ef", "--elevation", "40"]),
         ("perspective", vec!["--perspective", "40", "--shading", "on", "--azimuth", "200"]),
+        // nothing of the volume in the picture: no K stage, only the gather
+        ("nothing visible", vec!["--center", "500,500,500", "--size", "20x16"]),
+        // an exact function: no K stage, every rank evaluates its rows' samples
+        ("analytic", vec!["--iso", "0.5", "--view-dir", "1,1,1", "--zoom", "2"]),
     ];
     for (name, extra) in &cases {
-        let args = base(if *name == "small budget" { &big } else { &fvs }, extra);
+        let args = match *name {
+            "analytic" => ["--analytic", "marschner-lobb", "-o", "unused.exr", "--threads", "1", "-q"]
+                .iter()
+                .chain(extra)
+                .map(|s| s.to_string())
+                .collect(),
+            "small budget" => base(&big, extra),
+            _ => base(&fvs, extra),
+        };
         if *name == "small budget" {
             let b = fv::batch::Batch::open(render_config(&args).unwrap(), &Comm::local()).unwrap();
             assert!(!b.plans[0].k_stage().in_ram(), "the K-stage output goes to a scratch file");

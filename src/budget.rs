@@ -52,3 +52,11 @@ impl Phase {
 pub fn bytes(factors: &[u64]) -> u64 {
     factors.iter().fold(1u64, |a, &b| a.saturating_mul(b))
 }
+
+/// Worker threads for `requested` (0 = one per available core), as every planned stage counts them.
+pub fn resolve_threads(requested: usize) -> usize {
+    match requested {
+        0 => std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
+        t => t,
+    }
+}

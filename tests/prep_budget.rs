@@ -2,7 +2,7 @@
 //! the memory budget under `/usr/bin/time -v` and the zstd ratio on a phantom:
 //! `FV_N=256 FV_MEM=64M /usr/bin/time -v target/release/deps/prep_budget-* --ignored measure_phantom`.
 
-use fv::prep::{self, PrepOptions, PrepPlan};
+use fv::prep::{self, BorderFill, PrepOptions, PrepPlan};
 use fv::spectral::Window;
 use fv::store::Fvs;
 use fv::volume::{Dtype, PlaneReader, VolumeMeta};
@@ -53,12 +53,18 @@ impl PlaneReader for Phantom {
 #[test]
 fn plan_sizes_and_budget_error() {
     let meta = Phantom::new([41, 41, 80]).meta;
-    let plan = PrepPlan::new(&meta, &PrepOptions::default()).unwrap();
-    // 41 + 2 = 43 (prime) → 45; 80 + 2 = 82 = 2·41 → 84.
-    assert_eq!(plan.dims, [45, 45, 84]);
-    assert_eq!(plan.half, [23, 45, 84]);
+    let zero = PrepOptions { border: 1, fill: BorderFill::Zero, ..Default::default() };
+    let plan = PrepPlan::new(&meta, &zero).unwrap();
+    // 41 + 2 = 43 (prime) → 48 = 2⁴·3 (cheaper than 45 = 3²·5, the next smooth length, by
+    // `fft_cost`); 80 + 2 = 82 = 2·41 → 84.
+    assert_eq!(plan.dims, [48, 48, 84]);
+    assert_eq!(plan.half, [25, 48, 84]);
     assert_eq!(plan.border, [1, 1, 1]);
     assert_eq!(plan.slab_planes, 84, "a 1G budget holds the whole volume per slab");
+    // The default: a smooth fill over a border of 4 (gaps of at least 8).
+    let d = PrepPlan::new(&meta, &PrepOptions::default()).unwrap();
+    assert_eq!((d.fill, d.border), (prep::DEFAULT_FILL, [4, 4, 4]));
+    assert!(d.dims.iter().zip(&meta.dims).all(|(&n, &o)| n >= o + 8 && fv::spectral::is_smooth(n)), "{d}");
     let p0 = PrepPlan::new(&meta, &PrepOptions { border: 0, ..Default::default() }).unwrap();
     assert_eq!(p0.dims, [42, 42, 80]);
     // Axes of 1 and 2 voxels become 3 even without a border.
@@ -78,7 +84,7 @@ fn plan_sizes_and_budget_error() {
     assert_eq!(e.exit_code(), 5);
     assert!(PrepPlan::new(&meta, &PrepOptions { mem: need, ..Default::default() }).is_ok());
     // Planned memory never exceeds the budget, across budgets.
-    for mem in [need, need + (1 << 20), 16 << 20, 64 << 20, 1 << 30] {
+    for mem in [need, need + (1 << 20), 32 << 20, 64 << 20, 1 << 30] {
         let p = PrepPlan::new(&meta, &PrepOptions { mem, threads: 2, ..Default::default() }).unwrap();
         assert!(p.mem_pass.iter().all(|&m| m <= mem), "{p}");
         assert!(p.slab_planes >= 1 && p.n_slabs * p.slab_planes >= p.dims[2]);
@@ -93,7 +99,7 @@ fn plan_sizes_and_budget_error() {
         Err(Error::Usage(_))
     ));
     let text = plan.to_string();
-    assert!(text.contains("[45, 45, 84]") && text.contains("pass 1"), "{text}");
+    assert!(text.contains("[48, 48, 84]") && text.contains("pass 1") && text.contains("border fill  zero"), "{text}");
 }
 
 #[test]
@@ -111,7 +117,14 @@ fn compressed_output_equals_uncompressed() {
     let mut spectra = Vec::new();
     let mut sizes = Vec::new();
     for level in [0u8, 3] {
-        let opts = PrepOptions { compression: level, window: Window::Hamming, threads: 2, ..Default::default() };
+        let opts = PrepOptions {
+            compression: level,
+            window: Window::Hamming,
+            threads: 2,
+            fill: BorderFill::Zero,
+            border: 1,
+            ..Default::default()
+        };
         let plan = PrepPlan::new(&Phantom::new(dims).meta, &opts).unwrap();
         let out = dir.path().join(format!("p{level}.fvs"));
         let rep = prep::run(&mut Phantom::new(dims), &plan, &out, true).unwrap();

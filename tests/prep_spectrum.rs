@@ -1,147 +1,115 @@
-//! fv-prep against mathematics: the file's half-spectrum (plus the mean's DC term) must equal a
-//! reference DFT of the same bordered, padded, windowed volume, computed here in f64 (a naive
-//! triple sum for tiny sizes, a naive separable DFT for small ones, rustfft f64 for a bigger one),
-//! and the inverse transform of the file must reproduce the input voxels.
+//! fv-prep against mathematics: the file's half-spectrum (plus the mean's DC term) must equal the
+//! naive f64 DFT (`spectral::naive`, direct sums) of the same bordered, padded, filled, windowed
+//! volume, built here from the fill's definition (docs/FORMAT.md), and the inverse transform of the
+//! file must reproduce the input voxels. Inputs come through `volume::mem::MemVolume`.
 
-use fv::prep::{self, NonFinite, PrepOptions, PrepPlan};
-use fv::spectral::{signed_freq, window_factor, Window};
+use fv::prep::{self, BorderFill, NonFinite, PrepOptions, PrepPlan};
+use fv::spectral::{naive, signed_freq, window_factor, Window};
 use fv::store::Fvs;
-use fv::volume::{Dtype, PlaneReader, VolumeMeta};
+use fv::volume::mem::MemVolume;
+use fv::volume::{Dtype, VolumeMeta};
 use fv::{Error, C32, C64};
 use rand::{Rng, SeedableRng};
-use std::f64::consts::PI;
 use std::path::PathBuf;
-
-struct MemReader {
-    meta: VolumeMeta,
-    data: Vec<f32>,
-}
-
-impl PlaneReader for MemReader {
-    fn meta(&self) -> &VolumeMeta {
-        &self.meta
-    }
-    fn read_plane(&mut self, z: usize, out: &mut [f32]) -> fv::Result<()> {
-        let n = self.meta.dims[0] * self.meta.dims[1];
-        out.copy_from_slice(&self.data[z * n..(z + 1) * n]);
-        Ok(())
-    }
-}
 
 fn random_volume(dims: [usize; 3], seed: u64, offset: f32) -> Vec<f32> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     (0..dims.iter().product::<usize>()).map(|_| offset + rng.gen_range(-1.0f32..1.0)).collect()
 }
 
-fn reader(dims: [usize; 3], data: Vec<f32>) -> MemReader {
-    MemReader {
+fn reader(dims: [usize; 3], data: Vec<f32>) -> MemVolume {
+    MemVolume {
         meta: VolumeMeta { dims, spacing: [1.0, 1.5, 2.0], dtype: Dtype::F32, source: PathBuf::from("mem") },
         data,
     }
 }
 
-/// The bordered, padded volume of the plan (f64), x fastest.
+/// The C^∞ step of the fill definition (docs/FORMAT.md): e^{−1/τ} / (e^{−1/τ} + e^{−1/(1−τ)}).
+fn step(tau: f64) -> f64 {
+    let (a, b) = ((-1.0 / tau).exp(), (-1.0 / (1.0 - tau)).exp());
+    a / (a + b)
+}
+
+/// The continuation of a face to distance t from its sample f[0], by Newton's backward
+/// differences of f[0], f[1], … (the face first, then inwards) up to order q − 1.
+fn continue_face(f: &[f64], q: usize, t: f64) -> f64 {
+    let mut v = f[0];
+    if q >= 2 {
+        v += t * (f[0] - f[1]);
+    }
+    if q >= 3 {
+        v += t * (t + 1.0) / 2.0 * (f[0] - 2.0 * f[1] + f[2]);
+    }
+    v
+}
+
+/// One stored line of length `len` with the input `x` at `off` and the gap filled by definition:
+/// gap sample t (1..=G after the last input sample, G = len − n) is (1 − S)·(high face continued by
+/// t) + S·(low face continued by G + 1 − t), S = step(t / (G + 1)); zeros for the zero fill.
+fn fill_line(x: &[f64], off: usize, len: usize, fill: BorderFill) -> Vec<f64> {
+    let n = x.len();
+    let mut out = vec![0.0; len];
+    out[off..off + n].copy_from_slice(x);
+    let q = fill.taps().min(n);
+    if q == 0 {
+        return out;
+    }
+    let hi: Vec<f64> = (0..q).map(|j| x[n - 1 - j]).collect();
+    let lo: Vec<f64> = (0..q).map(|j| x[j]).collect();
+    let g = len - n;
+    for t in 1..=g {
+        let s = step(t as f64 / (g + 1) as f64);
+        let v = (1.0 - s) * continue_face(&hi, q, t as f64) + s * continue_face(&lo, q, (g + 1 - t) as f64);
+        out[(off + n - 1 + t) % len] = v;
+    }
+    out
+}
+
+/// The stored (bordered, padded, filled) volume of the plan in f64, x fastest: the input placed at
+/// the border offset, then the gap of every line filled along x, then y, then z.
 fn padded(plan: &PrepPlan, data: &[f32]) -> Vec<f64> {
-    let [nx, ny, _] = plan.dims;
-    let [xo, yo, zo] = plan.dims_orig;
+    let d = plan.dims;
+    let o = plan.dims_orig;
     let b = plan.border;
-    let mut v = vec![0f64; plan.dims.iter().product()];
-    for z in 0..zo {
-        for y in 0..yo {
-            for x in 0..xo {
-                v[(x + b[0]) + nx * ((y + b[1]) + ny * (z + b[2]))] = data[x + xo * (y + yo * z)] as f64;
+    let mut v = vec![0f64; d.iter().product()];
+    let idx = |x: usize, y: usize, z: usize| x + d[0] * (y + d[1] * z);
+    for z in 0..o[2] {
+        for y in 0..o[1] {
+            let row: Vec<f64> = (0..o[0]).map(|x| data[x + o[0] * (y + o[1] * z)] as f64).collect();
+            for (x, val) in fill_line(&row, b[0], d[0], plan.fill).into_iter().enumerate() {
+                v[idx(x, y + b[1], z + b[2])] = val;
+            }
+        }
+    }
+    for z in b[2]..b[2] + o[2] {
+        for x in 0..d[0] {
+            let line: Vec<f64> = (b[1]..b[1] + o[1]).map(|y| v[idx(x, y, z)]).collect();
+            for (y, val) in fill_line(&line, b[1], d[1], plan.fill).into_iter().enumerate() {
+                v[idx(x, y, z)] = val;
+            }
+        }
+    }
+    for y in 0..d[1] {
+        for x in 0..d[0] {
+            let line: Vec<f64> = (b[2]..b[2] + o[2]).map(|z| v[idx(x, y, z)]).collect();
+            for (z, val) in fill_line(&line, b[2], d[2], plan.fill).into_iter().enumerate() {
+                v[idx(x, y, z)] = val;
             }
         }
     }
     v
 }
 
-/// Naive 1D DFT along `axis` of a 3D array (exact sum, f64).
-fn dft_axis(v: &[C64], dims: [usize; 3], axis: usize) -> Vec<C64> {
-    let n = dims[axis];
-    let stride = [1, dims[0], dims[0] * dims[1]][axis];
-    let mut out = vec![C64::new(0.0, 0.0); v.len()];
-    for i in 0..v.len() {
-        let k = (i / stride) % n;
-        let base = i - k * stride;
-        let mut s = C64::new(0.0, 0.0);
-        for m in 0..n {
-            s += v[base + m * stride] * C64::from_polar(1.0, -2.0 * PI * ((k * m) % n) as f64 / n as f64);
-        }
-        out[i] = s;
-    }
-    out
+/// Inverse 3D DFT (unnormalised) by naive sums: conj(DFT(conj X)).
+fn idft3(x: &[C64], d: [usize; 3]) -> Vec<C64> {
+    let c: Vec<C64> = x.iter().map(|v| v.conj()).collect();
+    naive::dft_nd(&c, &d).into_iter().map(|v| v.conj()).collect()
 }
 
-/// Full 3D spectrum by the direct triple sum (tiny sizes only).
-fn dft3_direct(v: &[f64], d: [usize; 3]) -> Vec<C64> {
-    let mut out = vec![C64::new(0.0, 0.0); v.len()];
-    for kz in 0..d[2] {
-        for ky in 0..d[1] {
-            for kx in 0..d[0] {
-                let mut s = C64::new(0.0, 0.0);
-                for z in 0..d[2] {
-                    for y in 0..d[1] {
-                        for x in 0..d[0] {
-                            let ph = (kx * x) as f64 / d[0] as f64
-                                + (ky * y) as f64 / d[1] as f64
-                                + (kz * z) as f64 / d[2] as f64;
-                            s += v[x + d[0] * (y + d[1] * z)] * C64::from_polar(1.0, -2.0 * PI * ph);
-                        }
-                    }
-                }
-                out[kx + d[0] * (ky + d[1] * kz)] = s;
-            }
-        }
-    }
-    out
-}
-
-fn fft3_rustfft(v: &[f64], d: [usize; 3], inverse: bool, input: Option<&[C64]>) -> Vec<C64> {
-    let mut a: Vec<C64> = match input {
-        Some(c) => c.to_vec(),
-        None => v.iter().map(|&x| C64::new(x, 0.0)).collect(),
-    };
-    let mut planner = rustfft::FftPlanner::<f64>::new();
-    for axis in 0..3 {
-        let n = d[axis];
-        let fft = if inverse { planner.plan_fft_inverse(n) } else { planner.plan_fft_forward(n) };
-        let stride = [1, d[0], d[0] * d[1]][axis];
-        let mut buf = vec![C64::new(0.0, 0.0); n];
-        for i in 0..a.len() {
-            if (i / stride) % n != 0 {
-                continue;
-            }
-            for m in 0..n {
-                buf[m] = a[i + m * stride];
-            }
-            fft.process(&mut buf);
-            for m in 0..n {
-                a[i + m * stride] = buf[m];
-            }
-        }
-    }
-    a
-}
-
-enum Oracle {
-    Direct,
-    Separable,
-    RustFft,
-}
-
-/// Reference full spectrum of the padded volume, windowed.
-fn reference(plan: &PrepPlan, data: &[f32], oracle: Oracle) -> Vec<C64> {
+/// Reference full spectrum of the stored volume (naive separable DFT, f64), windowed.
+fn reference(plan: &PrepPlan, data: &[f32]) -> Vec<C64> {
     let d = plan.dims;
-    let v = padded(plan, data);
-    let mut f = match oracle {
-        Oracle::Direct => dft3_direct(&v, d),
-        Oracle::Separable => {
-            let c: Vec<C64> = v.iter().map(|&x| C64::new(x, 0.0)).collect();
-            dft_axis(&dft_axis(&dft_axis(&c, d, 0), d, 1), d, 2)
-        }
-        Oracle::RustFft => fft3_rustfft(&v, d, false, None),
-    };
+    let mut f = naive::rdft3(&padded(plan, data), d);
     for kz in 0..d[2] {
         for ky in 0..d[1] {
             for kx in 0..d[0] {
@@ -166,21 +134,28 @@ fn file_half(fvs: &Fvs) -> Vec<C64> {
     r
 }
 
-fn run_case(dims: [usize; 3], border: usize, window: Window, mem: Option<u64>, oracle: Oracle, seed: u64) -> PrepPlan {
-    run_case_bz(dims, border, window, mem, None, oracle, seed)
+fn run_case(
+    dims: [usize; 3],
+    border: usize,
+    fill: BorderFill,
+    window: Window,
+    mem: Option<u64>,
+    seed: u64,
+) -> PrepPlan {
+    run_case_bz(dims, border, fill, window, mem, None, seed)
 }
 
 fn run_case_bz(
     dims: [usize; 3],
     border: usize,
+    fill: BorderFill,
     window: Window,
     mem: Option<u64>,
     max_bz: Option<usize>,
-    oracle: Oracle,
     seed: u64,
 ) -> PrepPlan {
     let data = random_volume(dims, seed, 10.0);
-    let mut opts = PrepOptions { border, window, threads: 2, max_slab_planes: max_bz, ..Default::default() };
+    let mut opts = PrepOptions { border, fill, window, threads: 2, max_slab_planes: max_bz, ..Default::default() };
     if let Some(m) = mem {
         opts.mem = m;
     }
@@ -193,13 +168,14 @@ fn run_case_bz(
     let hd = fvs.header();
     assert_eq!(hd.dims_orig, dims);
     assert_eq!(hd.dims, plan.dims);
+    assert_eq!(hd.fill, fill);
     assert_eq!(hd.half_dims(), [plan.dims[0] / 2 + 1, plan.dims[1], plan.dims[2]]);
     for a in 0..3 {
         assert!(plan.dims[a] >= 3 && plan.dims[a] >= dims[a] + 2 * border);
         assert!(fv::spectral::is_smooth(plan.dims[a]));
     }
     let got = file_half(&fvs);
-    let want = reference(&plan, &data, oracle);
+    let want = reference(&plan, &data);
     let d = plan.dims;
     let h = hd.half_dims();
     let (mut maxref, mut maxdiff) = (0f64, 0f64);
@@ -214,7 +190,7 @@ fn run_case_bz(
         }
     }
     let rel = maxdiff / maxref;
-    assert!(rel < 1e-5, "dims {dims:?} border {border} window {window:?} mem {mem:?}: rel err {rel:e}");
+    assert!(rel < 1e-5, "dims {dims:?} border {border} {fill:?} window {window:?} mem {mem:?}: rel err {rel:e}");
     // The inverse transform of the file reproduces the input (window off only).
     if window == Window::None {
         let mut full = vec![C64::new(0.0, 0.0); d.iter().product()];
@@ -230,7 +206,7 @@ fn run_case_bz(
                 }
             }
         }
-        let inv = fft3_rustfft(&[], d, true, Some(&full));
+        let inv = idft3(&full, d);
         let n = d.iter().product::<usize>() as f64;
         let b = plan.border;
         let (mut e2, mut v2) = (0f64, 0f64);
@@ -257,9 +233,18 @@ fn spectrum_matches_naive_dft_all_sizes_borders_windows() {
     for (i, &dims) in SIZES.iter().enumerate() {
         for border in [0, 1] {
             for window in [Window::None, Window::Hamming, Window::Hann] {
-                let n: usize = dims.iter().map(|&d| d + 2 * border).product();
-                let oracle = if n <= 200 { Oracle::Direct } else { Oracle::Separable };
-                run_case(dims, border, window, None, oracle, 100 + i as u64);
+                run_case(dims, border, BorderFill::Zero, window, None, 100 + i as u64);
+            }
+        }
+    }
+}
+
+#[test]
+fn every_fill_matches_its_definition_all_sizes() {
+    for (i, &dims) in SIZES.iter().enumerate() {
+        for fill in BorderFill::ALL {
+            for (border, window) in [(1, Window::None), (3, Window::Hamming), (4, Window::None)] {
+                run_case(dims, border, fill, window, None, 300 + i as u64);
             }
         }
     }
@@ -282,7 +267,7 @@ fn tiny_budget_forces_many_slabs_and_tiles() {
         assert!(plan.mem_pass.iter().all(|&m| m <= need));
         // At the minimum the pass-2 columns shrink to single pencils.
         assert_eq!(&plan.tile[..2], &[1, 1], "{plan}");
-        let got = run_case_bz(dims, 1, Window::Hamming, Some(need), Some(1), Oracle::Separable, 200 + i as u64);
+        let got = run_case_bz(dims, 1, BorderFill::Zero, Window::Hamming, Some(need), Some(1), 200 + i as u64);
         assert_eq!(got.slab_planes, 1);
         assert_eq!(got.n_slabs, got.dims[2]);
     }
@@ -294,6 +279,7 @@ fn forced_small_tiles_and_slabs() {
     let data = random_volume(dims, 7, -3.0);
     for (tile, bz) in [([1, 1, 1], 1), ([2, 3, 4], 2), ([3, 5, 2], 3), ([64, 64, 64], 100)] {
         let opts = PrepOptions {
+            fill: BorderFill::Curvature,
             tile: Some(tile),
             max_slab_planes: Some(bz),
             threads: 2,
@@ -306,7 +292,7 @@ fn forced_small_tiles_and_slabs() {
         prep::run(&mut reader(dims, data.clone()), &plan, &out, true).unwrap();
         let fvs = Fvs::open(&out).unwrap();
         let got = file_half(&fvs);
-        let want = reference(&plan, &data, Oracle::Separable);
+        let want = reference(&plan, &data);
         let (d, h) = (plan.dims, fvs.header().half_dims());
         let mut worst = 0f64;
         let mut maxref = 0f64;
@@ -326,9 +312,10 @@ fn forced_small_tiles_and_slabs() {
 }
 
 #[test]
-fn bigger_volume_against_rustfft_f64() {
-    run_case([40, 33, 27], 1, Window::None, None, Oracle::RustFft, 5);
-    run_case([40, 33, 27], 2, Window::Hamming, Some(9 << 20), Oracle::RustFft, 6);
+fn bigger_volume_against_the_naive_dft() {
+    run_case([40, 33, 27], 1, BorderFill::Zero, Window::None, None, 5);
+    run_case([40, 33, 27], 2, BorderFill::Zero, Window::Hamming, Some(30 << 20), 6);
+    run_case([40, 33, 27], 4, BorderFill::Slope, Window::None, Some(30 << 20), 7);
 }
 
 #[test]
@@ -354,7 +341,7 @@ fn nonfinite_voxels_error_or_zero() {
     let mut clean = data.clone();
     clean.iter_mut().filter(|v| !v.is_finite()).for_each(|v| *v = 0.0);
     let got = file_half(&fvs);
-    let want = reference(&plan, &clean, Oracle::Direct);
+    let want = reference(&plan, &clean);
     let d = plan.dims;
     let h = fvs.header().half_dims();
     for kz in 0..d[2] {

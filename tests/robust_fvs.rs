@@ -220,7 +220,7 @@ fn wrong_magic_version_endianness_with_a_valid_crc() {
     let bad = d.path().join("h.fvs");
     let cases: Vec<(Vec<u8>, &str, u8)> = vec![
         (patched(&bytes, |h| h[1] = b'X'), "bad magic", 3),
-        (patched(&bytes, |h| h[8..12].copy_from_slice(&2u32.to_le_bytes())), ".fvs version 2", 3),
+        (patched(&bytes, |h| h[8..12].copy_from_slice(&3u32.to_le_bytes())), ".fvs version 3", 3),
         (patched(&bytes, |h| h[12..16].copy_from_slice(&0x0102_0304u32.to_be_bytes())), "big-endian", 3),
         (patched(&bytes, |h| h[12..16].copy_from_slice(&7u32.to_le_bytes())), "endianness marker", 3),
         (patched(&bytes, |h| h[16..20].copy_from_slice(&1024u32.to_le_bytes())), "header length", 3),

@@ -24,6 +24,7 @@ fn test_header(dims: [usize; 3], tile: [usize; 3], compression: u8) -> FvsHeader
         compression,
         nonfinite_replaced: 0,
         summary_brick: [4, 4, 4],
+        fill: header::BorderFill::Slope,
     }
 }
 
@@ -256,7 +257,12 @@ fn wrong_magic_version_and_absurd_sizes() {
         assert!(e.contains(want), "expected '{want}' in '{e}'");
     };
     check(&|b| b[1] = b'X', "magic");
-    check(&|b| b[8..12].copy_from_slice(&2u32.to_le_bytes()), "version 2");
+    check(&|b| b[8..12].copy_from_slice(&3u32.to_le_bytes()), "version 3");
+    check(&|b| b[8..12].copy_from_slice(&0u32.to_le_bytes()), "version 0");
+    check(&|b| b[124] = 9, "border fill code 9");
+    // Version 1 had byte 124 reserved: a version-1 file is zero-filled, and a non-zero byte there
+    // is refused.
+    check(&|b| b[8..12].copy_from_slice(&1u32.to_le_bytes()), "version 1 file with a non-zero reserved byte 124");
     check(&|b| b[12..16].copy_from_slice(&0x0403_0201u32.to_le_bytes()), "big-endian");
     // Absurd extents: dims_orig, dims, tile, summary brick, near u64::MAX and 2^40.
     for (off, v) in [(24usize, u64::MAX), (72, 1u64 << 40), (80, 0), (152, u64::MAX), (176, 0), (48, u64::MAX - 1)] {
@@ -330,4 +336,24 @@ fn concurrent_reads_from_threads() {
             }
         });
     }
+}
+
+#[test]
+fn version_1_files_are_read_as_zero_filled() {
+    let dir = tempfile::tempdir().unwrap();
+    let (p, _, _) = write(dir.path(), [9, 7, 5], [2, 3, 2], 0);
+    let v1 = dir.path().join("v1.fvs");
+    copy_with(&p, &v1, |b| {
+        b[8..12].copy_from_slice(&1u32.to_le_bytes());
+        b[124] = 0;
+        fix_header_crc(b);
+    });
+    let f = Fvs::open(&v1).unwrap();
+    assert_eq!(f.header().fill, header::BorderFill::Zero);
+    open_and_read(&v1).unwrap();
+    // What this build writes is version 2 with the fill at byte 124.
+    let b = std::fs::read(&p).unwrap();
+    assert_eq!(u32::from_le_bytes(b[8..12].try_into().unwrap()), header::VERSION);
+    assert_eq!(header::VERSION, 2);
+    assert_eq!(b[124], header::BorderFill::Slope.code());
 }

@@ -18,6 +18,8 @@ Examples:
   fv-prep image.ome.zarr -o img.fvs --zarr-level 1
   fv-prep ct.raw --raw-dims 512,512,300 --raw-dtype u16 --raw-spacing 0.5,0.5,1 -o ct.fvs --mem 256M
   fv-prep mri.nhdr -o mri.fvs --window hamming --border 2 --compress 3 --threads 2
+  fv-prep periodic.nrrd -o p.fvs --border 0          # data that is one period already
+  fv-prep ct.nrrd -o ct.fvs --border-fill zero --border 1   # the thesis's zero border
   fv-prep big.nrrd -o big.fvs --scratch /fast/tmp --print-plan";
 
 #[derive(Parser, Debug)]
@@ -59,9 +61,15 @@ struct Cli {
     /// Raw input: bytes to skip at the start of the file
     #[arg(long, value_name = "N", default_value_t = 0)]
     raw_header_bytes: u64,
-    /// Zero border added on every side of every axis (voxels)
-    #[arg(long, value_name = "N", default_value_t = 1)]
-    border: usize,
+    /// Border added on every side of every axis (voxels; default 4 with a smooth fill, 1 with
+    /// zero). The stored length may be longer where that FFT length is faster
+    #[arg(long, value_name = "N")]
+    border: Option<usize>,
+    /// What the border holds: zero (the thesis), or a C^∞ blend between the two opposite faces'
+    /// continuations matching their values (blend), values and slopes (slope) or values, slopes and
+    /// curvatures (curvature), so that the periodic extension has no seam
+    #[arg(long, value_name = "zero|blend|slope|curvature", default_value = fv::prep::DEFAULT_FILL.name())]
+    border_fill: String,
     /// Frequency window
     #[arg(long, value_name = "none|hamming|hann", default_value = "none")]
     window: String,
@@ -154,8 +162,12 @@ fn config(cli: &Cli) -> Result<(RawOptions, PrepOptions)> {
             return Err(Error::usage(format!("--scratch {}: not a directory", d.display())));
         }
     }
+    let fill = prep::BorderFill::from_name(&cli.border_fill).ok_or_else(|| {
+        Error::usage(format!("--border-fill '{}': expected zero, blend, slope or curvature", cli.border_fill))
+    })?;
     let opts = PrepOptions {
-        border: cli.border,
+        border: cli.border.unwrap_or(prep::default_border(fill)),
+        fill,
         window,
         compression: cli.compress,
         mem: util::parse_bytes(&cli.mem)?,

@@ -23,7 +23,9 @@
 //! (`fft::plane_spectrum`, `fft::column_tiles`), the bytes do not depend on P.
 
 use super::fft::{self, Ctx, Pass1Bufs, Pass2Bufs};
-use super::{add_border_to_summary, dir_of, free_space, scan_plane, PrepOptions, PrepPlan, PrepReport, Scan};
+use super::{
+    close_summary, dir_of, free_space, read_missing_taps, scan_plane, PrepOptions, PrepPlan, PrepReport, Scan,
+};
 use crate::dist::{split, Comm};
 use crate::store::{EncodedTile, FvsWriter, Summary};
 use crate::volume::{PlaneReader, VolumeMeta};
@@ -256,17 +258,23 @@ fn pass0(comm: &Comm, reader: &mut dyn PlaneReader, dp: &DistPrepPlan) -> Result
         }
         Ok(())
     })?;
+    // Rank 0 adds the border: with a fill it reads the z fill's tap planes other ranks scanned.
+    let closed = if comm.is_root() {
+        read_missing_taps(plan, reader, &mut acc).and_then(|()| close_summary(plan, &acc.taps, &mut summary))
+    } else {
+        Ok(())
+    };
     let n: f64 = plan.dims.iter().map(|&d| d as f64).product();
-    let mut msg = Vec::with_capacity(33);
-    for x in [min, max, sum / n, replaced as f64] {
-        put(&mut msg, x);
-    }
-    let msg = comm.broadcast(0, Ok(msg))?;
-    let v: Vec<f64> = f64s(&msg).collect();
-    let summary = comm.is_root().then(|| {
-        add_border_to_summary(plan, &mut summary);
-        summary
+    let msg = closed.map(|()| {
+        let mut msg = Vec::with_capacity(33);
+        for x in [min, max, sum / n, replaced as f64] {
+            put(&mut msg, x);
+        }
+        msg
     });
+    let msg = comm.broadcast(0, msg)?;
+    let v: Vec<f64> = f64s(&msg).collect();
+    let summary = comm.is_root().then_some(summary);
     Ok(Stats { min: v[0], max: v[1], mean: v[2], replaced: v[3] as u64, summary })
 }
 

@@ -132,7 +132,8 @@ pub(crate) fn plane_spectrum(ctx: &Ctx, zs: usize, inp: &[f32], spec: &mut [C32]
     let mean = ctx.mean;
     let mean32 = (-mean) as f32;
     if zs < b[2] || zs >= b[2] + zo {
-        // A padding plane is the constant −mean: only its DC bin is non-zero.
+        // A padding plane is the constant −mean: only its DC bin is non-zero. With a fill,
+        // pass 2 replaces it by the weighted sum of the tap planes (`column_tiles`).
         spec.fill(C32::new(0.0, 0.0));
         spec[0] = C32::new((-mean * (nx * ny) as f64) as f32, 0.0);
         return Ok(());
@@ -140,6 +141,8 @@ pub(crate) fn plane_spectrum(ctx: &Ctx, zs: usize, inp: &[f32], spec: &mut [C32]
     for y in 0..ny {
         let out = &mut spec[y * hx..(y + 1) * hx];
         if y < b[1] || y >= b[1] + yo {
+            // Zero border: the constant −mean, only its DC bin is non-zero. A fill is made below
+            // from the input rows' spectra.
             out.fill(C32::new(0.0, 0.0));
             out[0] = C32::new((-mean * nx as f64) as f32, 0.0);
             continue;
@@ -160,8 +163,12 @@ pub(crate) fn plane_spectrum(ctx: &Ctx, zs: usize, inp: &[f32], spec: &mut [C32]
             };
             row[b[0] + x] = (v as f64 - mean) as f32;
         }
+        // The fill is linear and keeps constants, so it commutes with the mean removal.
+        plan.axis_fill[0].apply(row, 1);
         ctx.r2c.process_with_scratch(row, out, &mut bufs.rscratch).map_err(|e| fft_err(plan, e))?;
     }
+    // y border rows: weighted sums of the input rows' x-spectra (the fill is linear).
+    plan.axis_fill[1].apply(spec, hx);
     // c2c along y on blocks of kx columns, then the x·y window.
     let mut k0 = 0;
     while k0 < hx {
@@ -277,6 +284,9 @@ pub(crate) fn column_tiles(ctx: &Ctx, c: usize, bufs: &mut Pass2Bufs) -> Result<
         .read_exact_at(bytemuck::cast_slice_mut(&mut bufs.col), ctx.col_offset[c])
         .map_err(|e| ctx.scratch_err(e))?;
     let col = &mut bufs.col;
+    // z border planes of the column: weighted sums of its tap planes (x·y spectra, windowed in
+    // x·y, which commutes with the z fill).
+    plan.axis_fill[2].apply(col, area);
     let mut p0 = 0;
     while p0 < area {
         let nb = PENCIL_BLOCK.min(area - p0);

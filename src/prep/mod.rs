@@ -2,8 +2,10 @@
 //!
 //! Consumes a `volume::PlaneReader` (z-planes of f32 in original units); produces the `.fvs`
 //! half-spectrum `H[kx = 0..=Nx/2][ky][kz]` of the bordered, padded, mean-free, optionally windowed
-//! volume, written by `store::FvsWriter`. Three passes, every buffer sized by the plan:
-//! - pass 0 scans the input planes: value range, mean (f64), non-finite check, per-brick min/max;
+//! volume, written by `store::FvsWriter`. The border holds zeros or a fill ([`fill`]), applied per
+//! axis inside the passes. Three passes, every buffer sized by the plan:
+//! - pass 0 scans the input planes: value range, mean (f64) of the filled volume, non-finite check,
+//!   per-brick min/max of the stored volume;
 //! - pass 1 reads z-slabs of B_z planes; per plane r2c along x then c2c along y (window x·y), and
 //!   pwrites tile-major scratch `[tile(kx,ky)][z][ty][tx]` (pwrite, not mmap: written mapped pages
 //!   would count in RSS);
@@ -12,9 +14,11 @@
 
 pub mod dist;
 mod fft;
+pub mod fill;
 pub mod plan;
 
-pub use plan::{NonFinite, PrepOptions, PrepPlan};
+pub use fill::{AxisFill, BorderFill};
+pub use plan::{default_border, NonFinite, PrepOptions, PrepPlan, DEFAULT_FILL};
 
 use crate::store::{FvsWriter, Summary};
 use crate::volume::PlaneReader;
@@ -120,22 +124,106 @@ pub(crate) struct Scan {
     pub max: f64,
     pub replaced: u64,
     pub summary: Summary,
+    /// With a fill: the x·y-filled stored plane being folded, and the z fill's tap planes (the
+    /// x·y-filled stored planes it is made of, in tap order) scanned so far.
+    filled: Vec<f32>,
+    pub taps: Vec<Option<Vec<f32>>>,
 }
 
 impl Scan {
     pub fn new(plan: &PrepPlan) -> Scan {
+        let fill = plan.fill != BorderFill::Zero;
         Scan {
             min: f64::INFINITY,
             max: f64::NEG_INFINITY,
             replaced: 0,
             summary: Summary::new(plan.dims, plan.summary_brick),
+            filled: if fill { vec![0f32; plan.dims[0] * plan.dims[1]] } else { Vec::new() },
+            taps: vec![None; plan.axis_fill[2].taps.len()],
         }
     }
 }
 
+/// Min/max of `plane` (x fastest, `w` wide) over [x0, x1) × [y0, y1).
+fn range_of(plane: &[f32], w: usize, x: std::ops::Range<usize>, y: std::ops::Range<usize>) -> [f32; 2] {
+    let mut r = [f32::INFINITY, f32::NEG_INFINITY];
+    for yy in y {
+        for &v in &plane[yy * w + x.start..yy * w + x.end] {
+            r[0] = r[0].min(v);
+            r[1] = r[1].max(v);
+        }
+    }
+    r
+}
+
+/// Folds a whole stored plane (x fastest, `nx` × `ny`) into the summary bricks of brick layer `bz`.
+fn fold_plane(summary: &mut Summary, plane: &[f32], nx: usize, ny: usize, bz: usize) {
+    let sb = summary.brick;
+    for by in 0..summary.counts[1] {
+        for bx in 0..summary.counts[0] {
+            let xr = bx * sb[0]..((bx + 1) * sb[0]).min(nx);
+            let yr = by * sb[1]..((by + 1) * sb[1]).min(ny);
+            let r = range_of(plane, nx, xr, yr);
+            summary.add([bx, by, bz], r[0]);
+            summary.add([bx, by, bz], r[1]);
+        }
+    }
+}
+
+/// The stored plane of input plane `plane` with its x and y borders filled (`out`: nx × ny).
+fn fill_plane(plan: &PrepPlan, plane: &[f32], out: &mut [f32]) {
+    let [xo, yo, _] = plan.dims_orig;
+    let (nx, b) = (plan.dims[0], plan.border);
+    for y in 0..yo {
+        let row = &mut out[(y + b[1]) * nx..(y + b[1] + 1) * nx];
+        row[b[0]..b[0] + xo].copy_from_slice(&plane[y * xo..(y + 1) * xo]);
+        plan.axis_fill[0].apply(row, 1);
+    }
+    plan.axis_fill[1].apply(out, nx);
+}
+
+/// Keeps the filled plane of input plane `z` where the z fill takes it as a tap.
+fn keep_taps(plan: &PrepPlan, z: usize, filled: &[f32], taps: &mut [Option<Vec<f32>>]) {
+    for (t, &tap) in plan.axis_fill[2].taps.iter().enumerate() {
+        if tap == z + plan.border[2] {
+            taps[t] = Some(filled.to_vec());
+        }
+    }
+}
+
+/// Replaces non-finite voxels of input plane `z` by 0 (or names the first one, by the plan's
+/// policy); returns how many were replaced.
+fn check_finite(plan: &PrepPlan, z: usize, plane: &mut [f32]) -> Result<u64> {
+    let xo = plan.dims_orig[0];
+    let mut replaced = 0;
+    for (i, v) in plane.iter_mut().enumerate() {
+        if !v.is_finite() {
+            match plan.nonfinite {
+                NonFinite::Error => {
+                    return Err(Error::invalid(
+                        &plan.source,
+                        format!(
+                            "non-finite voxel {v} at (x, y, z) = ({}, {}, {z}); \
+                             use --nonfinite zero to replace such voxels by 0",
+                            i % xo,
+                            i / xo
+                        ),
+                    ))
+                }
+                NonFinite::Zero => {
+                    *v = 0.0;
+                    replaced += 1;
+                }
+            }
+        }
+    }
+    Ok(replaced)
+}
+
 /// Scans input plane `z` (replacing non-finite voxels when asked) into `acc`; `row_sums` receives
-/// the f64 sum of each row, in row order (the mean is their sum in (z, y) order, so that any split
-/// of the planes sums them in the same order).
+/// each row's share of the sum of the filled stored volume (its voxels weighted by the
+/// `AxisFill::data_weight`s of the three axes, all 1 for the zero fill), in row order: the mean
+/// is their sum in (z, y) order, so that any split of the planes sums them in the same order.
 pub(crate) fn scan_plane(
     plan: &PrepPlan,
     z: usize,
@@ -146,54 +234,96 @@ pub(crate) fn scan_plane(
     let [xo, yo, _] = plan.dims_orig;
     let b = plan.border;
     let sb = plan.summary_brick;
+    let [fx, fy, fz] = &plan.axis_fill;
     let bz = (z + b[2]) / sb[2];
+    acc.replaced += check_finite(plan, z, plane)?;
     row_sums.clear();
+    let (mut mn, mut mx) = (f32::INFINITY, f32::NEG_INFINITY);
     for y in 0..yo {
-        let by = (y + b[1]) / sb[1];
-        let row = &mut plane[y * xo..(y + 1) * xo];
+        let row = &plane[y * xo..(y + 1) * xo];
         let mut row_sum = 0f64;
-        let mut x = 0;
-        while x < xo {
-            let bx = (x + b[0]) / sb[0];
-            let xe = ((bx + 1) * sb[0] - b[0]).min(xo);
-            let (mut mn, mut mx) = (f32::INFINITY, f32::NEG_INFINITY);
-            for (xi, v) in row[x..xe].iter_mut().enumerate() {
-                if !v.is_finite() {
-                    match plan.nonfinite {
-                        NonFinite::Error => {
-                            return Err(Error::invalid(
-                                &plan.source,
-                                format!(
-                                    "non-finite voxel {v} at (x, y, z) = ({}, {y}, {z}); \
-                                     use --nonfinite zero to replace such voxels by 0",
-                                    x + xi
-                                ),
-                            ))
-                        }
-                        NonFinite::Zero => {
-                            *v = 0.0;
-                            acc.replaced += 1;
-                        }
-                    }
-                }
-                mn = mn.min(*v);
-                mx = mx.max(*v);
-                row_sum += *v as f64;
-            }
-            acc.summary.add([bx, by, bz], mn);
-            acc.summary.add([bx, by, bz], mx);
-            acc.min = acc.min.min(mn as f64);
-            acc.max = acc.max.max(mx as f64);
-            x = xe;
+        for (&v, &w) in row.iter().zip(&fx.data_weight) {
+            mn = mn.min(v);
+            mx = mx.max(v);
+            row_sum += w * v as f64;
         }
-        row_sums.push(row_sum);
+        row_sums.push(fz.data_weight[z] * (fy.data_weight[y] * row_sum));
+    }
+    acc.min = acc.min.min(mn as f64);
+    acc.max = acc.max.max(mx as f64);
+    if plan.fill != BorderFill::Zero {
+        let mut filled = std::mem::take(&mut acc.filled);
+        fill_plane(plan, plane, &mut filled);
+        fold_plane(&mut acc.summary, &filled, plan.dims[0], plan.dims[1], bz);
+        keep_taps(plan, z, &filled, &mut acc.taps);
+        acc.filled = filled;
+    } else {
+        // Only the input's bricks here; the zero border is added by `close_summary`.
+        for y in 0..yo {
+            let by = (y + b[1]) / sb[1];
+            let mut x = 0;
+            while x < xo {
+                let bx = (x + b[0]) / sb[0];
+                let xe = ((bx + 1) * sb[0] - b[0]).min(xo);
+                let r = range_of(plane, xo, x..xe, y..y + 1);
+                acc.summary.add([bx, by, bz], r[0]);
+                acc.summary.add([bx, by, bz], r[1]);
+                x = xe;
+            }
+        }
     }
     Ok(())
 }
 
-/// Bricks that reach into the zero border/padding also hold the value 0.
-pub(crate) fn add_border_to_summary(plan: &PrepPlan, summary: &mut Summary) {
+/// Reads the z fill's tap planes `acc` has not scanned (a rank of a distributed prep scans only
+/// its own planes), so that [`close_summary`] can make the z border.
+pub(crate) fn read_missing_taps(plan: &PrepPlan, reader: &mut dyn PlaneReader, acc: &mut Scan) -> Result<()> {
+    let [xo, yo, _] = plan.dims_orig;
+    let taps = plan.axis_fill[2].taps.clone();
+    let mut plane = Vec::new();
+    for (t, &tap) in taps.iter().enumerate() {
+        if acc.taps[t].is_some() {
+            continue;
+        }
+        let z = tap - plan.border[2];
+        plane.resize(xo * yo, 0f32);
+        reader.read_plane(z, &mut plane)?;
+        check_finite(plan, z, &mut plane)?;
+        let mut filled = std::mem::take(&mut acc.filled);
+        fill_plane(plan, &plane, &mut filled);
+        keep_taps(plan, z, &filled, &mut acc.taps);
+        acc.filled = filled;
+    }
+    Ok(())
+}
+
+/// Adds the border to the summary of the scanned input: the zero border's 0 to every brick that
+/// reaches into it, or each z border plane of a fill (the weighted sum of the tap planes, whose x
+/// and y borders are filled already) folded exactly.
+pub(crate) fn close_summary(plan: &PrepPlan, taps: &[Option<Vec<f32>>], summary: &mut Summary) -> Result<()> {
     let (b, sb) = (plan.border, plan.summary_brick);
+    if plan.fill != BorderFill::Zero {
+        let taps: Vec<&Vec<f32>> = taps
+            .iter()
+            .map(|t| t.as_ref().ok_or_else(|| Error::usage("prep: a tap plane of the z fill was not scanned")))
+            .collect::<Result<_>>()?;
+        let [nx, ny, _] = plan.dims;
+        let mut acc = vec![0f64; nx * ny];
+        let mut sp = vec![0f32; nx * ny];
+        for g in &plan.axis_fill[2].gap {
+            acc.fill(0.0);
+            for (tp, &w) in taps.iter().zip(&g.w) {
+                for (o, &v) in acc.iter_mut().zip(tp.iter()) {
+                    *o += w as f64 * v as f64;
+                }
+            }
+            for (o, &v) in sp.iter_mut().zip(&acc) {
+                *o = v as f32;
+            }
+            fold_plane(summary, &sp, nx, ny, g.pos / sb[2]);
+        }
+        return Ok(());
+    }
     let c = summary.counts;
     for bz in 0..c[2] {
         for by in 0..c[1] {
@@ -210,10 +340,12 @@ pub(crate) fn add_border_to_summary(plan: &PrepPlan, summary: &mut Summary) {
             }
         }
     }
+    Ok(())
 }
 
-/// Pass 0: reads every input plane once; returns range, mean of the padded volume, non-finite
-/// count and the per-brick min/max summary (padding voxels count as 0).
+/// Pass 0: reads every input plane once; returns range, mean of the filled stored volume,
+/// non-finite count and the per-brick min/max summary of the stored volume (border included:
+/// zeros, or the fill).
 fn pass0(reader: &mut dyn PlaneReader, plan: &PrepPlan, quiet: bool) -> Result<Stats> {
     let [xo, yo, zo] = plan.dims_orig;
     let mut plane = vec![0f32; xo * yo];
@@ -231,7 +363,7 @@ fn pass0(reader: &mut dyn PlaneReader, plan: &PrepPlan, quiet: bool) -> Result<S
         pb.inc(1);
     }
     pb.finish_and_clear();
-    add_border_to_summary(plan, &mut acc.summary);
+    close_summary(plan, &acc.taps, &mut acc.summary)?;
     let n: f64 = plan.dims.iter().map(|&d| d as f64).product();
     Ok(Stats { min: acc.min, max: acc.max, mean: sum / n, replaced: acc.replaced, summary: acc.summary })
 }

@@ -2,6 +2,8 @@
 //! metadata and the options alone (pure: no I/O, no FFTs). Consumes `VolumeMeta` + `PrepOptions`;
 //! produces the plan that `prep::run` executes and `fv-prep --print-plan` prints.
 
+use super::fill::{AxisFill, BorderFill};
+use crate::budget::{bytes, Phase};
 use crate::spectral::{next_smooth, Window};
 use crate::store::header::{FvsHeader, MAX_EXTENT, MAX_TILE};
 use crate::store::{writer, Summary};
@@ -22,8 +24,11 @@ pub enum NonFinite {
 
 #[derive(Clone, Debug)]
 pub struct PrepOptions {
-    /// Zero border added on both sides of every axis (thesis §4.4.4).
+    /// Border added on both sides of every axis (thesis §4.4.4), at least; the stored length may
+    /// be longer when that is cheaper ([`stored_len`]).
     pub border: usize,
+    /// What the border holds.
+    pub fill: BorderFill,
     pub window: Window,
     /// zstd level per tile, 0 = off.
     pub compression: u8,
@@ -45,10 +50,23 @@ pub struct PrepOptions {
     pub reader_bytes: u64,
 }
 
+/// The border fill fv-prep uses unless told otherwise (docs/BENCHMARKS.md, "Border fills").
+pub const DEFAULT_FILL: BorderFill = BorderFill::Slope;
+
+/// The default border per side for a fill: 1 voxel for zeros (the thesis), 4 for the smooth fills
+/// (a gap of at least 8 samples, so that the blend between two faces is gentle).
+pub fn default_border(fill: BorderFill) -> usize {
+    match fill {
+        BorderFill::Zero => 1,
+        _ => 4,
+    }
+}
+
 impl Default for PrepOptions {
     fn default() -> Self {
         PrepOptions {
-            border: 1,
+            border: default_border(DEFAULT_FILL),
+            fill: DEFAULT_FILL,
             window: Window::None,
             compression: 0,
             mem: 1 << 30,
@@ -63,8 +81,6 @@ impl Default for PrepOptions {
     }
 }
 
-/// Memory the process needs besides the planned buffers (code, stacks, allocator slack).
-pub const BASE_OVERHEAD: u64 = 8 << 20;
 /// FFTs along y (pass 1) and z (pass 2) are run on blocks of this many gathered pencils.
 pub const PENCIL_BLOCK: usize = 16;
 const DEFAULT_TILE: usize = 32;
@@ -73,7 +89,7 @@ const DEFAULT_TILE: usize = 32;
 pub struct PrepPlan {
     pub source: PathBuf,
     pub dims_orig: [usize; 3],
-    /// Offset of the input inside the stored volume (the low-side zero border) per axis.
+    /// Offset of the input inside the stored volume (the low-side border) per axis.
     pub border: [usize; 3],
     /// Stored, padded, 2·3·5·7-smooth extents N.
     pub dims: [usize; 3],
@@ -82,6 +98,9 @@ pub struct PrepPlan {
     pub spacing: [f64; 3],
     pub dtype: Dtype,
     pub window: Window,
+    /// What the border holds, and per axis the gap samples and their weights.
+    pub fill: BorderFill,
+    pub axis_fill: [AxisFill; 3],
     pub compression: u8,
     pub nonfinite: NonFinite,
     /// Tile (brick) shape in half-spectrum coordinates; scratch tiles share its x and y extents.
@@ -93,7 +112,8 @@ pub struct PrepPlan {
     pub n_slabs: usize,
     pub threads: usize,
     pub mem: u64,
-    /// Planned peak bytes of each pass (including [`BASE_OVERHEAD`] and the summary).
+    /// What each pass holds at once (`budget::Phase`, base included), and their totals.
+    pub phases: [Phase; 3],
     pub mem_pass: [u64; 3],
     /// Input bytes read (passes 0 and 1 each read the input once).
     pub bytes_read: u64,
@@ -108,148 +128,235 @@ fn usz(x: usize) -> u64 {
     x as u64
 }
 
-impl PrepPlan {
-    pub fn new(meta: &VolumeMeta, opts: &PrepOptions) -> Result<PrepPlan> {
-        let src = &meta.source;
-        for a in 0..3 {
-            if meta.dims[a] == 0 || meta.dims[a] > MAX_EXTENT / 2 {
-                return Err(Error::invalid(src, format!("extent {} on axis {a} out of range", meta.dims[a])));
-            }
-            if !(meta.spacing[a].is_finite() && meta.spacing[a] > 0.0) {
-                return Err(Error::invalid(src, format!("spacing {} on axis {a} must be positive", meta.spacing[a])));
-            }
+/// Checks the metadata and the options a plan is built from.
+fn validate(meta: &VolumeMeta, opts: &PrepOptions) -> Result<()> {
+    let src = &meta.source;
+    for a in 0..3 {
+        if meta.dims[a] == 0 || meta.dims[a] > MAX_EXTENT / 2 {
+            return Err(Error::invalid(src, format!("extent {} on axis {a} out of range", meta.dims[a])));
         }
-        if opts.border > MAX_EXTENT / 4 {
-            return Err(Error::usage(format!("--border {} is absurd", opts.border)));
+        if !(meta.spacing[a].is_finite() && meta.spacing[a] > 0.0) {
+            return Err(Error::invalid(src, format!("spacing {} on axis {a} must be positive", meta.spacing[a])));
         }
-        if opts.compression > 22 {
-            return Err(Error::usage(format!("--compress {} out of range 1..=22 (0 = off)", opts.compression)));
-        }
-        let dims_orig = meta.dims;
-        let border = [opts.border; 3];
-        // Axes of 1 or 2 samples carry only DC (+ Nyquist): pad them spatially to ≥ 3 (NUMERICS §9).
-        let dims = [0, 1, 2].map(|a| next_smooth((dims_orig[a] + 2 * opts.border).max(3)));
-        let half = [dims[0] / 2 + 1, dims[1], dims[2]];
-        match dims.iter().try_fold(1u64, |acc, &d| acc.checked_mul(d as u64)) {
-            Some(n) if n <= 1u64 << 48 => {}
-            _ => return Err(Error::invalid(src, format!("padded volume {dims:?} is absurdly large"))),
-        }
-        let threads = match opts.threads {
-            0 => std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
-            t => t,
-        };
-        if threads > 1024 {
-            return Err(Error::usage(format!("--threads {threads} is absurd")));
-        }
-        let t = usz(threads);
-        let mem = opts.mem;
+    }
+    if opts.border > MAX_EXTENT / 4 {
+        return Err(Error::usage(format!("--border {} is absurd", opts.border)));
+    }
+    if opts.compression > 22 {
+        return Err(Error::usage(format!("--compress {} out of range 1..=22 (0 = off)", opts.compression)));
+    }
+    if opts.threads > 1024 {
+        return Err(Error::usage(format!("--threads {} is absurd", opts.threads)));
+    }
+    Ok(())
+}
 
-        // Summary: 16³ bricks, grown until the summary holds at most 2^18 bricks (2 MiB); it depends on
-        // the dims only, so a larger budget never needs more memory than a smaller one.
-        let mut sb = opts.summary_brick.unwrap_or(16);
-        if sb == 0 || sb > MAX_TILE {
-            return Err(Error::usage(format!("summary brick {sb} out of range 1..={MAX_TILE}")));
-        }
-        while opts.summary_brick.is_none() && Summary::bytes_for(dims, [sb; 3]) > 2 << 20 && sb < MAX_TILE {
-            sb *= 2;
-        }
-        let summary_brick = [sb; 3];
-        let s_bytes = Summary::bytes_for(dims, summary_brick);
+/// The stored extent of an axis of `n` input samples with `border` on each side: axes of 1 or 2
+/// samples are padded spatially to ≥ 3 (NUMERICS §9); with no border the input is taken as one
+/// period (the next smooth length, which is `n` itself when `n` is smooth); with a border, the
+/// cheapest FFT length of [`stored_len`].
+pub fn stored_extent(n: usize, border: usize) -> usize {
+    let min = (n + 2 * border).max(3);
+    if border == 0 {
+        next_smooth(min)
+    } else {
+        stored_len(min)
+    }
+}
 
-        let [xo, yo, zo] = dims_orig.map(usz);
-        let [nx, ny, nz] = dims.map(usz);
-        let hx = usz(half[0]);
-        let plane_in = xo * yo * 4;
-        let fixed = BASE_OVERHEAD + s_bytes + opts.reader_bytes;
-
-        // Pass 0: one input plane.
-        let pass0 = fixed + plane_in;
-
-        // Tile shape (x, y shared by scratch tiles and output bricks; z only splits output bricks).
-        let mut tile = match opts.tile {
-            Some(tl) => {
-                if tl.iter().any(|&e| e == 0 || e > MAX_TILE) {
-                    return Err(Error::usage(format!("tile {tl:?}: extents must be in 1..={MAX_TILE}")));
-                }
-                tl
-            }
-            None => [DEFAULT_TILE; 3],
-        };
-        for a in 0..3 {
-            tile[a] = tile[a].min(half[a]);
+/// The length ≥ `min` that fv-prep stores when a border is asked for: the smooth length with the
+/// least measured cost per input sample (`fft_cost`), among those up to 25 % longer. A longer
+/// period costs only border samples (which the fill covers).
+pub fn stored_len(min: usize) -> usize {
+    let hi = min + min / 4;
+    let mut best = next_smooth(min);
+    let mut m = best;
+    while m <= hi {
+        if fft_cost(m) < fft_cost(best) {
+            best = m;
         }
-        let cctx = match opts.compression {
+        m = next_smooth(m + 1);
+    }
+    best
+}
+
+/// Relative cost of one axis of length `n` in a prep or render pass: its FFT (n·log2 n weighted
+/// by the length's factorisation, `plan::fft_cost_factor`) plus the per-sample work of the other
+/// passes over the samples this axis adds (gathers, scratch I/O, the other axes' FFTs: about as
+/// much as 3 FFT points).
+pub fn fft_cost(n: usize) -> f64 {
+    let lg = (n.max(2) as f64).log2();
+    n as f64 * (lg * crate::plan::fft_cost_factor(n) + 3.0 * 10.0)
+}
+
+/// The summary brick edge: 16 (or forced), grown until the summary holds at most 2^18 bricks
+/// (2 MiB); it depends on the dims only, so a larger budget never needs more memory.
+fn summary_brick(dims: [usize; 3], forced: Option<usize>) -> Result<[usize; 3]> {
+    let mut sb = forced.unwrap_or(16);
+    if sb == 0 || sb > MAX_TILE {
+        return Err(Error::usage(format!("summary brick {sb} out of range 1..={MAX_TILE}")));
+    }
+    while forced.is_none() && Summary::bytes_for(dims, [sb; 3]) > 2 << 20 && sb < MAX_TILE {
+        sb *= 2;
+    }
+    Ok([sb; 3])
+}
+
+/// Sizes the memory phases of the three passes depend on.
+struct Sizes {
+    dims_orig: [u64; 3],
+    dims: [u64; 3],
+    hx: u64,
+    threads: u64,
+    summary: u64,
+    /// The input reader's resident bytes (`PrepOptions::reader_bytes`).
+    reader: u64,
+    compression: u8,
+    /// Stored (bordered) planes of f32 that pass 0 holds for a fill (the working plane and the z
+    /// fill's taps), 0 for the zero fill.
+    fill_planes: u64,
+    plane_stored: u64,
+}
+
+impl Sizes {
+    fn phase(&self, name: &str) -> Phase {
+        let mut p = Phase::new(name);
+        p.add("spatial summary", self.summary);
+        if self.reader > 0 {
+            p.add("input reader's buffers", self.reader);
+        }
+        p
+    }
+
+    /// Pass 0: one input plane (and, with a fill, the filled stored plane).
+    fn pass0(&self) -> Phase {
+        let [xo, yo, _] = self.dims_orig;
+        let mut p = self.phase("fv-prep pass 0 (one input plane)");
+        p.add("input plane", bytes(&[xo, yo, 4]));
+        if self.fill_planes > 0 {
+            p.add(
+                format!("{} filled stored planes (border fill: work + z taps)", self.fill_planes),
+                bytes(&[self.fill_planes, self.plane_stored]),
+            );
+        }
+        p
+    }
+
+    /// Pass 1: B_z input planes and their spectra, plus per-thread row/pencil/tile buffers.
+    fn pass1(&self, tile: [usize; 3], bz: u64) -> Phase {
+        let [xo, yo, _] = self.dims_orig;
+        let [nx, ny, _] = self.dims;
+        let (t, hx, pb) = (self.threads, self.hx, usz(PENCIL_BLOCK));
+        let tile_area = usz(tile[0] * tile[1]);
+        let mut p = self.phase("fv-prep pass 1 (one z-plane per slab)");
+        p.add(format!("{bz} input planes"), bytes(&[bz, xo, yo, 4]));
+        p.add(format!("{bz} plane spectra"), bytes(&[bz, hx, ny, 8]));
+        let per_thread = nx * 4 + 2 * hx * 8 + 2 * pb * ny * 8 + ny * 8 + bz * tile_area * 8;
+        p.add(format!("{t} × (row, r2c, y-pencils, scatter buffer)"), bytes(&[t, per_thread]));
+        p
+    }
+
+    /// Pass 2: per thread one tile column, gathered pencils, FFT scratch, one raw brick and a zstd
+    /// context; plus the encoded columns waiting in order to be written.
+    fn pass2(&self, tile: [usize; 3]) -> Phase {
+        let nz = self.dims[2];
+        let t = self.threads;
+        let area = usz(tile[0] * tile[1]);
+        let col = area * nz * 8;
+        let brick = area * usz(tile[2]) * 8;
+        let encoded = if self.compression == 0 { col } else { col + col / 64 + 4096 };
+        let cctx = match self.compression {
             0 => 0u64,
             1..=3 => 2 << 20,
             4..=9 => 8 << 20,
             _ => 32 << 20,
         };
-        let pass2_for = |tile: [usize; 3]| -> u64 {
-            let area = usz(tile[0] * tile[1]);
-            let col = area * nz * 8;
-            let brick = area * usz(tile[2]) * 8;
-            let encoded = if opts.compression == 0 { col } else { col + col / 64 + 4096 };
-            // per thread: column + gathered pencils + FFT scratch + one raw brick + zstd context;
-            // plus the encoded columns waiting in order to be written.
-            fixed + t * (col + 2 * usz(PENCIL_BLOCK) * nz * 8 + nz * 8 + brick + cctx) + t * encoded
-        };
-        // Pass 1: B_z input planes and their spectra, plus per-thread row/pencil/tile buffers.
-        let pass1_for = |tile: [usize; 3], bz: u64| -> u64 {
-            let tile_area = usz(tile[0] * tile[1]);
-            let per_thread = nx * 4 + 2 * hx * 8 + 2 * usz(PENCIL_BLOCK) * ny * 8 + ny * 8 + bz * tile_area * 8;
-            fixed + bz * (plane_in + hx * ny * 8) + t * per_thread
-        };
-        // Shrink the tile columns until both passes fit (or they are single pencils).
-        while pass2_for(tile).max(pass1_for(tile, 1)) > mem && opts.tile.is_none() && (tile[0] > 1 || tile[1] > 1) {
-            tile[0] = (tile[0] / 2).max(1);
-            tile[1] = (tile[1] / 2).max(1);
+        let mut p = self.phase("fv-prep pass 2 (z-FFT of one tile column per thread)");
+        let per_thread = col + 2 * usz(PENCIL_BLOCK) * nz * 8 + nz * 8 + brick + cctx;
+        p.add(format!("{t} × (tile column, z-pencils, brick, zstd)"), bytes(&[t, per_thread]));
+        p.add(format!("{t} encoded columns"), bytes(&[t, encoded]));
+        p
+    }
+}
+
+/// The tile shape: forced, or 32³ clamped to the half dims and shrunk in x and y until both
+/// passes fit (or the columns are single pencils).
+fn choose_tile(forced: Option<[usize; 3]>, half: [usize; 3], sz: &Sizes, mem: u64) -> Result<[usize; 3]> {
+    let mut tile = match forced {
+        Some(tl) => {
+            if tl.iter().any(|&e| e == 0 || e > MAX_TILE) {
+                return Err(Error::usage(format!("tile {tl:?}: extents must be in 1..={MAX_TILE}")));
+            }
+            tl
         }
-        let pass2 = pass2_for(tile);
-        let pass1_min = pass1_for(tile, 1);
-        let need = pass0.max(pass1_min).max(pass2);
-        if need > mem {
-            let stage = if pass2 >= pass1_min && pass2 >= pass0 {
-                "fv-prep pass 2 (z-FFT of one tile column per thread)"
-            } else if pass1_min >= pass0 {
-                "fv-prep pass 1 (one z-plane per slab)"
-            } else {
-                "fv-prep pass 0 (one input plane)"
-            };
-            return Err(Error::budget(stage, need, mem));
+        None => [DEFAULT_TILE; 3],
+    };
+    for a in 0..3 {
+        tile[a] = tile[a].min(half[a]);
+    }
+    let need = |tile| sz.pass2(tile).total().max(sz.pass1(tile, 1).total());
+    while need(tile) > mem && forced.is_none() && (tile[0] > 1 || tile[1] > 1) {
+        tile[0] = (tile[0] / 2).max(1);
+        tile[1] = (tile[1] / 2).max(1);
+    }
+    Ok(tile)
+}
+
+/// The largest B_z ≤ `cap` whose pass 1 fits in `mem` (pass 1 grows with B_z; B_z = 1 fits).
+fn largest_slab(sz: &Sizes, tile: [usize; 3], cap: u64, mem: u64) -> u64 {
+    let (mut lo, mut hi) = (1u64, cap.max(1));
+    while lo < hi {
+        let mid = (lo + hi).div_ceil(2);
+        if sz.pass1(tile, mid).total() <= mem {
+            lo = mid;
+        } else {
+            hi = mid - 1;
         }
-        // Largest B_z that fits (pass1_for is increasing in bz).
-        let cap = usz(opts.max_slab_planes.unwrap_or(dims[2]).clamp(1, dims[2]));
-        let (mut lo, mut hi) = (1u64, cap);
-        while lo < hi {
-            let mid = (lo + hi).div_ceil(2);
-            if pass1_for(tile, mid) <= mem {
-                lo = mid;
-            } else {
-                hi = mid - 1;
+    }
+    lo
+}
+
+impl PrepPlan {
+    pub fn new(meta: &VolumeMeta, opts: &PrepOptions) -> Result<PrepPlan> {
+        validate(meta, opts)?;
+        let src = &meta.source;
+        let dims_orig = meta.dims;
+        let border = [opts.border; 3];
+        let dims = [0, 1, 2].map(|a| stored_extent(dims_orig[a], opts.border));
+        let half = [dims[0] / 2 + 1, dims[1], dims[2]];
+        match dims.iter().try_fold(1u64, |acc, &d| acc.checked_mul(d as u64)) {
+            Some(n) if n <= 1u64 << 48 => {}
+            _ => return Err(Error::invalid(src, format!("padded volume {dims:?} is absurdly large"))),
+        }
+        let threads = crate::budget::resolve_threads(opts.threads);
+        let mem = opts.mem;
+        let summary_brick = summary_brick(dims, opts.summary_brick)?;
+        let axis_fill = [0, 1, 2].map(|a| AxisFill::new(opts.fill, dims_orig[a], border[a], dims[a]));
+        let sz = Sizes {
+            dims_orig: dims_orig.map(usz),
+            dims: dims.map(usz),
+            hx: usz(half[0]),
+            threads: usz(threads),
+            summary: Summary::bytes_for(dims, summary_brick),
+            reader: opts.reader_bytes,
+            compression: opts.compression,
+            fill_planes: if opts.fill == BorderFill::Zero { 0 } else { 1 + usz(axis_fill[2].taps.len()) },
+            plane_stored: bytes(&[usz(dims[0]), usz(dims[1]), 4]),
+        };
+        let tile = choose_tile(opts.tile, half, &sz, mem)?;
+        let (p0, p1_min, p2) = (sz.pass0(), sz.pass1(tile, 1), sz.pass2(tile));
+        // The first phase that does not fit names the stage in the error (with its minimum).
+        for p in [&p2, &p1_min, &p0] {
+            if p.total() >= p0.total().max(p1_min.total()).max(p2.total()) {
+                p.check(mem)?;
             }
         }
-        let slab_planes = lo as usize;
+        let cap = usz(opts.max_slab_planes.unwrap_or(dims[2]).clamp(1, dims[2]));
+        let slab_planes = largest_slab(&sz, tile, cap, mem) as usize;
         let n_slabs = dims[2].div_ceil(slab_planes);
         let tile_counts = [0, 1, 2].map(|a| half[a].div_ceil(tile[a]));
-
-        let header = FvsHeader {
-            dims_orig,
-            border,
-            dims,
-            spacing: meta.spacing,
-            dtype: meta.dtype,
-            value_min: 0.0,
-            value_max: 0.0,
-            mean: 0.0,
-            window: opts.window,
-            tile,
-            compression: opts.compression,
-            nonfinite_replaced: 0,
-            summary_brick,
-        };
-        header.validate(src)?;
-        let output_bytes_max = writer::max_file_len(&header);
-        Ok(PrepPlan {
+        let phases = [p0, sz.pass1(tile, usz(slab_planes)), p2];
+        let mut plan = PrepPlan {
             source: src.clone(),
             dims_orig,
             border,
@@ -258,6 +365,8 @@ impl PrepPlan {
             spacing: meta.spacing,
             dtype: meta.dtype,
             window: opts.window,
+            fill: opts.fill,
+            axis_fill,
             compression: opts.compression,
             nonfinite: opts.nonfinite,
             tile,
@@ -267,12 +376,17 @@ impl PrepPlan {
             n_slabs,
             threads,
             mem,
-            mem_pass: [pass0, pass1_for(tile, lo), pass2],
-            bytes_read: 2 * xo * yo * zo * usz(meta.dtype.size()),
-            scratch_bytes: hx * ny * nz * 8,
-            output_bytes_max,
+            mem_pass: phases.clone().map(|p| p.total()),
+            phases,
+            bytes_read: 2 * bytes(&[usz(dims_orig[0]), usz(dims_orig[1]), usz(dims_orig[2]), usz(meta.dtype.size())]),
+            scratch_bytes: bytes(&[usz(half[0]), usz(dims[1]), usz(dims[2]), 8]),
+            output_bytes_max: 0,
             scratch_dir: opts.scratch_dir.clone(),
-        })
+        };
+        let header = plan.header_template();
+        header.validate(src)?;
+        plan.output_bytes_max = writer::max_file_len(&header);
+        Ok(plan)
     }
 
     /// The header the output will carry, before pass 0 fills in the value range and mean.
@@ -291,6 +405,7 @@ impl PrepPlan {
             compression: self.compression,
             nonfinite_replaced: 0,
             summary_brick: self.summary_brick,
+            fill: self.fill,
         }
     }
 }
@@ -301,8 +416,14 @@ impl fmt::Display for PrepPlan {
         writeln!(f, "  input        {:?} {} spacing {:?}", self.dims_orig, self.dtype.name(), self.spacing)?;
         writeln!(
             f,
-            "  stored       {:?} (border {:?}, smooth), half-spectrum {:?}",
+            "  stored       {:?} (border {:?}, FFT-friendly), half-spectrum {:?}",
             self.dims, self.border, self.half
+        )?;
+        writeln!(
+            f,
+            "  border fill  {} (gap per axis {:?})",
+            self.fill.name(),
+            [0, 1, 2].map(|a| self.dims[a] - self.dims_orig[a])
         )?;
         writeln!(f, "  window       {:?}, zstd level {} (0 = off)", self.window, self.compression)?;
         writeln!(

@@ -9,7 +9,10 @@ use std::path::Path;
 
 /// File magic: PNG-style, catches text-mode and 7-bit transfers.
 pub const MAGIC: [u8; 8] = *b"\x89FVS\r\n\x1a\n";
-pub const VERSION: u32 = 1;
+/// Version 2 added the border fill (byte 124); version 1 files (always zero-filled) are read as such.
+pub const VERSION: u32 = 2;
+/// The oldest version this build reads.
+pub const OLDEST_VERSION: u32 = 1;
 /// Written little-endian; a big-endian writer would produce 04 03 02 01 on disk.
 pub const ENDIAN_MARKER: u32 = 0x0102_0304;
 pub const HEADER_LEN: usize = 512;
@@ -49,6 +52,60 @@ pub struct FvsHeader {
     pub nonfinite_replaced: u64,
     /// Summary brick extents (spatial, stored voxel coordinates).
     pub summary_brick: [usize; 3],
+    /// What the border between the input and its periodic copy holds (prep::fill).
+    pub fill: BorderFill,
+}
+
+/// What fv-prep stores in the border (docs/FORMAT.md, `prep::fill`): zeros (the thesis), or a blend
+/// of the two opposite faces' polynomial continuations matching their values (`Blend`), values and
+/// slopes (`Slope`) or values, slopes and curvatures (`Curvature`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+pub enum BorderFill {
+    Zero,
+    Blend,
+    Slope,
+    Curvature,
+}
+
+impl BorderFill {
+    pub const ALL: [BorderFill; 4] = [BorderFill::Zero, BorderFill::Blend, BorderFill::Slope, BorderFill::Curvature];
+
+    /// The name on the command line and in `--print-plan`.
+    pub const fn name(self) -> &'static str {
+        match self {
+            BorderFill::Zero => "zero",
+            BorderFill::Blend => "blend",
+            BorderFill::Slope => "slope",
+            BorderFill::Curvature => "curvature",
+        }
+    }
+
+    pub fn from_name(s: &str) -> Option<BorderFill> {
+        BorderFill::ALL.into_iter().find(|f| f.name() == s.to_ascii_lowercase())
+    }
+
+    /// Samples per face that the fill continues (0 for zeros).
+    pub fn taps(self) -> usize {
+        match self {
+            BorderFill::Zero => 0,
+            BorderFill::Blend => 1,
+            BorderFill::Slope => 2,
+            BorderFill::Curvature => 3,
+        }
+    }
+
+    pub fn code(self) -> u8 {
+        match self {
+            BorderFill::Zero => 0,
+            BorderFill::Blend => 1,
+            BorderFill::Slope => 2,
+            BorderFill::Curvature => 3,
+        }
+    }
+
+    pub fn from_code(c: u8) -> Option<BorderFill> {
+        BorderFill::ALL.into_iter().find(|f| f.code() == c)
+    }
 }
 
 impl FvsHeader {
@@ -249,7 +306,8 @@ pub fn encode_header(h: &FvsHeader, l: &Layout) -> [u8; HEADER_LEN] {
     p.u8(window_code(h.window));
     p.u8(h.compression);
     p.u8(1); // sample type: 1 = complex64 little-endian (re, im)
-    p.u32(0); // 124: reserved
+    p.u8(h.fill.code()); // 124 (version 2; reserved 0 = zero fill in version 1)
+    p.bytes(&[0; 3]); // 125: reserved
     p.f64(h.value_min); // 128
     p.f64(h.value_max);
     p.f64(h.mean);
@@ -289,8 +347,11 @@ pub fn decode_header(path: &Path, buf: &[u8]) -> Result<(FvsHeader, Layout)> {
     if marker != ENDIAN_MARKER {
         return Err(bad(format!("bad endianness marker {marker:#010x}")));
     }
-    if version != VERSION {
-        return Err(Error::unsupported(path, format!(".fvs version {version} (this build reads version {VERSION})")));
+    if !(OLDEST_VERSION..=VERSION).contains(&version) {
+        return Err(Error::unsupported(
+            path,
+            format!(".fvs version {version} (this build reads versions {OLDEST_VERSION} to {VERSION}; re-run fv-prep)"),
+        ));
     }
     let stored = u32::from_le_bytes(buf[HEADER_LEN - 4..].try_into().expect("4 bytes"));
     let crc = crc32fast::hash(&buf[..HEADER_LEN - 4]);
@@ -310,7 +371,13 @@ pub fn decode_header(path: &Path, buf: &[u8]) -> Result<(FvsHeader, Layout)> {
     let window_c = g.u8();
     let compression = g.u8();
     let sample = g.u8();
-    let _ = g.u32();
+    let fill_c = g.u8();
+    let _ = g.take::<3>();
+    // Version 1 had the whole u32 at 124 reserved (0): its files are zero-filled.
+    if version == 1 && fill_c != 0 {
+        return Err(bad(format!("version 1 file with a non-zero reserved byte 124 ({fill_c})")));
+    }
+    let fill = BorderFill::from_code(fill_c).ok_or_else(|| bad(format!("unknown border fill code {fill_c}")))?;
     let dtype = Dtype::from_code(dtype_code).ok_or_else(|| bad(format!("unknown input dtype code {dtype_code}")))?;
     let window = window_from_code(window_c).ok_or_else(|| bad(format!("unknown window code {window_c}")))?;
     if sample != 1 {
@@ -346,6 +413,7 @@ pub fn decode_header(path: &Path, buf: &[u8]) -> Result<(FvsHeader, Layout)> {
         compression,
         nonfinite_replaced,
         summary_brick,
+        fill,
     };
     h.validate(path)?;
     Ok((h, l))

@@ -1,0 +1,294 @@
+//! The border fill against mathematics (issue #11): volumes that do not vanish at their faces,
+//! prepared with fv-prep's default, rendered by the Fourier path and compared with an independent
+//! ray caster of the exact function (tests/common/raycast.rs); the interpolant of a prepared ρ_ml
+//! near its faces against the exact function; and no change where there is nothing to fill.
+
+mod common;
+
+use common::raycast::{self, Point};
+use fv::factor::StoredGeom;
+use fv::plan::{RenderOptions, RenderPlan, Resampler, SliceEval, ZoomIn};
+use fv::prep::{BorderFill, PrepOptions, PrepPlan};
+use fv::render::{self, tf::TfPoint, tf::TransferFunction, Appearance};
+use fv::spectral::naive;
+use fv::store::Fvs;
+use fv::synth::{Bandlimited, Field, MarschnerLobb, MarschnerLobbExt, Sinusoid};
+use fv::view::ViewSpec;
+use fv::{C32, C64};
+use rand::{Rng, SeedableRng};
+use std::path::Path;
+
+/// The band-limited scene of issue #11: 40×36×32, every term's frequency ≤ 0.2 cycles/voxel on
+/// every axis, values in [0.05, 0.95]; periodic with the input's own extents (so not with the
+/// stored ones once there is a border).
+fn bandlimited_scene() -> Bandlimited {
+    let dims = [40usize, 36, 32];
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    let kmax = dims.map(|n| (0.2 * n as f64).floor() as i64);
+    let mut terms: Vec<Sinusoid> = (0..10)
+        .map(|_| Sinusoid {
+            amplitude: rng.gen_range(0.3..1.0),
+            k: [0, 1, 2].map(|a| rng.gen_range(-kmax[a]..=kmax[a])),
+            phase: rng.gen_range(0.0..std::f64::consts::TAU),
+        })
+        .collect();
+    let sum: f64 = terms.iter().map(|t| t.amplitude).sum();
+    for t in &mut terms {
+        t.amplitude *= Bandlimited::AMPLITUDE / sum;
+    }
+    Bandlimited::from_terms(dims, terms)
+}
+
+/// A smooth ramp over [lo, hi]: transparent dark blue to warm and more opaque.
+fn ramp(lo: f64, hi: f64) -> Vec<Point> {
+    vec![
+        Point { value: lo, rgba: [0.1, 0.2, 0.9, 0.0] },
+        Point { value: lo + 0.5 * (hi - lo), rgba: [0.6, 0.6, 0.5, 0.04] },
+        Point { value: hi, rgba: [1.0, 0.85, 0.3, 0.12] },
+    ]
+}
+
+fn look(points: &[Point]) -> Appearance {
+    let pts = points.iter().map(|p| TfPoint { value: p.value, rgba: p.rgba.map(|c| c as f32) }).collect();
+    Appearance {
+        tf: TransferFunction::new(pts, 1.0, Path::new("ramp")).unwrap(),
+        shading: None,
+        background: [0.0; 3],
+        iso_rgb: [1.0; 3],
+    }
+}
+
+fn prep(field: &dyn Field, opts: &PrepOptions, out: &Path) -> Fvs {
+    let mut vol = common::sample(field);
+    let plan = PrepPlan::new(&vol.meta, opts).unwrap();
+    fv::prep::run(&mut vol, &plan, out, true).unwrap();
+    Fvs::open(out).unwrap()
+}
+
+fn geom(fvs: &Fvs) -> StoredGeom {
+    let h = fvs.header();
+    StoredGeom { dims_orig: h.dims_orig, border: h.border, dims: h.dims, spacing: h.spacing }
+}
+
+fn dvr_options(dir: [f64; 3], zoom: f64, step: f64) -> RenderOptions {
+    RenderOptions {
+        view: ViewSpec { dir, up: None, center: None, zoom, size: None },
+        step,
+        iso: None,
+        shading: false,
+        aov_normal: false,
+        aov_depth: false,
+        resampler: Resampler::Fourier,
+        zoom_in: ZoomIn::Slices,
+        slice_eval: SliceEval::Auto,
+        mem: 1 << 30,
+        threads: 0,
+    }
+}
+
+const VIEWS: [[f64; 3]; 2] = [[0.2, -0.3, -0.93], [1.0, 1.0, 1.0001]];
+
+/// RMS of the Fourier render of `fvs` against the independent ray caster for each view and zoom,
+/// on every `every`-th pixel in both directions.
+fn rms_against_ray_caster(field: &dyn Field, fvs: &Fvs, tf: &[Point], step: f64, every: usize) -> Vec<f64> {
+    let dir = tempfile::tempdir().unwrap();
+    let look = look(tf);
+    let f = |p: [f64; 3]| field.value(p);
+    let scene = raycast::Scene { f: &f, dims: field.dims(), spacing: field.spacing(), tf, unit_step: 1.0 };
+    let mut out = Vec::new();
+    for v in VIEWS {
+        for zoom in [4.0, 10.0] {
+            let plan = RenderPlan::new(&geom(fvs), &dvr_options(v, zoom, step)).unwrap();
+            let (img, _) = render::render_file(fvs, &plan, &look, dir.path(), true).unwrap();
+            let (w, h) = (img.w, img.h);
+            let pixels: Vec<(usize, usize)> =
+                (0..h).step_by(every).flat_map(|y| (0..w).step_by(every).map(move |x| (x, y))).collect();
+            let reference =
+                raycast::render(&scene, &raycast::View { dir: v, zoom, width: w, height: h }, &pixels, 0.05);
+            out.push(raycast::rms(&img.ch, w, &pixels, &reference));
+        }
+    }
+    out
+}
+
+#[test]
+fn bandlimited_scene_default_prep_against_the_ray_caster() {
+    let field = bandlimited_scene();
+    let dir = tempfile::tempdir().unwrap();
+    let fvs = prep(&field, &PrepOptions::default(), &dir.path().join("bl.fvs"));
+    let (lo, hi) = (fvs.header().value_min, fvs.header().value_max);
+    let rms = rms_against_ray_caster(&field, &fvs, &ramp(lo, hi), 0.1, 3);
+    eprintln!("band-limited 40×36×32, default prep, step 0.1: RMS {rms:?}");
+    for r in &rms {
+        assert!(*r <= 0.015, "RMS {rms:?} (views {VIEWS:?} × zoom 4, 10)");
+    }
+}
+
+#[test]
+fn rho_mlext_default_prep_against_the_ray_caster() {
+    let field = MarschnerLobbExt;
+    let dir = tempfile::tempdir().unwrap();
+    let fvs = prep(&field, &PrepOptions::default(), &dir.path().join("mlext.fvs"));
+    let rms = rms_against_ray_caster(&field, &fvs, &ramp(0.0, 1.0), 0.1, 4);
+    eprintln!("rho_mlext, default prep, step 0.1: RMS {rms:?}");
+    for r in &rms {
+        assert!(*r <= 0.022, "RMS {rms:?} (views {VIEWS:?} × zoom 4, 10)");
+    }
+}
+
+/// The full spectrum (f64) of a prepared file, mean's DC term added back.
+fn full_spectrum(fvs: &Fvs) -> Vec<C64> {
+    let hd = fvs.header();
+    let (d, h) = (hd.dims, hd.half_dims());
+    let mut half = vec![C32::new(0.0, 0.0); h.iter().product()];
+    fvs.read_box([0; 3], h, &mut half).unwrap();
+    let at = |x: usize, y: usize, z: usize| {
+        let c = half[x + h[0] * (y + h[1] * z)];
+        C64::new(c.re as f64, c.im as f64)
+    };
+    let mut full = vec![C64::new(0.0, 0.0); d.iter().product()];
+    for z in 0..d[2] {
+        for y in 0..d[1] {
+            for x in 0..d[0] {
+                full[x + d[0] * (y + d[1] * z)] =
+                    if x < h[0] { at(x, y, z) } else { at(d[0] - x, (d[1] - y) % d[1], (d[2] - z) % d[2]).conj() };
+            }
+        }
+    }
+    full[0] += hd.mean * d.iter().map(|&n| n as f64).product::<f64>();
+    full
+}
+
+/// The stored volume's trigonometric interpolant on the y–z plane through input voxel x = `i`
+/// (zoom `zoom`: points j/zoom, k/zoom of the input), by the naive oracle's weights: z contracted
+/// first, then the 2D plane as two matrix products.
+fn yz_slice(fvs: &Fvs, i: f64, zoom: usize) -> (usize, usize, Vec<f64>) {
+    let hd = fvs.header();
+    let (d, b, o) = (hd.dims, hd.border, hd.dims_orig);
+    let full = full_spectrum(fvs);
+    let wx = naive::interp_weights(d[0], i + b[0] as f64, false);
+    // plane[ky][kz] = Σ_kx wx·F
+    let mut plane = vec![C64::new(0.0, 0.0); d[1] * d[2]];
+    for kz in 0..d[2] {
+        for ky in 0..d[1] {
+            let mut s = C64::new(0.0, 0.0);
+            for kx in 0..d[0] {
+                s += wx[kx] * full[kx + d[0] * (ky + d[1] * kz)];
+            }
+            plane[ky + d[1] * kz] = s;
+        }
+    }
+    let (mj, mk) = ((o[1] - 1) * zoom + 1, (o[2] - 1) * zoom + 1);
+    let wy: Vec<Vec<C64>> =
+        (0..mj).map(|j| naive::interp_weights(d[1], j as f64 / zoom as f64 + b[1] as f64, false)).collect();
+    let wz: Vec<Vec<C64>> =
+        (0..mk).map(|k| naive::interp_weights(d[2], k as f64 / zoom as f64 + b[2] as f64, false)).collect();
+    // rows[kz][j] = Σ_ky wy[j][ky]·plane[ky][kz]
+    let mut rows = vec![C64::new(0.0, 0.0); d[2] * mj];
+    for kz in 0..d[2] {
+        for (j, w) in wy.iter().enumerate() {
+            rows[kz * mj + j] = (0..d[1]).map(|ky| w[ky] * plane[ky + d[1] * kz]).sum();
+        }
+    }
+    let mut out = vec![0.0; mj * mk];
+    for (k, w) in wz.iter().enumerate() {
+        for j in 0..mj {
+            out[k * mj + j] = (0..d[2]).map(|kz| w[kz] * rows[kz * mj + j]).sum::<C64>().re;
+        }
+    }
+    (mj, mk, out)
+}
+
+/// Max error of the zoomed y–z slice through x = `i` of a prepared ρ_ml against ρ_ml: within 3
+/// samples of a z face, within 3 samples of a y face, and in the interior (further than 3 from
+/// every face).
+fn face_errors(fvs: &Fvs, i: f64, zoom: usize) -> [f64; 3] {
+    let (mj, mk, v) = yz_slice(fvs, i, zoom);
+    let [_, ny, nz] = fvs.header().dims_orig;
+    let (mut ez, mut ey, mut ein) = (0f64, 0f64, 0f64);
+    for k in 0..mk {
+        for j in 0..mj {
+            let (y, z) = (j as f64 / zoom as f64, k as f64 / zoom as f64);
+            let e = (v[k * mj + j] - MarschnerLobb.value([i, y, z])).abs();
+            let near_z = z <= 3.0 || z >= (nz - 1) as f64 - 3.0;
+            let near_y = y <= 3.0 || y >= (ny - 1) as f64 - 3.0;
+            if near_z {
+                ez = ez.max(e);
+            }
+            if near_y {
+                ey = ey.max(e);
+            }
+            if !near_z && !near_y {
+                ein = ein.max(e);
+            }
+        }
+    }
+    [ez, ey, ein]
+}
+
+#[test]
+fn rho_ml_slice_zoom_near_its_faces() {
+    let dir = tempfile::tempdir().unwrap();
+    let fvs = prep(&MarschnerLobb, &PrepOptions::default(), &dir.path().join("ml.fvs"));
+    let zero = PrepOptions { fill: BorderFill::Zero, border: 1, ..Default::default() };
+    let fz = prep(&MarschnerLobb, &zero, &dir.path().join("ml0.fvs"));
+    for i in [20.0, 30.0] {
+        let [ez, ey, ein] = face_errors(&fvs, i, 4);
+        let [ez0, ey0, ein0] = face_errors(&fz, i, 4);
+        eprintln!(
+            "rho_ml y–z slice x = {i}, zoom 4: default fill z faces {ez:.4}, y faces {ey:.4}, interior {ein:.4}; \
+             zero border {ez0:.4}, {ey0:.4}, {ein0:.4}"
+        );
+        // The z seam (a jump of 0.8 with the zero border) is gone: near the z faces the error is that
+        // of the interior.
+        assert!(ez <= 2.0 * ein, "x = {i}: z faces {ez} vs interior {ein}");
+        assert!(ez0 > 4.0 * ein0, "the zero border's seam dominates: {ez0} vs {ein0}");
+    }
+}
+
+/// A smooth bump that is exactly zero within 5 voxels of every face.
+struct InnerBump {
+    dims: [usize; 3],
+}
+
+impl Field for InnerBump {
+    fn dims(&self) -> [usize; 3] {
+        self.dims
+    }
+    fn spacing(&self) -> [f64; 3] {
+        [1.0; 3]
+    }
+    fn value(&self, p: [f64; 3]) -> f64 {
+        let mut v = 1.0;
+        for a in 0..3 {
+            let (lo, hi) = (5.0, self.dims[a] as f64 - 6.0);
+            if p[a] <= lo || p[a] >= hi {
+                return 0.0;
+            }
+            v *= (std::f64::consts::PI * (p[a] - lo) / (hi - lo)).sin().powi(4);
+        }
+        v
+    }
+    fn gradient(&self, _: [f64; 3]) -> [f64; 3] {
+        [0.0; 3]
+    }
+}
+
+#[test]
+fn nothing_to_fill_renders_as_the_zero_border() {
+    let field = InnerBump { dims: [23, 20, 17] };
+    let dir = tempfile::tempdir().unwrap();
+    let border = fv::prep::default_border(fv::prep::DEFAULT_FILL);
+    let filled = prep(&field, &PrepOptions::default(), &dir.path().join("f.fvs"));
+    let zero =
+        prep(&field, &PrepOptions { fill: BorderFill::Zero, border, ..Default::default() }, &dir.path().join("z.fvs"));
+    assert_eq!(filled.header().dims, zero.header().dims);
+    let look = look(&ramp(0.0, 1.0));
+    for v in VIEWS {
+        let plan = RenderPlan::new(&geom(&filled), &dvr_options(v, 3.0, 0.5)).unwrap();
+        let (a, _) = render::render_file(&filled, &plan, &look, dir.path(), true).unwrap();
+        let (b, _) = render::render_file(&zero, &plan, &look, dir.path(), true).unwrap();
+        let worst = (0..4).flat_map(|c| a.ch[c].iter().zip(&b.ch[c]).map(|(x, y)| (x - y).abs())).fold(0f32, f32::max);
+        assert!(worst <= 1e-6, "view {v:?}: max difference {worst}");
+    }
+}

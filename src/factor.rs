@@ -31,14 +31,14 @@ impl From<&crate::store::FvsHeader> for StoredGeom {
 }
 
 impl StoredGeom {
-    /// The geometry fv-prep gives a volume of `dims` with `border` (zero border on both sides, then
-    /// each axis padded to ≥ 3 and to a 2,3,5,7-smooth length); used for `--analytic` so that the
-    /// exact function is sampled where a render of the prepared file samples.
+    /// The geometry fv-prep gives a volume of `dims` with `border` (`prep::plan::stored_extent`: a
+    /// border on both sides, each axis padded to ≥ 3 and to an FFT-friendly length); used for
+    /// `--analytic` so that the exact function is sampled where a render of the prepared file samples.
     pub fn like_prep(dims: [usize; 3], spacing: [f64; 3], border: usize) -> StoredGeom {
         StoredGeom {
             dims_orig: dims,
             border: [border; 3],
-            dims: dims.map(|n| crate::spectral::next_smooth((n + 2 * border).max(3))),
+            dims: dims.map(|n| crate::prep::plan::stored_extent(n, border)),
             spacing,
         }
     }

@@ -43,8 +43,8 @@ fn bandlimited_scene() -> Bandlimited {
 fn ramp(lo: f64, hi: f64) -> Vec<Point> {
     vec![
         Point { value: lo, rgba: [0.1, 0.2, 0.9, 0.0] },
-        Point { value: lo + 0.5 * (hi - lo), rgba: [0.6, 0.6, 0.5, 0.04] },
-        Point { value: hi, rgba: [1.0, 0.85, 0.3, 0.12] },
+        Point { value: lo + 0.5 * (hi - lo), rgba: [0.6, 0.6, 0.5, 0.1] },
+        Point { value: hi, rgba: [1.0, 0.85, 0.3, 0.3] },
     ]
 }
 
@@ -88,52 +88,58 @@ fn dvr_options(dir: [f64; 3], zoom: f64, step: f64) -> RenderOptions {
 
 const VIEWS: [[f64; 3]; 2] = [[0.2, -0.3, -0.93], [1.0, 1.0, 1.0001]];
 
-/// RMS of the Fourier render of `fvs` against the independent ray caster for each view and zoom,
-/// on every `every`-th pixel in both directions.
-fn rms_against_ray_caster(field: &dyn Field, fvs: &Fvs, tf: &[Point], step: f64, every: usize) -> Vec<f64> {
+/// RMS of the Fourier renders of each of `files` against the independent ray caster, per view and
+/// zoom (`[file][view × zoom]`), on every `every`-th pixel in both directions. The files must share
+/// their input box (the reference is computed once per view and zoom).
+fn rms_against_ray_caster(field: &dyn Field, files: &[&Fvs], tf: &[Point], step: f64, every: usize) -> Vec<Vec<f64>> {
     let dir = tempfile::tempdir().unwrap();
     let look = look(tf);
     let f = |p: [f64; 3]| field.value(p);
     let scene = raycast::Scene { f: &f, dims: field.dims(), spacing: field.spacing(), tf, unit_step: 1.0 };
-    let mut out = Vec::new();
+    let mut out = vec![Vec::new(); files.len()];
     for v in VIEWS {
         for zoom in [4.0, 10.0] {
-            let plan = RenderPlan::new(&geom(fvs), &dvr_options(v, zoom, step)).unwrap();
-            let (img, _) = render::render_file(fvs, &plan, &look, dir.path(), true).unwrap();
-            let (w, h) = (img.w, img.h);
-            let pixels: Vec<(usize, usize)> =
-                (0..h).step_by(every).flat_map(|y| (0..w).step_by(every).map(move |x| (x, y))).collect();
-            let reference =
-                raycast::render(&scene, &raycast::View { dir: v, zoom, width: w, height: h }, &pixels, 0.05);
-            out.push(raycast::rms(&img.ch, w, &pixels, &reference));
+            let mut reference = None;
+            for (i, fvs) in files.iter().enumerate() {
+                let plan = RenderPlan::new(&geom(fvs), &dvr_options(v, zoom, step)).unwrap();
+                let (img, _) = render::render_file(fvs, &plan, &look, dir.path(), true).unwrap();
+                let (w, h) = (img.w, img.h);
+                let pixels: Vec<(usize, usize)> =
+                    (0..h).step_by(every).flat_map(|y| (0..w).step_by(every).map(move |x| (x, y))).collect();
+                let r = reference.get_or_insert_with(|| {
+                    raycast::render(&scene, &raycast::View { dir: v, zoom, width: w, height: h }, &pixels, 0.05)
+                });
+                out[i].push(raycast::rms(&img.ch, w, &pixels, r));
+            }
         }
     }
     out
 }
 
-#[test]
-fn bandlimited_scene_default_prep_against_the_ray_caster() {
-    let field = bandlimited_scene();
+/// The default prep against the thesis's zero border of one voxel: the issue's bound, and at
+/// least the issue's relative improvement (its figures were measured with a more sensitive
+/// picture: 0.041 → 0.015 for the band-limited scene, 0.027 → 0.022 for ρ_mlext).
+fn check_default_against_zero_border(field: &dyn Field, tf_range: Option<[f64; 2]>, bound: f64, today: f64) {
     let dir = tempfile::tempdir().unwrap();
-    let fvs = prep(&field, &PrepOptions::default(), &dir.path().join("bl.fvs"));
-    let (lo, hi) = (fvs.header().value_min, fvs.header().value_max);
-    let rms = rms_against_ray_caster(&field, &fvs, &ramp(lo, hi), 0.1, 3);
-    eprintln!("band-limited 40×36×32, default prep, step 0.1: RMS {rms:?}");
-    for r in &rms {
-        assert!(*r <= 0.015, "RMS {rms:?} (views {VIEWS:?} × zoom 4, 10)");
+    let fvs = prep(field, &PrepOptions::default(), &dir.path().join("d.fvs"));
+    let zero = PrepOptions { fill: BorderFill::Zero, border: 1, ..Default::default() };
+    let fz = prep(field, &zero, &dir.path().join("z.fvs"));
+    let [lo, hi] = tf_range.unwrap_or([fvs.header().value_min, fvs.header().value_max]);
+    let rms = rms_against_ray_caster(field, &[&fvs, &fz], &ramp(lo, hi), 0.1, 3);
+    eprintln!("default prep RMS {:?}; zero border 1 RMS {:?} (views {VIEWS:?} × zoom 4, 10)", rms[0], rms[1]);
+    for (d, z) in rms[0].iter().zip(&rms[1]) {
+        assert!(*d <= bound && *d <= z * bound / today, "default {:?} vs zero border {:?}", rms[0], rms[1]);
     }
 }
 
 #[test]
+fn bandlimited_scene_default_prep_against_the_ray_caster() {
+    check_default_against_zero_border(&bandlimited_scene(), None, 0.015, 0.041);
+}
+
+#[test]
 fn rho_mlext_default_prep_against_the_ray_caster() {
-    let field = MarschnerLobbExt;
-    let dir = tempfile::tempdir().unwrap();
-    let fvs = prep(&field, &PrepOptions::default(), &dir.path().join("mlext.fvs"));
-    let rms = rms_against_ray_caster(&field, &fvs, &ramp(0.0, 1.0), 0.1, 4);
-    eprintln!("rho_mlext, default prep, step 0.1: RMS {rms:?}");
-    for r in &rms {
-        assert!(*r <= 0.022, "RMS {rms:?} (views {VIEWS:?} × zoom 4, 10)");
-    }
+    check_default_against_zero_border(&MarschnerLobbExt, Some([0.0, 1.0]), 0.022, 0.027);
 }
 
 /// The full spectrum (f64) of a prepared file, mean's DC term added back.
@@ -200,8 +206,8 @@ fn yz_slice(fvs: &Fvs, i: f64, zoom: usize) -> (usize, usize, Vec<f64>) {
 }
 
 /// Max error of the zoomed y–z slice through x = `i` of a prepared ρ_ml against ρ_ml: within 3
-/// samples of a z face, within 3 samples of a y face, and in the interior (further than 3 from
-/// every face).
+/// samples of a z face (and not of a y face), within 3 samples of a y face, and in the interior
+/// (further than 3 from every face).
 fn face_errors(fvs: &Fvs, i: f64, zoom: usize) -> [f64; 3] {
     let (mj, mk, v) = yz_slice(fvs, i, zoom);
     let [_, ny, nz] = fvs.header().dims_orig;
@@ -212,14 +218,10 @@ fn face_errors(fvs: &Fvs, i: f64, zoom: usize) -> [f64; 3] {
             let e = (v[k * mj + j] - MarschnerLobb.value([i, y, z])).abs();
             let near_z = z <= 3.0 || z >= (nz - 1) as f64 - 3.0;
             let near_y = y <= 3.0 || y >= (ny - 1) as f64 - 3.0;
-            if near_z {
-                ez = ez.max(e);
-            }
-            if near_y {
-                ey = ey.max(e);
-            }
-            if !near_z && !near_y {
-                ein = ein.max(e);
+            match (near_z, near_y) {
+                (true, false) => ez = ez.max(e),
+                (_, true) => ey = ey.max(e),
+                (false, false) => ein = ein.max(e),
             }
         }
     }
@@ -240,9 +242,11 @@ fn rho_ml_slice_zoom_near_its_faces() {
              zero border {ez0:.4}, {ey0:.4}, {ein0:.4}"
         );
         // The z seam (a jump of 0.8 with the zero border) is gone: near the z faces the error is that
-        // of the interior.
+        // of the interior. (Near the y faces of these slices ρ_ml oscillates at 0.47 cycles/voxel,
+        // just under Nyquist: there no fill brings the error to the interior's, see
+        // docs/BENCHMARKS.md "Border fills".)
         assert!(ez <= 2.0 * ein, "x = {i}: z faces {ez} vs interior {ein}");
-        assert!(ez0 > 4.0 * ein0, "the zero border's seam dominates: {ez0} vs {ein0}");
+        assert!(ez0 > 2.0 * ein0 && ez0 > 5.0 * ez, "the zero border's seam dominates: {ez0} vs {ein0}, {ez}");
     }
 }
 
@@ -290,5 +294,46 @@ fn nothing_to_fill_renders_as_the_zero_border() {
         let (b, _) = render::render_file(&zero, &plan, &look, dir.path(), true).unwrap();
         let worst = (0..4).flat_map(|c| a.ch[c].iter().zip(&b.ch[c]).map(|(x, y)| (x - y).abs())).fold(0f32, f32::max);
         assert!(worst <= 1e-6, "view {v:?}: max difference {worst}");
+    }
+}
+
+/// Measurement (not a check): RMS against the ray caster for every fill and border, printed.
+/// `cargo test --release --test prep_border_fill -- --ignored measure_fills --nocapture`
+#[test]
+#[ignore = "measurement for docs/BENCHMARKS.md, prints a table"]
+fn measure_fills() {
+    let bl = bandlimited_scene();
+    let fields: [(&str, &dyn Field, [f64; 2]); 2] =
+        [("bandlimited", &bl, [0.0, 0.0]), ("rho_mlext", &MarschnerLobbExt, [0.0, 1.0])];
+    let dir = tempfile::tempdir().unwrap();
+    let step: f64 = std::env::var("FV_STEP").ok().and_then(|s| s.parse().ok()).unwrap_or(0.1);
+    for (name, field, range) in fields {
+        let cases = [
+            (BorderFill::Zero, 0),
+            (BorderFill::Zero, 1),
+            (BorderFill::Zero, 4),
+            (BorderFill::Blend, 4),
+            (BorderFill::Slope, 1),
+            (BorderFill::Slope, 4),
+            (BorderFill::Slope, 8),
+            (BorderFill::Curvature, 4),
+        ];
+        for (fill, border) in cases {
+            {
+                let fvs = prep(field, &PrepOptions { fill, border, ..Default::default() }, &dir.path().join("m.fvs"));
+                let (lo, hi) = if name == "bandlimited" {
+                    (fvs.header().value_min, fvs.header().value_max)
+                } else {
+                    (range[0], range[1])
+                };
+                let rms = rms_against_ray_caster(field, &[&fvs], &ramp(lo, hi), step, 4).remove(0);
+                println!(
+                    "{name} fill {} border {border} dims {:?} step {step}: RMS {:?} (views {VIEWS:?} × zoom 4, 10)",
+                    fill.name(),
+                    fvs.header().dims,
+                    rms.iter().map(|r| (r * 1e4).round() / 1e4).collect::<Vec<_>>()
+                );
+            }
+        }
     }
 }

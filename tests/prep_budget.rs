@@ -165,3 +165,37 @@ fn measure_phantom() {
     let rep = prep::run(&mut Phantom::new(dims), &plan, &out, true).unwrap();
     eprintln!("{rep:?}\ncompression ratio {:.3}", rep.compression_ratio());
 }
+
+/// Measurement (not a check): ns per c2c point of rustfft for the stored lengths fv-prep chooses
+/// between, against `prep::plan::fft_cost` (the model the choice uses), normalised to 1024.
+/// `cargo test --release --test prep_budget -- --ignored measure_fft_lengths --nocapture`
+#[test]
+#[ignore = "measurement for docs/BENCHMARKS.md, prints a table"]
+fn measure_fft_lengths() {
+    use std::time::Instant;
+    let lens = [1024usize, 1029, 1050, 1080, 1120, 1152, 1176, 1200, 1260, 1280, 525, 540, 560, 576];
+    let time = |n: usize| {
+        let fft = rustfft::FftPlanner::<f32>::new().plan_fft_forward(n);
+        let mut data = vec![C32::new(0.5, -0.25); n * 64];
+        let mut scratch = vec![C32::new(0.0, 0.0); fft.get_inplace_scratch_len()];
+        let mut best = f64::INFINITY;
+        for _ in 0..7 {
+            let t = Instant::now();
+            for _ in 0..20 {
+                fft.process_with_scratch(&mut data, &mut scratch);
+            }
+            best = best.min(t.elapsed().as_secs_f64() / (20.0 * 64.0 * n as f64));
+        }
+        best * 1e9
+    };
+    let base = time(1024);
+    let model_base = prep::plan::fft_cost(1024) / 1024.0;
+    for n in lens {
+        let ns = time(n);
+        println!(
+            "n {n}: {ns:.3} ns/point ({:.2}× 1024), model cost/point {:.2}× 1024",
+            ns / base,
+            prep::plan::fft_cost(n) / n as f64 / model_base
+        );
+    }
+}

@@ -38,7 +38,16 @@ fn run(bin: &str, args: &[&std::ffi::OsStr]) -> String {
 fn prep(input: &Path, out: &Path) -> String {
     run(
         env!("CARGO_BIN_EXE_fv-prep"),
-        &[input.as_os_str(), "-o".as_ref(), out.as_os_str(), "--mem".as_ref(), "256M".as_ref()],
+        // The zero border keeps the mean check below simple (the readers are what is tested here).
+        &[
+            input.as_os_str(),
+            "-o".as_ref(),
+            out.as_os_str(),
+            "--mem".as_ref(),
+            "256M".as_ref(),
+            "--border-fill".as_ref(),
+            "zero".as_ref(),
+        ],
     )
 }
 

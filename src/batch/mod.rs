@@ -455,12 +455,20 @@ impl Batch {
                     Source::File(f) => Some(f.file_len()),
                     Source::Field(_) => None,
                 };
-                let mut s: String = frames
-                    .iter()
-                    .zip(&self.plans)
-                    .zip(&bytes)
-                    .map(|((f, p), b)| plan_text(f, p, *b, file_bytes))
-                    .collect();
+                let mut s = match &self.source {
+                    Source::File(f) => {
+                        let h = f.header();
+                        format!(
+                            "stored: {:?} of the input {:?} at border {:?}, border fill {}\n",
+                            h.dims,
+                            h.dims_orig,
+                            h.border,
+                            h.fill.name()
+                        )
+                    }
+                    Source::Field(_) => String::new(),
+                };
+                s.extend(frames.iter().zip(&self.plans).zip(&bytes).map(|((f, p), b)| plan_text(f, p, *b, file_bytes)));
                 if let (Some(p), Some(l)) = (&self.config.sheet, &self.sheet) {
                     s.push_str(&format!(
                         "contact sheet {}: {}×{} cells of {}×{}, {}×{} pixels\n",

@@ -180,13 +180,45 @@ pub fn stored_len(min: usize) -> usize {
     best
 }
 
-/// Relative cost of one axis of length `n` in a prep or render pass: its FFT (n·log2 n weighted
-/// by the length's factorisation, `plan::fft_cost_factor`) plus the per-sample work of the other
-/// passes over the samples this axis adds (gathers, scratch I/O, the other axes' FFTs: about as
-/// much as 3 FFT points).
+/// Relative cost of one axis of length `n` in a prep pass, per stored sample and in units of a
+/// power-of-two FFT point: the FFT along the axis (log2 n times [`fft_factor`]) plus about three
+/// FFT points of other work per sample that a longer axis adds (gathers, scratch and output I/O).
 pub fn fft_cost(n: usize) -> f64 {
     let lg = (n.max(2) as f64).log2();
-    n as f64 * (lg * crate::plan::fft_cost_factor(n) + 3.0 * 10.0)
+    n as f64 * (lg * fft_factor(n) + 30.0)
+}
+
+/// rustfft's time per n·log2 n for a smooth length, relative to a power of two, by the length's
+/// factors; measured on the development machine (c2c f32, 64 pencils, `cargo test --release --test
+/// prep_budget -- --ignored measure_fft_lengths --nocapture`, docs/BENCHMARKS.md): 1024 1.0, 1280
+/// 1.06, 1152 1.20, 1200 1.27, 1120 1.35, 1080 1.53, 1050 (2·3·5²·7) 5.3, 525 (odd) 3.0, 1029 (3·7³)
+/// 12.9. Odd lengths and those with a single factor 2 leave rustfft's fast radix-4 paths.
+pub fn fft_factor(n: usize) -> f64 {
+    let (mut m, mut twos, mut sevens) = (n, 0u32, 0u32);
+    while m > 1 && m % 2 == 0 {
+        m /= 2;
+        twos += 1;
+    }
+    let odd_part = m;
+    while m > 1 && m % 7 == 0 {
+        m /= 7;
+        sevens += 1;
+    }
+    let only_3s = {
+        let mut k = odd_part;
+        while k > 1 && k % 3 == 0 {
+            k /= 3;
+        }
+        k == 1
+    };
+    match twos {
+        _ if odd_part == 1 => 1.0,
+        0 if sevens >= 2 => 13.0,
+        0 => 3.0,
+        1 => 5.0,
+        _ if only_3s => 1.2,
+        _ => 1.4,
+    }
 }
 
 /// The summary brick edge: 16 (or forced), grown until the summary holds at most 2^18 bricks
@@ -447,5 +479,56 @@ impl fmt::Display for PrepPlan {
             format_bytes(self.scratch_bytes),
             format_bytes(self.output_bytes_max)
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::spectral::is_smooth;
+
+    #[test]
+    fn stored_lengths_are_the_cheapest_smooth_lengths_in_range() {
+        for min in (3..600).chain([1026, 1032, 2050, 4100]) {
+            let n = stored_len(min);
+            assert!(n >= min && n <= min + min / 4 && is_smooth(n), "{min} → {n}");
+            // No smooth length in range is cheaper, and the next smooth length is never cheaper.
+            let mut m = next_smooth(min);
+            while m <= min + min / 4 {
+                assert!(fft_cost(n) <= fft_cost(m), "{min}: {n} costs more than {m}");
+                m = next_smooth(m + 1);
+            }
+        }
+        // 1024 + 2·1 = 1026: the next smooth length 1029 = 3·7³ is odd and measured 12.9× slower per
+        // point than 1024; 1080 = 2³·3³·5 is the cheapest per input sample.
+        assert_eq!(stored_len(1026), 1080);
+        assert_eq!(fft_factor(1029), 13.0);
+        assert_eq!(fft_factor(1050), 5.0);
+        assert_eq!(fft_factor(1152), 1.2);
+        assert_eq!(fft_factor(1080), 1.4);
+        // A power of two in range wins.
+        assert_eq!(stored_len(1000), 1024);
+        assert_eq!(stored_extent(1024, 0), 1024);
+        assert_eq!(stored_extent(41, 0), 42);
+        assert_eq!(stored_extent(2, 0), 3);
+    }
+
+    #[test]
+    fn plan_fields() {
+        let meta = VolumeMeta { dims: [40, 36, 32], spacing: [1.0; 3], dtype: Dtype::F32, source: "m".into() };
+        let p = PrepPlan::new(&meta, &PrepOptions::default()).unwrap();
+        assert_eq!(p.border, [4; 3]);
+        assert_eq!(p.fill, DEFAULT_FILL);
+        for a in 0..3 {
+            assert_eq!(p.dims[a], stored_len(meta.dims[a] + 8));
+            assert_eq!(p.axis_fill[a].gap.len(), p.dims[a] - meta.dims[a]);
+            assert_eq!(p.axis_fill[a].taps.len(), 2 * DEFAULT_FILL.taps());
+        }
+        assert!(p.phases.iter().all(|ph| ph.items[0].bytes == crate::budget::BASE_BYTES));
+        assert_eq!(p.mem_pass, p.phases.clone().map(|ph| ph.total()));
+        assert!(p.phases[0].items.iter().any(|i| i.what.contains("border fill")));
+        let z = PrepPlan::new(&meta, &PrepOptions { fill: BorderFill::Zero, border: 1, ..Default::default() }).unwrap();
+        assert!(z.axis_fill.iter().all(|f| f.is_empty()));
+        assert!(!z.phases[0].items.iter().any(|i| i.what.contains("border fill")));
     }
 }

@@ -154,7 +154,9 @@ pub fn speed_accuracy(ctx: &mut Ctx, s: &Suite) -> Result<Value, String> {
     ];
     let mut out = serde_json::Map::new();
     for sc in &scenes {
-        let p = scene::prepare_field(sc.field.as_ref(), 0, Window::None, &scratch, sc.name)?;
+        // fv-prep's default border and fill (issue #11): the new default on the chart.
+        let border = fv::prep::default_border(fv::prep::DEFAULT_FILL);
+        let p = scene::prepare_field(sc.field.as_ref(), border, Window::None, &scratch, sc.name)?;
         let look = scene::look(p.range, sc.iso.is_some())?;
         let base = View {
             dir: STD_DIR,
@@ -165,7 +167,7 @@ pub fn speed_accuracy(ctx: &mut Ctx, s: &Suite) -> Result<Value, String> {
             threads: 0,
             size: None,
         };
-        let reference = scene::render_exact(sc.field.as_ref(), 0, &base, &look, p.range)?;
+        let reference = scene::render_exact(sc.field.as_ref(), border, &base, &look, p.range)?;
         let mut pts = Vec::new();
         let mut rows = Vec::new();
         for name in RESAMPLERS {
@@ -221,6 +223,7 @@ pub fn speed_accuracy(ctx: &mut Ctx, s: &Suite) -> Result<Value, String> {
         out.insert(sc.name.into(), result);
     }
     Ok(json!({
+        "prep": format!("fv-prep default: border {}, fill {}", fv::prep::default_border(fv::prep::DEFAULT_FILL), fv::prep::DEFAULT_FILL.name()),
         "protocol": format!("iso scenes: view {STD_DIR:?}, whole picture; DVR scene: view {DVR_DIR:?}, central half of the slice (square image of 0.5*41*zoom pixels); zoom {}, steps {:?}, each resampler with the zoom on the slices and in the warp; time = median of {} runs (all cores); error against the exact render at step {}", s.sa_zoom, s.sa_steps, s.runs, s.sa_ref_step),
         "scenes": out,
     }))

@@ -2,7 +2,9 @@
 //! the ρ_ml z-seam vs ρ_mlext (ringing of the zoomed z-line), a hard edge with and without a window
 //! (overshoot % of the jump), views within 0.1° of a principal-axis switch, huge zoom and tiny step,
 //! volumes with a dimension of 1 or 2, a constant volume, and shifts larger than a voxel
-//! (wrap-around leakage of a full phase ramp vs the renderer's integer placement + fractional ramp).
+//! (wrap-around leakage of a full phase ramp vs the renderer's integer placement + fractional ramp),
+//! and every border fill on volumes that do not vanish at their faces (error near the faces and in
+//! the interior, overshoot).
 
 use super::scene::{self, View};
 use super::slice::{self, Img};
@@ -41,6 +43,78 @@ fn z_line(field: &dyn Field, f: usize, window: Window) -> Result<Value, String> 
         json!({"zoom": f, "window": format!("{window:?}"), "max_error_near_seam": max_e_seam, "max_error_interior": max_e_in,
               "overshoot_above_1": over, "undershoot_below_0": under}),
     )
+}
+
+/// A y–z slice (fast y, slow z) of `field` through x index `xi`, prepared along both axes as fv-prep
+/// does (`fill`, `border` per side), zoomed ×`f` by the Fourier method and compared with the exact
+/// function over the whole input box: max error within 3 samples of a z face (not of a y face),
+/// of a y face, and in the interior; overshoot beyond the exact range.
+fn faces(field: &dyn Field, xi: f64, f: usize, fill: fv::prep::BorderFill, border: usize) -> Result<Value, String> {
+    let d = field.dims();
+    let img = Img::from_fn(d[1], d[2], |j, k| field.value([xi, j, k]));
+    let (st, b) = slice::bordered(&img, fill, border);
+    let out = slice::fourier(&st, st.w * f, st.h * f, [0.0, 0.0], Window::None)?;
+    let (lo, hi) = img.v.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, c), &v| (a.min(v), c.max(v)));
+    let (mut ez, mut ey, mut ein, mut over) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+    for r in 0..=(d[2] - 1) * f {
+        for c in 0..=(d[1] - 1) * f {
+            let (y, z) = (c as f64 / f as f64, r as f64 / f as f64);
+            let v = out.v[(r + b * f) * out.w + c + b * f];
+            let e = (v - field.value([xi, y, z])).abs();
+            let near_z = z <= 3.0 || z >= (d[2] - 1) as f64 - 3.0;
+            let near_y = y <= 3.0 || y >= (d[1] - 1) as f64 - 3.0;
+            match (near_z, near_y) {
+                (true, false) => ez = ez.max(e),
+                (_, true) => ey = ey.max(e),
+                (false, false) => ein = ein.max(e),
+            }
+            over = over.max(v - hi).max(lo - v);
+        }
+    }
+    Ok(
+        json!({"fill": fill.name(), "border": border, "stored": [st.w, st.h], "max_error_z_faces": ez, "max_error_y_faces": ey,
+              "max_error_interior": ein, "overshoot_beyond_range": over}),
+    )
+}
+
+/// A smooth volume cut through its middle: a Gaussian blob centred on the z = 0 face.
+struct HalfBlob;
+impl Field for HalfBlob {
+    fn dims(&self) -> [usize; 3] {
+        [41, 41, 41]
+    }
+    fn spacing(&self) -> [f64; 3] {
+        [1.0; 3]
+    }
+    fn value(&self, p: [f64; 3]) -> f64 {
+        let r2 = (p[0] - 20.0).powi(2) + (p[1] - 20.0).powi(2) + p[2].powi(2);
+        (-r2 / (2.0 * 9.0f64.powi(2))).exp()
+    }
+    fn gradient(&self, _: [f64; 3]) -> [f64; 3] {
+        [0.0; 3]
+    }
+}
+
+/// Every fill on volumes that do not vanish at their faces: ρ_ml (non-periodic on every axis),
+/// ρ_mlext, a band-limited volume (periodic with its own extents, so not with the stored ones) and
+/// a smooth volume cut through its middle.
+fn border_fills(f: usize) -> Result<Value, String> {
+    use fv::prep::BorderFill;
+    let bl = Bandlimited::new([41, 41, 41], 9);
+    let fields: [(&str, &dyn Field); 4] =
+        [("rho_ml", &MarschnerLobb), ("rho_mlext", &MarschnerLobbExt), ("bandlimited", &bl), ("half_blob", &HalfBlob)];
+    let mut out = serde_json::Map::new();
+    for (name, field) in fields {
+        let mut rows = Vec::new();
+        for fill in BorderFill::ALL {
+            for border in [1usize, 4, 8] {
+                rows.push(faces(field, 20.0, f, fill, border)?);
+            }
+        }
+        rows.push(faces(field, 20.0, f, BorderFill::Zero, 0)?);
+        out.insert(name.into(), Value::Array(rows));
+    }
+    Ok(Value::Object(out))
 }
 
 /// A sampled hard edge zoomed ×16: a slab (1 for 20 ≤ i < 44, constant along y: the 1D step of
@@ -191,6 +265,7 @@ pub fn stability(ctx: &mut Ctx, s: &Suite) -> Result<Value, String> {
         "hann": hard_edge(Window::Hann)?,
     });
     let wrap = json!([wrap_leakage(5.3)?, wrap_leakage(1.5)?]);
+    let fills = border_fills(if s.tiny { 2 } else { 4 })?;
     let switch = axis_switch(ctx, s)?;
     let bl = Bandlimited::new([12, 10, 9], 3);
     let (hz, hs) = if s.tiny { (8.0, 0.2) } else { (40.0, 0.05) };
@@ -231,6 +306,7 @@ pub fn stability(ctx: &mut Ctx, s: &Suite) -> Result<Value, String> {
         .unwrap_or_else(|e| json!({"error": e}));
     Ok(json!({
         "ringing_z_line": ringing,
+        "border_fills_yz_slice_x20": fills,
         "hard_edge_zoom16": edge,
         "wrap_leakage": wrap,
         "axis_switch": switch,

@@ -83,6 +83,29 @@ pub fn fourier(img: &Img, m_w: usize, m_h: usize, shift: [f64; 2], window: Windo
     Ok(Img { w: m_w, h: m_h, v: out.d.iter().map(|&x| x as f64).collect() })
 }
 
+/// The image as fv-prep stores it along both axes: `border` samples on each side (the stored
+/// lengths as fv-prep chooses them) filled by `fill` (`prep::AxisFill`, x then y). Returns the
+/// stored image and its offset of input sample 0.
+pub fn bordered(img: &Img, fill: fv::prep::BorderFill, border: usize) -> (Img, usize) {
+    use fv::prep::{plan::stored_extent, AxisFill};
+    let (nw, nh) = (stored_extent(img.w, border), stored_extent(img.h, border));
+    let fx = AxisFill::new(fill, img.w, border, nw);
+    let fy = AxisFill::new(fill, img.h, border, nh);
+    let mut v = vec![0f64; nw * nh];
+    for j in 0..img.h {
+        let row = &mut v[(j + border) * nw..(j + border + 1) * nw];
+        row[border..border + img.w].copy_from_slice(&img.v[j * img.w..(j + 1) * img.w]);
+        let mut r32: Vec<f32> = row.iter().map(|&x| x as f32).collect();
+        fx.apply(&mut r32, 1);
+        for (o, x) in row.iter_mut().zip(&r32) {
+            *o = *x as f64;
+        }
+    }
+    let mut v32: Vec<f32> = v.iter().map(|&x| x as f32).collect();
+    fy.apply(&mut v32, nw);
+    (Img { w: nw, h: nh, v: v32.into_iter().map(|x| x as f64).collect() }, border)
+}
+
 /// Per-output-coordinate taps (first index, weights) of a kernel at positions `t(m)`.
 fn taps(k: Kernel, n_out: usize, t: impl Fn(usize) -> f64) -> Vec<(i64, Vec<f32>)> {
     (0..n_out)

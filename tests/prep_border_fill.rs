@@ -1,11 +1,11 @@
 //! The border fill against mathematics (issue #11): volumes that do not vanish at their faces,
 //! prepared with fv-prep's default, rendered by the Fourier path and compared with an independent
-//! ray caster of the exact function (tests/common/raycast.rs); the interpolant of a prepared ρ_ml
+//! ray caster of the exact function (tests/common/raycast.rs, `dvr_quadrature`); the interpolant of a prepared ρ_ml
 //! near its faces against the exact function; and no change where there is nothing to fill.
 
 mod common;
 
-use common::raycast::{self, Point};
+use common::raycast::{self, Contract, Projection};
 use fv::factor::StoredGeom;
 use fv::plan::{RenderOptions, RenderPlan, Resampler, SliceEval, ZoomIn};
 use fv::prep::{BorderFill, PrepOptions, PrepPlan};
@@ -16,6 +16,7 @@ use fv::synth::{Bandlimited, Field, MarschnerLobb, MarschnerLobbExt, Sinusoid};
 use fv::view::ViewSpec;
 use fv::{C32, C64};
 use rand::{Rng, SeedableRng};
+use rayon::prelude::*;
 use std::path::Path;
 
 /// The band-limited scene of issue #11: 40×36×32, every term's frequency ≤ 0.2 cycles/voxel on
@@ -37,6 +38,13 @@ fn bandlimited_scene() -> Bandlimited {
         t.amplitude *= Bandlimited::AMPLITUDE / sum;
     }
     Bandlimited::from_terms(dims, terms)
+}
+
+/// A transfer-function point: density → straight RGB and opacity per unit step.
+#[derive(Clone, Copy)]
+struct Point {
+    value: f64,
+    rgba: [f64; 4],
 }
 
 /// A smooth ramp over [lo, hi]: transparent dark blue to warm and more opaque.
@@ -94,12 +102,11 @@ const VIEWS: [[f64; 3]; 2] = [[0.2, -0.3, -0.93], [1.0, 1.0, 1.0001]];
 fn rms_against_ray_caster(field: &dyn Field, files: &[&Fvs], tf: &[Point], step: f64, every: usize) -> Vec<Vec<f64>> {
     let dir = tempfile::tempdir().unwrap();
     let look = look(tf);
-    let f = |p: [f64; 3]| field.value(p);
-    let scene = raycast::Scene { f: &f, dims: field.dims(), spacing: field.spacing(), tf, unit_step: 1.0 };
+    let rlook = raycast::Look { tf: &look.tf, shading: None, opaque: 1.0 };
     let mut out = vec![Vec::new(); files.len()];
     for v in VIEWS {
         for zoom in [4.0, 10.0] {
-            let mut reference = None;
+            let mut reference: Option<Vec<[f64; 4]>> = None;
             for (i, fvs) in files.iter().enumerate() {
                 let plan = RenderPlan::new(&geom(fvs), &dvr_options(v, zoom, step)).unwrap();
                 let (img, _) = render::render_file(fvs, &plan, &look, dir.path(), true).unwrap();
@@ -107,9 +114,26 @@ fn rms_against_ray_caster(field: &dyn Field, files: &[&Fvs], tf: &[Point], step:
                 let pixels: Vec<(usize, usize)> =
                     (0..h).step_by(every).flat_map(|y| (0..w).step_by(every).map(move |x| (x, y))).collect();
                 let r = reference.get_or_insert_with(|| {
-                    raycast::render(&scene, &raycast::View { dir: v, zoom, width: w, height: h }, &pixels, 0.05)
+                    let c = Contract {
+                        dims: field.dims(),
+                        spacing: field.spacing(),
+                        dir: v,
+                        up: None,
+                        center: None,
+                        zoom,
+                        width: w,
+                        height: h,
+                        projection: Projection::Orthographic,
+                    };
+                    pixels.par_iter().map(|&(x, y)| raycast::dvr_quadrature(&c, field, x, y, 0.05, &rlook)).collect()
                 });
-                out[i].push(raycast::rms(&img.ch, w, &pixels, r));
+                let mut s = 0.0;
+                for (q, &(x, y)) in pixels.iter().enumerate() {
+                    for ch in 0..4 {
+                        s += (img.ch[ch][y * w + x] as f64 - r[q][ch]).powi(2);
+                    }
+                }
+                out[i].push((s / (4 * pixels.len()) as f64).sqrt());
             }
         }
     }

@@ -5,8 +5,6 @@ use fv::prep::{PrepOptions, PrepPlan};
 use fv::synth::Field;
 use std::path::Path;
 
-pub mod raycast;
-
 pub use fv::volume::mem::MemVolume;
 
 pub fn sample(field: &dyn Field) -> MemVolume {

@@ -53,7 +53,35 @@ fn lagrange_back(q: usize, t: f64) -> [f64; 3] {
 #[derive(Clone, Debug, PartialEq)]
 pub struct GapSample {
     pub pos: usize,
-    pub w: Vec<f32>,
+    pub w: Vec<f64>,
+}
+
+/// A stored sample type the fill combines, accumulated in f64: the weights of the smooth fills
+/// reach ±90 (`curvature`, long gaps), whose cancellations f32 accumulation would not keep.
+pub trait FillSample: Copy {
+    type Acc: Copy + Default + std::ops::Add<Output = Self::Acc> + std::ops::Mul<f64, Output = Self::Acc>;
+    fn widen(self) -> Self::Acc;
+    fn narrow(a: Self::Acc) -> Self;
+}
+
+impl FillSample for f32 {
+    type Acc = f64;
+    fn widen(self) -> f64 {
+        self as f64
+    }
+    fn narrow(a: f64) -> f32 {
+        a as f32
+    }
+}
+
+impl FillSample for crate::C32 {
+    type Acc = crate::C64;
+    fn widen(self) -> crate::C64 {
+        crate::C64::new(self.re as f64, self.im as f64)
+    }
+    fn narrow(a: crate::C64) -> crate::C32 {
+        crate::C32::new(a.re as f32, a.im as f32)
+    }
 }
 
 /// The fill of one axis: which stored samples feed it (the taps, stored indices) and, for each gap
@@ -90,11 +118,11 @@ impl AxisFill {
             let ws = lagrange_back(q, l - t as f64);
             let mut w = Vec::with_capacity(2 * q);
             for j in 0..q {
-                w.push(((1.0 - s) * we[j]) as f32);
+                w.push((1.0 - s) * we[j]);
                 out.data_weight[hi[j]] += (1.0 - s) * we[j];
             }
             for j in 0..q {
-                w.push((s * ws[j]) as f32);
+                w.push(s * ws[j]);
                 out.data_weight[lo[j]] += s * ws[j];
             }
             out.gap.push(GapSample { pos: (offset + n - 1 + t) % len, w });
@@ -109,18 +137,15 @@ impl AxisFill {
 
     /// Fills the gap of `buf`, which holds the axis as `len` consecutive rows of `row` elements
     /// (`row` = 1 for a contiguous line): gap row = Σ weight · tap row. The input rows must be set.
-    pub fn apply<T>(&self, buf: &mut [T], row: usize)
-    where
-        T: Copy + Default + std::ops::Add<Output = T> + std::ops::Mul<f32, Output = T>,
-    {
+    pub fn apply<T: FillSample>(&self, buf: &mut [T], row: usize) {
         for s in &self.gap {
             let dst = s.pos * row;
             for e in 0..row {
-                let mut acc = T::default();
+                let mut acc = T::Acc::default();
                 for (&tap, &w) in self.taps.iter().zip(&s.w) {
-                    acc = acc + buf[tap * row + e] * w;
+                    acc = acc + buf[tap * row + e].widen() * w;
                 }
-                buf[dst + e] = acc;
+                buf[dst + e] = T::narrow(acc);
             }
         }
     }

@@ -314,7 +314,7 @@ pub(crate) fn close_summary(plan: &PrepPlan, taps: &[Option<Vec<f32>>], summary:
             acc.fill(0.0);
             for (tp, &w) in taps.iter().zip(&g.w) {
                 for (o, &v) in acc.iter_mut().zip(tp.iter()) {
-                    *o += w as f64 * v as f64;
+                    *o += w * v as f64;
                 }
             }
             for (o, &v) in sp.iter_mut().zip(&acc) {

@@ -83,9 +83,13 @@ fn s(v: &[String]) -> Vec<&str> {
 fn mpirun_prep_is_byte_identical_for_1_2_3_ranks() {
     let _job = one_job();
     let d = tempfile::tempdir().unwrap();
-    for (i, (dims, extra)) in [([23usize, 14, 19], vec![]), ([16, 12, 10], vec!["--compress", "3", "--window", "hann"])]
-        .into_iter()
-        .enumerate()
+    for (i, (dims, extra)) in [
+        ([23usize, 14, 19], vec![]),
+        ([16, 12, 10], vec!["--compress", "3", "--window", "hann"]),
+        ([11, 9, 13], vec!["--border-fill", "zero", "--border", "1"]),
+    ]
+    .into_iter()
+    .enumerate()
     {
         let input = d.path().join(format!("in{i}.raw"));
         write_raw(&input, dims, 7 + i as u32, None);

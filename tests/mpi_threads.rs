@@ -5,7 +5,7 @@
 //! `tests/mpi_launch.rs` (feature `mpi`).
 
 use fv::dist::{self, Comm};
-use fv::prep::{self, dist::DistPrepPlan, PrepOptions, PrepPlan};
+use fv::prep::{self, dist::DistPrepPlan, BorderFill, PrepOptions, PrepPlan};
 use fv::spectral::Window;
 use fv::volume::mem::MemVolume;
 use fv::volume::{Dtype, VolumeMeta};
@@ -62,6 +62,19 @@ fn distributed_prep_is_byte_identical_for_any_rank_count() {
         ),
         ([1, 2, 5], PrepOptions { threads: 1, border: 0, ..Default::default() }),
         ([16, 16, 6], PrepOptions { threads: 2, compression: 3, tile: Some([3, 4, 2]), ..Default::default() }),
+        // The default is the slope fill; the zero border and the widest fill (taps of 3 planes per
+        // face, on the first and last ranks) too.
+        ([13, 7, 11], PrepOptions { threads: 1, fill: BorderFill::Zero, border: 1, ..Default::default() }),
+        (
+            [9, 11, 10],
+            PrepOptions {
+                threads: 2,
+                fill: BorderFill::Curvature,
+                border: 2,
+                max_slab_planes: Some(3),
+                ..Default::default()
+            },
+        ),
     ];
     for (i, (dims, opts)) in cases.iter().enumerate() {
         let vol = volume(*dims, i as u64);
@@ -87,7 +100,8 @@ fn distributed_prep_is_byte_identical_for_any_rank_count() {
 #[test]
 fn distributed_plan_splits_planes_and_fits_the_exchange_in_the_budget() {
     let vol = volume([30, 20, 40], 9);
-    for mem in [64u64 << 20, 9 << 20] {
+    // 1 MiB above the planned base (code, threads, allocator): small slabs.
+    for mem in [64u64 << 20, fv::budget::BASE_BYTES + (1 << 20)] {
         let opts = PrepOptions { threads: 1, mem, ..Default::default() };
         let plans: Vec<DistPrepPlan> = (0..3).map(|r| DistPrepPlan::new(&vol.meta, &opts, 3, r).unwrap()).collect();
         let one = PrepPlan::new(&vol.meta, &opts).unwrap();

@@ -193,8 +193,13 @@ fn full_spectrum(fvs: &Fvs) -> Vec<C64> {
 /// (zoom `zoom`: points j/zoom, k/zoom of the input), by the naive oracle's weights: z contracted
 /// first, then the 2D plane as two matrix products.
 fn yz_slice(fvs: &Fvs, i: f64, zoom: usize) -> (usize, usize, Vec<f64>) {
+    yz_slice_of(fvs, i, zoom, fvs.header().dims_orig, [0; 3])
+}
+
+/// [`yz_slice`] of the box of `o` samples at input offset `at` of the prepared file.
+fn yz_slice_of(fvs: &Fvs, i: f64, zoom: usize, o: [usize; 3], at: [usize; 3]) -> (usize, usize, Vec<f64>) {
     let hd = fvs.header();
-    let (d, b, o) = (hd.dims, hd.border, hd.dims_orig);
+    let (d, b) = (hd.dims, [0, 1, 2].map(|a| hd.border[a] + at[a]));
     let full = full_spectrum(fvs);
     let wx = naive::interp_weights(d[0], i + b[0] as f64, false);
     // plane[ky][kz] = Σ_kx wx·F
@@ -233,8 +238,16 @@ fn yz_slice(fvs: &Fvs, i: f64, zoom: usize) -> (usize, usize, Vec<f64>) {
 /// samples of a z face (and not of a y face), within 3 samples of a y face, and in the interior
 /// (further than 3 from every face).
 fn face_errors(fvs: &Fvs, i: f64, zoom: usize) -> [f64; 3] {
-    let (mj, mk, v) = yz_slice(fvs, i, zoom);
-    let [_, ny, nz] = fvs.header().dims_orig;
+    face_errors_of(fvs, i, zoom, 0).0
+}
+
+/// [`face_errors`] of ρ_ml's box at input offset (0, `at`, `at`) of the prepared file, and where
+/// (y, z) the y-face maximum is.
+fn face_errors_of(fvs: &Fvs, i: f64, zoom: usize, at: usize) -> ([f64; 3], [f64; 2]) {
+    let o = MarschnerLobb::DIMS;
+    let (mj, mk, v) = yz_slice_of(fvs, i, zoom, o, [0, at, at]);
+    let [_, ny, nz] = o;
+    let mut where_y = [0.0; 2];
     let (mut ez, mut ey, mut ein) = (0f64, 0f64, 0f64);
     for k in 0..mk {
         for j in 0..mj {
@@ -244,12 +257,77 @@ fn face_errors(fvs: &Fvs, i: f64, zoom: usize) -> [f64; 3] {
             let near_y = y <= 3.0 || y >= (ny - 1) as f64 - 3.0;
             match (near_z, near_y) {
                 (true, false) => ez = ez.max(e),
-                (_, true) => ey = ey.max(e),
+                (_, true) => {
+                    if e > ey {
+                        ey = e;
+                        where_y = [y, z];
+                    }
+                }
                 (false, false) => ein = ein.max(e),
             }
         }
     }
-    [ez, ey, ein]
+    ([ez, ey, ein], where_y)
+}
+
+/// ρ_ml continued by its own formula `b` samples beyond its y and z faces (x: its 41 samples).
+struct MarschnerLobbBeyond {
+    b: usize,
+}
+
+impl Field for MarschnerLobbBeyond {
+    fn dims(&self) -> [usize; 3] {
+        let [x, y, z] = MarschnerLobb::DIMS;
+        [x, y + 2 * self.b, z + 2 * self.b]
+    }
+    fn spacing(&self) -> [f64; 3] {
+        MarschnerLobb.spacing()
+    }
+    fn value(&self, p: [f64; 3]) -> f64 {
+        let b = self.b as f64;
+        MarschnerLobb.value([p[0], p[1] - b, p[2] - b])
+    }
+    fn gradient(&self, _: [f64; 3]) -> [f64; 3] {
+        [0.0; 3]
+    }
+}
+
+/// Measurement (not a check): the ρ_ml slice-zoom face errors for every fill and border, and with
+/// the border holding ρ_ml's own continuation (what an ideal fill would store), printed.
+/// `cargo test --release --test prep_border_fill -- --ignored measure_rho_ml_faces --nocapture`
+#[test]
+#[ignore = "measurement for docs/BENCHMARKS.md, prints a table"]
+fn measure_rho_ml_faces() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut rows = Vec::new();
+    for (fill, border) in [
+        (BorderFill::Zero, 1),
+        (BorderFill::Blend, 4),
+        (BorderFill::Slope, 1),
+        (BorderFill::Slope, 4),
+        (BorderFill::Slope, 8),
+        (BorderFill::Slope, 16),
+        (BorderFill::Curvature, 4),
+        (BorderFill::Curvature, 8),
+    ] {
+        let f = prep(&MarschnerLobb, &PrepOptions { fill, border, ..Default::default() }, &dir.path().join("m.fvs"));
+        rows.push((format!("{} border {border}", fill.name()), f, 0));
+    }
+    for b in [4usize, 8, 16] {
+        let f = prep(&MarschnerLobbBeyond { b }, &PrepOptions::default(), &dir.path().join(format!("b{b}.fvs")));
+        rows.push((format!("rho_ml itself {b} beyond y, z faces, then slope border 4"), f, b));
+    }
+    for (name, f, at) in &rows {
+        for i in [20.0, 30.0] {
+            let ([ez, ey, ein], w) = face_errors_of(f, i, 4, *at);
+            println!(
+                "| {name} | x = {i} | {ez:.4} | {ey:.4} (at y = {:.2}, z = {:.2}) | {ein:.4} | {:.1} |",
+                w[0],
+                w[1],
+                ey / ein
+            );
+        }
+    }
 }
 
 #[test]

@@ -7,7 +7,7 @@ mod common;
 
 use common::raycast::{self, Contract, Projection};
 use fv::factor::StoredGeom;
-use fv::plan::{RenderOptions, RenderPlan, Resampler, SliceEval, ZoomIn};
+use fv::plan::{RenderOptions, RenderPlan, Resampler, SliceEval, Warp, ZoomIn};
 use fv::prep::{BorderFill, PrepOptions, PrepPlan};
 use fv::render::{self, tf::TfPoint, tf::TransferFunction, Appearance};
 use fv::spectral::naive;
@@ -79,18 +79,24 @@ fn geom(fvs: &Fvs) -> StoredGeom {
 }
 
 fn dvr_options(dir: [f64; 3], zoom: f64, step: f64) -> RenderOptions {
+    dvr_options_warp(dir, zoom, step, Warp::Exact)
+}
+
+/// [`dvr_options`] with the image stage `warp` (fv-render's default is `exact`).
+fn dvr_options_warp(dir: [f64; 3], zoom: f64, step: f64, warp: Warp) -> RenderOptions {
     RenderOptions {
-        view: ViewSpec { dir, up: None, center: None, zoom, size: None },
+        view: ViewSpec { dir, up: None, center: None, zoom, size: None, projection: fv::view::Projection::Orthographic },
         step,
         iso: None,
         shading: false,
         aov_normal: false,
         aov_depth: false,
         resampler: Resampler::Fourier,
+        warp,
         zoom_in: ZoomIn::Slices,
         slice_eval: SliceEval::Auto,
         mem: 1 << 30,
-        threads: 0,
+        threads: fv::util::all_threads(),
     }
 }
 
@@ -189,14 +195,10 @@ fn full_spectrum(fvs: &Fvs) -> Vec<C64> {
     full
 }
 
-/// The stored volume's trigonometric interpolant on the y–z plane through input voxel x = `i`
-/// (zoom `zoom`: points j/zoom, k/zoom of the input), by the naive oracle's weights: z contracted
-/// first, then the 2D plane as two matrix products.
-fn yz_slice(fvs: &Fvs, i: f64, zoom: usize) -> (usize, usize, Vec<f64>) {
-    yz_slice_of(fvs, i, zoom, fvs.header().dims_orig, [0; 3])
-}
-
-/// [`yz_slice`] of the box of `o` samples at input offset `at` of the prepared file.
+/// The stored volume's trigonometric interpolant on the y–z plane through input voxel x = `i` of
+/// the box of `o` samples at input offset `at` of the prepared file (zoom `zoom`: points j/zoom,
+/// k/zoom of that box), by the naive oracle's weights: z contracted first, then the 2D plane as
+/// two matrix products.
 fn yz_slice_of(fvs: &Fvs, i: f64, zoom: usize, o: [usize; 3], at: [usize; 3]) -> (usize, usize, Vec<f64>) {
     let hd = fvs.header();
     let (d, b) = (hd.dims, [0, 1, 2].map(|a| hd.border[a] + at[a]));

@@ -115,6 +115,11 @@ pub struct Settings {
     /// window; magnification).
     #[arg(long, value_enum, default_value = "auto")]
     pub slice_eval: SliceEval,
+    /// Level of detail: auto (from the zoom: the largest L with 2^L ≤ 1/zoom), full (= 0), or a
+    /// level L: only the spectrum's terms below 1/(2·2^L·s_min) cycles per unit are read and
+    /// transformed (the exact low-pass); --step then counts voxels 2^L times the finest spacing.
+    #[arg(long, default_value = "auto", value_parser = crate::plan::LodChoice::parse)]
+    pub lod: crate::plan::LodChoice,
     /// Extra EXR channels: normal (N.X, N.Y, N.Z) and/or depth (Z), comma separated.
     #[arg(long, value_enum, value_delimiter = ',', value_name = "normal,depth")]
     pub aov: Vec<Aov>,
@@ -342,8 +347,18 @@ impl Batch {
             }
         };
         let mem = config.settings.mem;
+        // --lod crops a stored spectrum: an exact function renders at full resolution
+        let lod = match (&source, config.settings.lod) {
+            (Source::Field(_), crate::plan::LodChoice::Auto) => crate::plan::LodChoice::Level(0),
+            (Source::Field(_), crate::plan::LodChoice::Level(l)) if l > 0 => {
+                return Err(Error::usage(format!(
+                    "--lod {l} crops a stored spectrum; --analytic renders the exact function"
+                )))
+            }
+            (_, l) => l,
+        };
         let plan_all = |mem: u64| -> Result<Vec<RenderPlan>> {
-            config.frames.iter().map(|f| RenderPlan::new(&geom, &config.settings.options(f, mem))).collect()
+            config.frames.iter().map(|f| RenderPlan::with_lod(&geom, &config.settings.options(f, mem), lod)).collect()
         };
         // Plan every frame first, so a bad view fails before anything is rendered. The contact
         // sheet stays in memory throughout; under MPI, rank 0 also holds one frame received from

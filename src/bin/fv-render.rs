@@ -62,11 +62,12 @@ fn run(comm: &fv::dist::Comm) -> Result<()> {
             let (img, report) = pool.install(|| batch.render(i))?;
             if !quiet {
                 eprintln!(
-                    "fv-render: {who}{} ({}x{}), K stage {:.3}s, slices {:.3}s ({} composited, {} skipped{}), warp {:.3}s",
+                    "fv-render: {who}{} ({}x{}), K stage {:.3}s ({} read), slices {:.3}s ({} composited, {} skipped{}), warp {:.3}s",
                     f.output.as_ref().map(|o| o.display().to_string()).unwrap_or_else(|| format!("frame {}", f.name)),
                     plan.width(),
                     plan.height(),
                     report.seconds_k_stage,
+                    fv::util::format_bytes(report.bytes_read),
                     report.seconds_slices,
                     report.slices_composited,
                     report.slices_skipped,

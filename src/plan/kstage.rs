@@ -37,6 +37,9 @@ pub struct KStage {
     /// J-rows per band and where the output is kept (set by the memory plan).
     pub(super) band: usize,
     pub(super) in_ram: bool,
+    /// The level of detail (#12, `plan::lod`): the kept terms and their coarse grid; n_i, n_j, h_i
+    /// are then the coarse sizes. None = every stored term.
+    pub(super) lod: Option<super::lod::Lod>,
 }
 
 impl KStage {
@@ -63,7 +66,17 @@ impl KStage {
             h_i: n_i / 2 + 1,
             band: 1,
             in_ram: true,
+            lod: None,
         }
+    }
+
+    /// This recipe at level of detail `lod`: the slices on the coarse I × J grid.
+    pub(super) fn cropped(mut self, lod: super::lod::Lod) -> KStage {
+        self.n_i = lod.coarse[self.perm[0]];
+        self.n_j = lod.coarse[self.perm[1]];
+        self.h_i = self.n_i / 2 + 1;
+        self.lod = Some(lod);
+        self
     }
 
     /// The identity resampling (every stored slice, density only): the spatial-kernel baselines
@@ -119,6 +132,9 @@ impl KStage {
     pub fn in_ram(&self) -> bool {
         self.in_ram
     }
+    pub fn lod(&self) -> Option<&super::lod::Lod> {
+        self.lod.as_ref()
+    }
     /// Complex values per slice and volume: (I/2+1)·J.
     pub fn slice_elems(&self) -> usize {
         self.h_i * self.n_j
@@ -138,6 +154,10 @@ impl KStage {
     /// box too); `half` = the file's half dims.
     fn box_bytes(&self, half: [usize; 3], band: usize) -> u64 {
         let c = 8u64;
+        if let Some(l) = &self.lod {
+            // the gathered band, and the box read into before gathering (at most as large)
+            return 2 * c * l.box_samples(self, band);
+        }
         match self.axis() {
             2 => bytes(&[half[0] as u64, band as u64, half[2] as u64, c]),
             1 => bytes(&[half[0] as u64, half[1] as u64, band as u64, c]),
@@ -176,6 +196,9 @@ impl KStage {
         j1: usize,
     ) -> Vec<(BoxPart, [usize; 3], [usize; 3])> {
         let [hx, ny, nz] = half;
+        if let Some(l) = &self.lod {
+            return l.band_boxes(self, j0, j1).into_iter().map(|(lo, hi)| (BoxPart::Direct, lo, hi)).collect();
+        }
         match self.axis() {
             2 => vec![(BoxPart::Direct, [0, j0, 0], [hx, j1, nz])],
             1 => vec![(BoxPart::Direct, [0, 0, j0], [hx, ny, j1])],

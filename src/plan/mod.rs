@@ -12,9 +12,11 @@
 
 pub mod image;
 pub mod kstage;
+pub mod lod;
 
 pub use image::{image_corners, Rays, WarpLayout};
 pub use kstage::{BoxPart, KStage};
+pub use lod::{Lod, LodChoice};
 
 use crate::budget::{bytes, Phase};
 use crate::factor::{Factorization, StoredGeom};
@@ -366,6 +368,7 @@ impl serde::Serialize for RenderPlan {
             need_gradient: bool,
             step_world: f64,
             step_ratio: f64,
+            lod: Option<&'a Lod>,
             samples: &'a KStage,
             k_stage: &'a KStage,
             slices: &'a SliceStage,
@@ -395,6 +398,7 @@ impl serde::Serialize for RenderPlan {
             need_gradient: self.comp.need_gradient,
             step_world: self.comp.step_world,
             step_ratio: self.comp.step_ratio,
+            lod: self.lod(),
             samples: &self.samples,
             k_stage: &self.k_stage,
             slices: &self.slices,
@@ -416,7 +420,14 @@ impl serde::Serialize for RenderPlan {
 }
 
 impl RenderPlan {
+    /// The plan at full resolution (every stored term).
     pub fn new(geom: &StoredGeom, opts: &RenderOptions) -> Result<RenderPlan> {
+        RenderPlan::with_lod(geom, opts, LodChoice::Level(0))
+    }
+
+    /// The plan at the level of detail `lod` chooses (`plan::lod`: the spectrum cropped to what
+    /// the picture can show; `--step` then counts coarse voxels).
+    pub fn with_lod(geom: &StoredGeom, opts: &RenderOptions, lod: LodChoice) -> Result<RenderPlan> {
         if !(opts.step.is_finite() && opts.step > 0.0) {
             return Err(Error::usage(format!("--step {} must be a positive number", opts.step)));
         }
@@ -435,6 +446,7 @@ impl RenderPlan {
             }
             _ => {}
         }
+        let lod = Lod::resolve(lod, geom, &cam, opts)?;
         let rays = Rays::new(&cam, geom);
         let fac = match cam.eye {
             None => Factorization::new(&cam, geom),
@@ -450,7 +462,8 @@ impl RenderPlan {
         };
         let world_per_k = 1.0 / rate_k;
         // K′ = N_K · (world per k) / (step · s), then smooth; the true step follows from it.
-        let k_target = (n_k as f64 * world_per_k / (opts.step * cam.s)).round().max(1.0);
+        let coarse_step = opts.step * lod.as_ref().map_or(1.0, |l| l.factor);
+        let k_target = (n_k as f64 * world_per_k / (coarse_step * cam.s)).round().max(1.0);
         if !(k_target <= MAX_SLICES as f64) {
             return Err(Error::usage(format!(
                 "--step {} needs {k_target} slices along the principal axis (at most {MAX_SLICES}); use a larger step",
@@ -466,7 +479,10 @@ impl RenderPlan {
         };
         let step_world = world_per_k * n_k as f64 / k_pad as f64;
         let need_gradient = opts.shading || opts.aov_normal;
-        let samples = KStage::new(geom, perm, k_pad, need_gradient);
+        let mut samples = KStage::new(geom, perm, k_pad, need_gradient);
+        if let Some(l) = lod {
+            samples = samples.cropped(l);
+        }
         let k_stage = match opts.resampler {
             Resampler::Fourier => samples.clone(),
             Resampler::Spatial(_) => KStage::native(geom, perm),
@@ -571,6 +587,10 @@ impl RenderPlan {
     }
     pub fn memory(&self) -> &MemoryPlan {
         &self.memory
+    }
+    /// The level of detail (None: full resolution).
+    pub fn lod(&self) -> Option<&Lod> {
+        self.samples.lod()
     }
     /// Final image size.
     pub fn width(&self) -> usize {
@@ -845,6 +865,9 @@ impl RenderPlan {
                     self.resampler.name()
                 );
             }
+        }
+        if let Some(l) = self.lod() {
+            let _ = writeln!(s, "{}", l.describe());
         }
         let _ = writeln!(
             s,

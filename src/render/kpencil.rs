@@ -91,6 +91,10 @@ pub fn run_rows(
     progress: &indicatif::ProgressBar,
     emit: &mut dyn FnMut(usize, usize, &[C32]) -> Result<()>,
 ) -> Result<()> {
+    if let Some(lod) = plan.lod() {
+        // a level of detail reads and transforms only the kept terms (render::lodk)
+        return crate::render::lodk::run_rows(fvs, plan, lod, rows, band, progress, emit);
+    }
     let h = fvs.header();
     let (nx, ny, nz) = (h.dims[0], h.dims[1], h.dims[2]);
     let hx = nx / 2 + 1;

@@ -10,6 +10,8 @@ pub mod coverage;
 pub mod dist;
 pub mod film;
 pub mod kpencil;
+pub mod lod;
+pub mod lodk;
 pub mod pixels;
 pub mod shade;
 pub mod sheet;
@@ -48,6 +50,8 @@ pub struct RenderReport {
     pub seconds_k_stage: f64,
     pub seconds_slices: f64,
     pub seconds_warp: f64,
+    /// Stored tile bytes the K stage read from the file (`Fvs::bytes_read`).
+    pub bytes_read: u64,
     pub slices_composited: usize,
     pub slices_skipped: usize,
     pub stopped_early: bool,
@@ -150,8 +154,10 @@ fn accumulate_in_pool(
         let ka = plan.k_axis();
         let mut lo = [0usize; 3];
         let mut hi = dims;
-        lo[ka] = (k.floor() as i64 - 2).max(0) as usize;
-        hi[ka] = ((k.floor() as i64 + 4) as usize).min(dims[ka]);
+        // a level of detail blurs along K over a few coarse voxels (plan::lod)
+        let reach = plan.lod().map_or(0, |l| l.k_reach(ka)) as i64;
+        lo[ka] = (k.floor() as i64 - 2 - reach).max(0) as usize;
+        hi[ka] = ((k.floor() as i64 + 4 + reach) as usize).min(dims[ka]);
         match summary.range_in_box(lo, hi) {
             Some([a, b]) => {
                 let margin = 0.15 * data_range;
@@ -178,23 +184,37 @@ fn accumulate_in_pool(
         }
         match (input, plan.resampler()) {
             (Input::File { fvs, scratch }, Resampler::Fourier) => {
+                let read0 = fvs.bytes_read();
                 let store = k_stage(fvs, scratch, &pb)?;
                 report.seconds_k_stage = t0.elapsed().as_secs_f64();
-                match plan.image() {
-                    ImageStage::Warp(_) => {
+                report.bytes_read = fvs.bytes_read() - read0;
+                match (plan.image(), plan.lod().is_some()) {
+                    (ImageStage::Warp(_), false) => {
                         let src = slice::FourierSource::new(plan, &store)?;
                         let work = GridWork { plan, src: &src, comp: &comp };
                         slicestage::run(plan, &work, &comp, cov, &skip, &mut report, quiet)?
                     }
-                    ImageStage::Exact(_) => {
+                    (ImageStage::Exact(_), false) => {
                         let src = pixels::FourierPoints::new(plan, &store)?;
+                        exact(plan, &src, &comp, cov, &skip, &mut report, quiet)?
+                    }
+                    // coarse slices of a level of detail
+                    (ImageStage::Warp(_), true) => {
+                        let src = lod::LodSlices::new(plan, &store)?;
+                        let work = GridWork { plan, src: &src, comp: &comp };
+                        slicestage::run(plan, &work, &comp, cov, &skip, &mut report, quiet)?
+                    }
+                    (ImageStage::Exact(_), true) => {
+                        let src = lod::LodPoints::new(plan, &store)?;
                         exact(plan, &src, &comp, cov, &skip, &mut report, quiet)?
                     }
                 }
             }
             (Input::File { fvs, scratch }, Resampler::Spatial(kernel)) => {
+                let read0 = fvs.bytes_read();
                 let src = spatial::SpatialSource::new(plan, kernel, k_stage(fvs, scratch, &pb)?)?;
                 report.seconds_k_stage = t0.elapsed().as_secs_f64();
+                report.bytes_read = fvs.bytes_read() - read0;
                 match plan.image() {
                     ImageStage::Warp(_) => {
                         let work = GridWork { plan, src: &src, comp: &comp };

@@ -104,6 +104,8 @@ pub struct Fvs {
     layout: Layout,
     index: Vec<TileEntry>,
     summary: Summary,
+    /// Stored tile bytes read so far (every pread of a tile), for the bytes-read figures.
+    read: std::sync::atomic::AtomicU64,
 }
 
 impl Fvs {
@@ -199,11 +201,16 @@ impl Fvs {
                 _ => return Err(bad(format!("tile {t:?} (#{i}): [{}, +{}) lies outside the file", e.offset, e.len))),
             }
         }
-        Ok(Fvs { path: path.to_path_buf(), file, header, layout, index, summary })
+        Ok(Fvs { path: path.to_path_buf(), file, header, layout, index, summary, read: Default::default() })
     }
 
     pub fn header(&self) -> &FvsHeader {
         &self.header
+    }
+
+    /// Stored tile bytes this handle has read (pread) since it was opened.
+    pub fn bytes_read(&self) -> u64 {
+        self.read.load(std::sync::atomic::Ordering::Relaxed)
     }
 
     pub fn path(&self) -> &Path {
@@ -257,7 +264,9 @@ impl Fvs {
         // Lengths were bounded by the real file length at open.
         sbuf.resize(e.len as usize, 0);
         match self.file.read_exact_at(sbuf, e.offset) {
-            Ok(()) => {}
+            Ok(()) => {
+                self.read.fetch_add(e.len, std::sync::atomic::Ordering::Relaxed);
+            }
             Err(err) if err.kind() == std::io::ErrorKind::UnexpectedEof => {
                 return Err(bad(format!(
                     "the file ends inside this tile [{}, +{}): it was truncated after it was opened",

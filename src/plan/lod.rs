@@ -423,8 +423,10 @@ mod tests {
         assert_eq!(l.kmax, [Some(12), Some(24), None]);
         assert_eq!(l.coarse, [25, 49, 100]);
         assert!(Lod::new(0, &geom([100; 3], [1.0; 3])).is_none());
-        // nothing to crop on a tiny volume
-        assert!(Lod::new(1, &geom([3, 3, 3], [1.0; 3])).is_none());
+        // a 3-sample axis at level 1 keeps only its mean (1/3 cycle per voxel > ¼); one sample
+        // has nothing to crop
+        assert_eq!(Lod::new(1, &geom([3, 3, 3], [1.0; 3])).unwrap().coarse, [1, 1, 1]);
+        assert!(Lod::new(3, &geom([1, 1, 1], [1.0; 3])).is_none());
     }
 
     #[test]

@@ -100,32 +100,23 @@ impl Factorization {
         Factorization { perm, delta, shear, trans, k_increasing: dk > 0.0 }
     }
 
-    /// A perspective view's slicing: K is the axis whose flattest ray is steepest (largest
-    /// min over the image of |d_K|, the cosine between a ray and the axis), so that every ray
-    /// crosses the slices at a bounded step; all rays must go the same way along K. The shear is
-    /// not used (the exact image evaluates each ray itself). Errors when even the best axis has a
-    /// ray flatter than [`MIN_RAY_COS`](crate::plan::MIN_RAY_COS) (a field of view too wide).
-    pub fn for_rays(rays: &crate::plan::Rays, g: &StoredGeom) -> crate::Result<Factorization> {
+    /// A perspective view's slicing, from each axis a's (cosine of the image's flattest ray with a,
+    /// sign of d_a over the image or 0 if it changes) and the centre ray's world direction: K is the
+    /// axis whose flattest ray is steepest, so that every ray crosses the slices at a bounded step;
+    /// all rays must go the same way along K. Returns it with that cosine (−∞ when the rays go both
+    /// ways along every axis); the caller decides whether it is steep enough. The shear is not used
+    /// (the exact image evaluates each ray itself).
+    pub fn for_rays(axis_cos: [(f64, i32); 3], centre_dir: [f64; 3], g: &StoredGeom) -> (Factorization, f64) {
         let mut best = (f64::NEG_INFINITY, 2usize, 0i32);
         for a in (0..3).rev() {
-            let (lo, _, sign) = rays.axis_rate_range(a, g.spacing);
-            let cos = lo * g.spacing[a];
+            let (cos, sign) = axis_cos[a];
             if sign != 0 && cos > best.0 * (1.0 + TIE_TOLERANCE) {
                 best = (cos, a, sign);
             }
         }
         let (cos, k, sign) = best;
-        if !(cos >= crate::plan::MIN_RAY_COS) {
-            return Err(crate::Error::usage(format!(
-                "the field of view is too wide for slice-based rendering: some ray makes {:.1}° with every volume axis \
-                 (at most {:.1}°); use a narrower --perspective angle, a larger --size zoom-out, or move the eye back",
-                if cos.is_finite() { cos.max(0.0).min(1.0).acos().to_degrees() } else { 90.0 },
-                crate::plan::MIN_RAY_COS.acos().to_degrees()
-            )));
-        }
-        let d = rays.world_dir_at(0.5 * rays.width as f64, 0.5 * rays.height as f64);
-        let delta = DVec3::from_array(std::array::from_fn(|a| d[a] / g.spacing[a]));
-        Ok(Factorization { perm: permutation(k), delta, shear: [0.0; 2], trans: [0.0; 2], k_increasing: sign > 0 })
+        let delta = DVec3::from_array(std::array::from_fn(|a| centre_dir[a] / g.spacing[a]));
+        (Factorization { perm: permutation(k), delta, shear: [0.0; 2], trans: [0.0; 2], k_increasing: sign > 0 }, cos)
     }
 
     pub fn k_axis(&self) -> usize {

@@ -450,7 +450,24 @@ impl RenderPlan {
         let rays = Rays::new(&cam, geom);
         let fac = match cam.eye {
             None => Factorization::new(&cam, geom),
-            Some(_) => Factorization::for_rays(&rays, geom)?,
+            Some(_) => {
+                let axis_cos = std::array::from_fn(|a| {
+                    let (lo, _, sign) = rays.axis_rate_range(a, geom.spacing);
+                    (lo * geom.spacing[a], sign)
+                });
+                let centre = rays.world_dir_at(0.5 * rays.width as f64, 0.5 * rays.height as f64);
+                let (fac, cos) = Factorization::for_rays(axis_cos, centre, geom);
+                if !(cos >= MIN_RAY_COS) {
+                    return Err(Error::usage(format!(
+                        "the field of view is too wide for slice-based rendering: some ray makes {:.1}° with every \
+                         volume axis (at most {:.1}°); use a narrower --perspective angle, a larger --size zoom-out, \
+                         or move the eye back",
+                        if cos.is_finite() { cos.clamp(0.0, 1.0).acos().to_degrees() } else { 90.0 },
+                        MIN_RAY_COS.acos().to_degrees()
+                    )));
+                }
+                fac
+            }
         };
         let perm = fac.perm;
         let k_axis = perm[2];

@@ -17,7 +17,7 @@ use crate::render::composite::{Compositor, OPAQUE};
 use crate::render::coverage::Coverage;
 use crate::render::slicestage::SliceWork;
 use crate::render::slicestore::SliceStore;
-use crate::spectral::points::{PointPlan, Taps};
+use crate::spectral::points::PointPlan;
 use crate::spectral::slice2d::{SliceFields, SliceOut};
 use crate::synth::Field;
 use crate::{Result, C32};
@@ -547,20 +547,13 @@ impl PointSource for FourierPoints<'_> {
 
     #[inline]
     fn sample(&self, grid: &PointGrid, i: f64, j: f64, grad: bool) -> Sample {
-        let t: Taps = self.plan.taps(i, j);
-        let r0 = grid.rows.start;
-        let d = self.plan.interpolate_rows(&grid.out.d, r0, &t);
+        let (o, r0) = (&grid.out, grid.rows.start);
         if !grad {
+            let [d] = self.plan.eval([&o.d], r0, i, j);
             return Sample { d, g: [0.0; 3] };
         }
-        Sample {
-            d,
-            g: [
-                self.plan.interpolate_rows(&grid.out.d_fast, r0, &t),
-                self.plan.interpolate_rows(&grid.out.d_slow, r0, &t),
-                self.plan.interpolate_rows(&grid.out.e, r0, &t),
-            ],
-        }
+        let [d, gi, gj, gk] = self.plan.eval([&o.d, &o.d_fast, &o.d_slow, &o.e], r0, i, j);
+        Sample { d, g: [gi, gj, gk] }
     }
 }
 

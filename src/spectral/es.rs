@@ -144,10 +144,12 @@ impl EsKernel {
 
     /// The taps of a point at grid coordinate `tau`: the first grid index q0 and the weights
     /// φ(tau − q0 − l), l < LANES (zero beyond the width).
-    #[inline]
+    #[inline(always)]
     pub fn weights(&self, tau: f64) -> (i64, [f32; LANES]) {
         let u = tau - self.w as f64 / 2.0;
-        let q0 = u.floor() as i64 + 1;
+        // floor without a libm call (u is finite and far inside i64)
+        let t = u as i64;
+        let q0 = if (t as f64) > u { t } else { t + 1 };
         // f = q0 − u ∈ (0, 1]: tap l sits at z = w/2 − f − l
         let pos = (q0 as f64 - u) * TABLE_STEPS as f64;
         let n = (pos as usize).min(TABLE_STEPS - 1);

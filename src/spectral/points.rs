@@ -35,6 +35,8 @@ pub struct PointPlan {
     rate: [f64; 2],
     kernel: [EsKernel; 2],
     grid: SlicePlan,
+    /// The CPU has AVX (see [`eval`](Self::eval)).
+    avx: bool,
 }
 
 /// The taps of one point: first grid index and weights per axis.
@@ -59,7 +61,11 @@ impl PointPlan {
                     kernel[0].deapodization(spec.n_fast, m[0]),
                     kernel[1].deapodization(spec.n_slow, m[1]),
                 )?;
-        Ok(PointPlan { spec, m, rate, kernel, grid })
+        #[cfg(target_arch = "x86_64")]
+        let avx = std::arch::is_x86_feature_detected!("avx");
+        #[cfg(not(target_arch = "x86_64"))]
+        let avx = false;
+        Ok(PointPlan { spec, m, rate, kernel, grid, avx })
     }
 
     pub fn spec(&self) -> PointSpec {
@@ -114,22 +120,11 @@ impl PointPlan {
     }
 
     /// The taps of the point at stored coordinates (t_fast, t_slow).
-    #[inline]
+    #[inline(always)]
     pub fn taps(&self, t_fast: f64, t_slow: f64) -> Taps {
         let (qf, wf) = self.kernel[0].weights(t_fast * self.rate[0]);
         let (qs, ws) = self.kernel[1].weights(t_slow * self.rate[1]);
         Taps { q: [qf, qs], w: [wf, ws] }
-    }
-
-    /// Offset of grid row q (periodic) in a field holding rows `row0..`; None (a caller bug: the
-    /// rows computed must cover the taps) if it is not held.
-    #[inline]
-    fn row_at(&self, q: i64, ms: i64, row0: usize, len: usize) -> Option<usize> {
-        let r = (q.rem_euclid(ms) as usize).checked_sub(row0)?;
-        let off = r * self.m[0];
-        let ok = off + self.m[0] <= len;
-        debug_assert!(ok, "grid row {q} not computed (rows from {row0})");
-        ok.then_some(off)
     }
 
     /// Σ w_s[b]·w_f[a]·grid[(q_s + b) mod m_s][(q_f + a) mod m_f] for one grid field `[m_s][m_f]`.
@@ -140,36 +135,117 @@ impl PointPlan {
 
     /// As [`interpolate`](Self::interpolate) for a field holding grid rows `row0..` (the rows of
     /// [`grid_rows`](Self::grid_rows)); the taps' rows must lie in them.
-    #[inline]
+    #[inline(always)]
     pub fn interpolate_rows(&self, field: &[f32], row0: usize, t: &Taps) -> f32 {
-        let (mf, ms) = (self.m[0] as i64, self.m[1] as i64);
+        let (mf, ms) = (self.m[0], self.m[1] as i64);
         let w = self.spec.width;
-        let mut acc = [0.0f32; LANES];
-        if t.q[0] >= 0 && t.q[0] + LANES as i64 <= mf {
-            let c0 = t.q[0] as usize;
-            for b in 0..w {
-                let Some(row) = self.row_at(t.q[1] + b as i64, ms, row0, field.len()) else { continue };
-                let r = &field[row + c0..row + c0 + LANES];
-                let wb = t.w[1][b];
-                for a in 0..LANES {
-                    acc[a] += wb * r[a];
-                }
-            }
-        } else {
-            for b in 0..w {
-                let Some(row) = self.row_at(t.q[1] + b as i64, ms, row0, field.len()) else { continue };
-                let wb = t.w[1][b];
-                for (a, v) in acc.iter_mut().enumerate().take(w) {
-                    *v += wb * field[row + (t.q[0] + a as i64).rem_euclid(mf) as usize];
-                }
+        // every tap inside the computed rows and columns, no wrap: read the rows in place
+        let r = t.q[1] - row0 as i64;
+        if t.q[0] >= 0 && t.q[0] as usize + LANES <= mf && r >= 0 && t.q[1] + w as i64 <= ms {
+            let base = r as usize * mf + t.q[0] as usize;
+            if base + (w - 1) * mf + LANES <= field.len() {
+                return combine(
+                    |b| field[base + b * mf..base + b * mf + LANES].try_into().expect("LANES columns"),
+                    w,
+                    &t.w,
+                );
             }
         }
-        let mut s = 0.0f32;
-        for a in 0..LANES {
-            s += acc[a] * t.w[0][a];
+        // otherwise gather the w rows with the periodic wrap, then the same sums
+        // (points near a face of the volume land here: one division per axis, not per tap)
+        let mut g = [[0.0f32; LANES]; LANES];
+        let wrap = |q: i64, m: usize| -> [usize; LANES] {
+            let q0 = q.rem_euclid(m as i64) as usize;
+            std::array::from_fn(|a| {
+                if w <= m {
+                    // q0 + a < 2m
+                    if q0 + a >= m { q0 + a - m } else { q0 + a }
+                } else {
+                    (q + a as i64).rem_euclid(m as i64) as usize
+                }
+            })
+        };
+        let (cols, rows) = (wrap(t.q[0], mf), wrap(t.q[1], self.m[1]));
+        for (b, gb) in g.iter_mut().enumerate().take(w) {
+            let Some(r) = rows[b].checked_sub(row0) else { continue };
+            let row = r * mf;
+            if row + mf > field.len() {
+                debug_assert!(false, "grid row {} not computed (rows from {row0})", rows[b]);
+                continue;
+            }
+            for (a, v) in gb.iter_mut().enumerate().take(w) {
+                *v = field[row + cols[a]];
+            }
         }
-        s
+        combine(|b| g[b], w, &t.w)
     }
+
+    /// The fields at stored coordinates (t_fast, t_slow) with one set of taps (fields holding grid
+    /// rows `row0..`). Uses AVX where the CPU has it: the same operations in the same order (no
+    /// fused multiply-add), so the results are bit-identical either way.
+    #[inline]
+    pub fn eval<const N: usize>(&self, fields: [&[f32]; N], row0: usize, t_fast: f64, t_slow: f64) -> [f32; N] {
+        #[cfg(target_arch = "x86_64")]
+        if self.avx {
+            // SAFETY: `avx` is set only when the CPU reports AVX
+            return unsafe { self.eval_avx(fields, row0, t_fast, t_slow) };
+        }
+        self.eval_inline(fields, row0, t_fast, t_slow)
+    }
+
+    /// The same plan evaluating without SIMD dispatch (to test that both agree).
+    pub fn without_simd(mut self) -> PointPlan {
+        self.avx = false;
+        self
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn eval_avx<const N: usize>(&self, fields: [&[f32]; N], row0: usize, tf: f64, ts: f64) -> [f32; N] {
+        self.eval_inline(fields, row0, tf, ts)
+    }
+
+    #[inline(always)]
+    fn eval_inline<const N: usize>(&self, fields: [&[f32]; N], row0: usize, tf: f64, ts: f64) -> [f32; N] {
+        let t = self.taps(tf, ts);
+        let mut out = [0.0f32; N];
+        for (o, f) in out.iter_mut().zip(fields) {
+            *o = self.interpolate_rows(f, row0, &t);
+        }
+        out
+    }
+}
+
+const _: () = assert!(LANES == 8, "combine sums eight lanes");
+
+/// Σ_b Σ_a w_s[b]·w_f[a]·row(b)[a]: the rows in two interleaved partial sums and a pairwise dot, so
+/// that the dependency chains stay short.
+#[inline(always)]
+fn combine(row: impl Fn(usize) -> [f32; LANES], w: usize, tw: &[[f32; LANES]; 2]) -> f32 {
+    // even rows into `e`, odd rows into `o`, each in row order (named, so they stay in registers)
+    let (mut e, mut o) = ([0.0f32; LANES], [0.0f32; LANES]);
+    let mut b = 0;
+    while b + 1 < w {
+        let (r0, r1) = (row(b), row(b + 1));
+        let (w0, w1) = (tw[1][b], tw[1][b + 1]);
+        for a in 0..LANES {
+            e[a] += w0 * r0[a];
+            o[a] += w1 * r1[a];
+        }
+        b += 2;
+    }
+    if b < w {
+        let r0 = row(b);
+        let w0 = tw[1][b];
+        for a in 0..LANES {
+            e[a] += w0 * r0[a];
+        }
+    }
+    let mut s = [0.0f32; LANES];
+    for a in 0..LANES {
+        s[a] = (e[a] + o[a]) * tw[0][a];
+    }
+    ((s[0] + s[1]) + (s[2] + s[3])) + ((s[4] + s[5]) + (s[6] + s[7]))
 }
 
 #[cfg(test)]
@@ -202,6 +278,7 @@ mod tests {
                 let (full_d, half_d) = random_slice(nf, ns, &mut r);
                 let (full_e, half_e) = random_slice(nf, ns, &mut r);
                 let plan = PointPlan::new(PointSpec { n_fast: nf, n_slow: ns, sigma, width }, all).unwrap();
+                let plain = PointPlan::new(PointSpec { n_fast: nf, n_slow: ns, sigma, width }, all).unwrap().without_simd();
                 let [mf, ms] = plan.grid_size();
                 let mut scratch = vec![C32::new(f32::NAN, 7.0); plan.scratch_len()];
                 let mut g = SliceOut::default();
@@ -216,7 +293,13 @@ mod tests {
                         r.gen_range(-1.5 * ns as f64..2.5 * ns as f64),
                     ];
                     let tp = plan.taps(t[0], t[1]);
-                    let got = [&g.d, &g.d_fast, &g.d_slow, &g.e].map(|f| plan.interpolate(f, &tp) as f64);
+                    let one = [&g.d, &g.d_fast, &g.d_slow, &g.e].map(|f| plan.interpolate(f, &tp));
+                    let got = plan.eval([&g.d, &g.d_fast, &g.d_slow, &g.e], 0, t[0], t[1]);
+                    let plain = plain.eval([&g.d, &g.d_fast, &g.d_slow, &g.e], 0, t[0], t[1]);
+                    // one set of taps for all fields, and SIMD dispatch, change no bit
+                    assert_eq!(got.map(f32::to_bits), one.map(f32::to_bits));
+                    assert_eq!(got.map(f32::to_bits), plain.map(f32::to_bits));
+                    let got = got.map(|v| v as f64);
                     let want = [
                         naive::interpolant_nd(&full_d, &[nf, ns], &t, &[false, false]).re,
                         naive::interpolant_nd(&full_d, &[nf, ns], &t, &[true, false]).re,

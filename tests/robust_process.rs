@@ -38,6 +38,21 @@ fn prep(input: &Path, out: &Path) {
     ok(Command::new(PREP).arg(input).arg("-o").arg(out).arg("-q"));
 }
 
+/// Some process holds an unlinked file named `prefix…` in `dir` open (its /proc fd link reads
+/// "DIR/NAME (deleted)").
+fn open_unlinked(dir: &Path, prefix: &str) -> bool {
+    let want = dir.join(prefix).to_string_lossy().into_owned();
+    let Ok(procs) = std::fs::read_dir("/proc") else { return false };
+    procs.flatten().any(|p| {
+        std::fs::read_dir(p.path().join("fd")).is_ok_and(|fds| {
+            fds.flatten().any(|fd| {
+                std::fs::read_link(fd.path())
+                    .is_ok_and(|l| l.to_string_lossy().starts_with(&want) && l.to_string_lossy().ends_with(" (deleted)"))
+            })
+        })
+    })
+}
+
 fn has_entry(dir: &Path, pred: impl Fn(&str) -> bool) -> bool {
     std::fs::read_dir(dir).map(|r| r.flatten().any(|e| pred(&e.file_name().to_string_lossy()))).unwrap_or(false)
 }
@@ -97,7 +112,8 @@ fn render_sigint_and_sigterm_remove_the_scratch_file() {
             cmd.arg(&fvs).arg("-o").arg(&png).args(["--mem", "32M", "-q", "--threads", "1", "--scratch"]);
             cmd.arg(scratch.path());
             let sdir = scratch.path().to_path_buf();
-            let ready = move || has_entry(&sdir, |n| n.starts_with(".fv-render-slices."));
+            // the scratch file is unlinked as soon as it is made: look for it among open files
+            let ready = move || open_unlinked(&sdir, ".fv-render-slices.");
             if let Some(r) = interrupt(cmd, &ready, sig) {
                 got = Some(r);
                 break;
@@ -111,6 +127,48 @@ fn render_sigint_and_sigterm_remove_the_scratch_file() {
         assert_eq!(names(d.path()), before);
         assert!(names(scratch.path()).is_empty(), "scratch left: {:?}", names(scratch.path()));
     }
+}
+
+/// SIGKILL cannot be caught: the K-stage scratch file is unlinked when it is made, so a killed
+/// fv-render (an MPI rank stopped by mpirun, say) leaves nothing in --scratch either.
+#[test]
+fn render_sigkill_leaves_no_scratch_file() {
+    let d = tempfile::tempdir().unwrap();
+    let input = phantom(d.path(), 128);
+    let fvs = d.path().join("p.fvs");
+    prep(&input, &fvs);
+    let scratch = tempfile::tempdir().unwrap();
+    let png = d.path().join("p.png");
+    std::fs::write(&png, b"previous image").unwrap();
+    let before = names(d.path());
+    let mut killed = false;
+    for _ in 0..5 {
+        let mut child = Command::new(RENDER)
+            .arg(&fvs)
+            .arg("-o")
+            .arg(&png)
+            .args(["--mem", "32M", "-q", "--threads", "1", "--scratch"])
+            .arg(scratch.path())
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        let sdir = scratch.path().to_path_buf();
+        if wait_for(&mut child, || open_unlinked(&sdir, ".fv-render-slices.")) {
+            signal(&child, libc::SIGKILL);
+            let st = child.wait().unwrap();
+            assert_eq!(st.signal(), Some(libc::SIGKILL));
+            killed = true;
+            break;
+        }
+        child.wait().unwrap();
+        std::fs::write(&png, b"previous image").unwrap();
+    }
+    assert!(killed, "fv-render was never caught with its scratch file open in 5 attempts");
+    assert_eq!(std::fs::read(&png).unwrap(), b"previous image");
+    assert_eq!(names(d.path()), before);
+    assert!(names(scratch.path()).is_empty(), "scratch left: {:?}", names(scratch.path()));
 }
 
 #[test]

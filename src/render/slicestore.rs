@@ -1,7 +1,8 @@
 //! The K-stage output: for each used slice m, the half-spectrum `[J][I/2+1]` of the density and (when
 //! gradients are needed) of ∂K, held in RAM when the plan says it fits, otherwise in a scratch file
 //! that is written once with pwrite and read once with pread (page-cache pages are not part of the
-//! process's resident set, so the budget holds; the file is removed on drop, on error and on Ctrl-C).
+//! process's resident set, so the budget holds). The file is unlinked as soon as it is made: nothing is
+//! left behind however the process ends, even killed; its name stays for messages and for /proc.
 
 use crate::{Error, Result, C32};
 use std::os::unix::fs::FileExt;
@@ -9,7 +10,7 @@ use std::path::{Path, PathBuf};
 
 enum Storage {
     Ram(Vec<C32>),
-    File { file: tempfile::NamedTempFile, path: PathBuf },
+    File { file: std::fs::File, path: PathBuf },
 }
 
 pub struct SliceStore {
@@ -41,8 +42,9 @@ impl SliceStore {
                 .prefix(".fv-render-slices.")
                 .tempfile_in(scratch)
                 .map_err(|e| Error::io(scratch, e))?;
-            let path = file.path().to_path_buf();
-            file.as_file().set_len(total as u64 * 8).map_err(|e| Error::io(&path, e))?;
+            let (file, path) = file.keep().map_err(|e| Error::io(scratch, e.error))?;
+            std::fs::remove_file(&path).map_err(|e| Error::io(&path, e))?;
+            file.set_len(total as u64 * 8).map_err(|e| Error::io(&path, e))?;
             Storage::File { file, path }
         };
         Ok(SliceStore { nvol, slice_elems, first, count, storage })
@@ -62,7 +64,6 @@ impl SliceStore {
                 Ok(())
             }
             Storage::File { file, path } => file
-                .as_file()
                 .write_all_at(bytemuck::cast_slice(data), off as u64 * 8)
                 .map_err(|e| Error::io(&*path, e)),
         }
@@ -89,8 +90,7 @@ impl SliceStore {
                 let buf = buf
                     .get_mut(..len)
                     .ok_or_else(|| Error::usage(format!("slice buffer of {have} values, needs {len}")))?;
-                file.as_file()
-                    .read_exact_at(bytemuck::cast_slice_mut(buf), off as u64 * 8)
+                file.read_exact_at(bytemuck::cast_slice_mut(buf), off as u64 * 8)
                     .map_err(|e| Error::io(path, e))?;
                 Ok(buf)
             }

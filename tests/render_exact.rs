@@ -281,7 +281,7 @@ fn interpolant_gradient(full: &[fv::C64], n: [usize; 3], t: [f64; 3]) -> [f64; 3
     g
 }
 
-/// The thesis's scene, ρ_mlext at iso 0.5 from its default prep (border 1), oblique views: fv's
+/// The thesis's scene, ρ_mlext at iso 0.5 from its default prep (slope fill, border 4), oblique views: fv's
 /// normals are within 1.15× of the error of the ideal (trigonometric) interpolant of the stored
 /// samples at the true surface, and at most 0.4× those of Catmull–Rom in the same pipeline.
 #[test]
@@ -291,7 +291,8 @@ fn marschner_lobb_ext_iso_normals() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("ml.fvs");
     let mut vol = common::sample(&field);
-    common::prep(&mut vol, 1, &path);
+    // the default prep: the seam-free border fill of #11 (the interpolant then has no x/y seam)
+    common::prep(&mut vol, fv::prep::default_border(fv::prep::DEFAULT_FILL), &path);
     let fvs = fv::store::Fvs::open(&path).unwrap();
     let h = fvs.header();
     let geom = StoredGeom { dims_orig: h.dims_orig, border: h.border, dims: h.dims, spacing: h.spacing };
@@ -356,7 +357,9 @@ fn marschner_lobb_ext_iso_normals() {
     let k = count.max(1) as f64;
     let (e_fv, e_cr, e_ti) = (e_fv / k, e_cr / k, e_ti / k);
     eprintln!(
-        "ρ_mlext iso normals over {count} pixels: fv {e_fv:.3}°, trig. interpolant {e_ti:.3}°, Catmull–Rom {e_cr:.3}°"
+        "ρ_mlext iso normals over {count} pixels: fv {e_fv:.3}°, trig. interpolant {e_ti:.3}°, Catmull–Rom {e_cr:.3}°; \
+         fv / interpolant {:.3}",
+        e_fv / e_ti
     );
     eprintln!(
         "fv vs the interpolant's own gradient at fv's hit: {:.4}°; fv's hit vs the true surface {:.4} voxel",

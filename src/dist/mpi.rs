@@ -259,6 +259,11 @@ impl Transport for Mpi {
         let rc = unsafe { ffi::MPI_Ibcast(len.as_mut_ptr() as *mut c_void, 1, Self::u64t(), r, self.world, &mut req) };
         self.rc(rc, "MPI_Ibcast")?;
         let len = self.finish(req, len)?;
+        if len[0] == 0 {
+            // every rank has the length now: an empty message needs no second call (Open MPI
+            // rejects the dangling pointer of an empty Vec as an argument)
+            return Ok(Vec::new());
+        }
         let mut buf = if self.rank == root { buf } else { vec![0u8; len[0] as usize] };
         let n = count(buf.len())?;
         let mut req = null_request();

@@ -157,7 +157,8 @@ fn aov_normal_is_unit_and_depth_is_the_distance_from_the_image_plane() {
     let c0 = [6.0, 5.0, 4.0];
     let c1: Vec<String> = (0..3).map(|i| format!("{}", c0[i] + delta * dir[i] / n)).collect();
     let (a, b) = (d.join("a.exr"), d.join("b.exr"));
-    let view = ["--zoom", "2", "--size", "40x36", "--view-dir", "0.6,0.7,-0.4", "--iso", "0.5", "--aov", "normal,depth"];
+    let view =
+        ["--zoom", "2", "--size", "40x36", "--view-dir", "0.6,0.7,-0.4", "--iso", "0.5", "--aov", "normal,depth"];
     render(Some(&fvs), &a, &[&view[..], &["--center", "6,5,4"]].concat());
     render(Some(&fvs), &b, &[&view[..], &["--center", &c1.join(",")]].concat());
     let (ia, ib) = (exr(&a), exr(&b));
@@ -264,16 +265,29 @@ fn spatial_resamplers_interpolate_the_stored_voxels() {
         eprintln!("--warp {warp}: mean errors {:?}", errs.iter().map(|e| (e.0, e.1)).collect::<Vec<_>>());
         for (k, err, _) in &errs[1..] {
             // a kernel of finite support cannot reproduce it, but it interpolates the same data
-            assert!(*err > 1e-3 && *err < 0.05, "--warp {warp} --resample {k}: mean error {err} against the exact function");
+            assert!(
+                *err > 1e-3 && *err < 0.05,
+                "--warp {warp} --resample {k}: mean error {err} against the exact function"
+            );
         }
         // the cubic interpolants are better than linear interpolation on this smooth function
         let get = |name: &str| errs.iter().find(|e| e.0 == name).unwrap().1;
         for cubic in ["catmull-rom", "cubic-4ef"] {
-            assert!(get(cubic) < get("linear"), "--warp {warp}: {cubic} {} against linear {}", get(cubic), get("linear"));
+            assert!(
+                get(cubic) < get("linear"),
+                "--warp {warp}: {cubic} {} against linear {}",
+                get(cubic),
+                get("linear")
+            );
         }
         for i in 1..errs.len() {
             for j in i + 1..errs.len() {
-                assert!(errs[i].2.ch != errs[j].2.ch, "--warp {warp}: {} and {} give the same image", errs[i].0, errs[j].0);
+                assert!(
+                    errs[i].2.ch != errs[j].2.ch,
+                    "--warp {warp}: {} and {} give the same image",
+                    errs[i].0,
+                    errs[j].0
+                );
             }
         }
     }
@@ -404,7 +418,20 @@ fn raw_header_bytes_skips_the_header() {
     let header = std::fs::metadata(&nrrd).unwrap().len() - data;
     let raw_prep = |skip: u64, out: &Path| {
         let skip = skip.to_string();
-        let a = [s(&nrrd), "-o", s(out), "-q", "--border", "0", "--raw-dims", DIMS, "--raw-dtype", "f32", "--raw-header-bytes", &skip];
+        let a = [
+            s(&nrrd),
+            "-o",
+            s(out),
+            "-q",
+            "--border",
+            "0",
+            "--raw-dims",
+            DIMS,
+            "--raw-dtype",
+            "f32",
+            "--raw-header-bytes",
+            &skip,
+        ];
         let o = Command::new(PREP).args(a).output().unwrap();
         (o.status.code(), String::from_utf8_lossy(&o.stderr).to_string())
     };

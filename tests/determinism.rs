@@ -82,7 +82,9 @@ fn same_for_all_threads(fvs: &Path, dir: &Path, what: &str, args: &[&str], min_c
                 .names
                 .iter()
                 .zip(img.ch.iter().zip(&other.ch))
-                .map(|(n, (x, y))| format!("{n}: {} pixels", x.iter().zip(y).filter(|(a, b)| a.to_bits() != b.to_bits()).count()))
+                .map(|(n, (x, y))| {
+                    format!("{n}: {} pixels", x.iter().zip(y).filter(|(a, b)| a.to_bits() != b.to_bits()).count())
+                })
                 .collect();
             panic!("{what} {args:?}: --threads {t} differs from --threads 1 ({})", diff.join(", "));
         }
@@ -97,7 +99,20 @@ fn marschner_lobb_ext_any_thread_count() {
     // The case: a zoom-8 chirp-z window of the iso-surface (4EF warp), and the same
     // window with zero padding, the zoom in the warp, and the exact image.
     // World = index × 0.05; the iso-sheet ρ = 0.5 lies near z = 2.95, seen edge-on from the side.
-    let window = ["--zoom", "8", "--size", "120x120", "--iso", "0.5", "--view-dir", "1,0.6,0.05", "--center", "1,1,2.9", "--step", "0.5"];
+    let window = [
+        "--zoom",
+        "8",
+        "--size",
+        "120x120",
+        "--iso",
+        "0.5",
+        "--view-dir",
+        "1,0.6,0.05",
+        "--center",
+        "1,1,2.9",
+        "--step",
+        "0.5",
+    ];
     for (what, extra) in [
         ("iso-chirpz", &["--warp", "4ef", "--slice-eval", "chirp-z"][..]),
         ("iso-zeropad", &["--warp", "4ef", "--slice-eval", "zero-pad"][..]),
@@ -110,11 +125,9 @@ fn marschner_lobb_ext_any_thread_count() {
     }
     // The whole volume, DVR: exact (default), perspective, 4EF.
     let dvr = ["--zoom", "1.5", "--view-dir", "-0.4,1,0.5", "--step", "0.5", "--tf", "grey"];
-    for (what, extra) in [
-        ("dvr-exact", &[][..]),
-        ("dvr-perspective", &["--perspective", "30"][..]),
-        ("dvr-4ef", &["--warp", "4ef"][..]),
-    ] {
+    for (what, extra) in
+        [("dvr-exact", &[][..]), ("dvr-perspective", &["--perspective", "30"][..]), ("dvr-4ef", &["--warp", "4ef"][..])]
+    {
         let mut a = dvr.to_vec();
         a.extend(extra);
         same_for_all_threads(&fvs, d, what, &a, 0.02);
@@ -134,8 +147,20 @@ fn phantom_any_thread_count() {
     );
     // The second case: a zoom-6 DVR window with ct-bone, 4EF (auto evaluation) and exact.
     // The window straddles the head's edge (centre of the volume 23.5,21.5,19.5).
-    let window =
-        ["--zoom", "6", "--size", "96x80", "--tf", "ct-bone", "--view-dir", "0.3,1,0.2", "--center", "42,21.5,19.5", "--step", "0.5"];
+    let window = [
+        "--zoom",
+        "6",
+        "--size",
+        "96x80",
+        "--tf",
+        "ct-bone",
+        "--view-dir",
+        "0.3,1,0.2",
+        "--center",
+        "42,21.5,19.5",
+        "--step",
+        "0.5",
+    ];
     for (what, extra) in [("bone-4ef", &["--warp", "4ef"][..]), ("bone-exact", &[][..])] {
         let mut a = window.to_vec();
         a.extend(extra);

@@ -85,7 +85,14 @@ fn dvr_options(dir: [f64; 3], zoom: f64, step: f64) -> RenderOptions {
 /// [`dvr_options`] with the image stage `warp` (fv-render's default is `exact`).
 fn dvr_options_warp(dir: [f64; 3], zoom: f64, step: f64, warp: Warp) -> RenderOptions {
     RenderOptions {
-        view: ViewSpec { dir, up: None, center: None, zoom, size: None, projection: fv::view::Projection::Orthographic },
+        view: ViewSpec {
+            dir,
+            up: None,
+            center: None,
+            zoom,
+            size: None,
+            projection: fv::view::Projection::Orthographic,
+        },
         step,
         iso: None,
         shading: false,

@@ -46,8 +46,9 @@ fn open_unlinked(dir: &Path, prefix: &str) -> bool {
     procs.flatten().any(|p| {
         std::fs::read_dir(p.path().join("fd")).is_ok_and(|fds| {
             fds.flatten().any(|fd| {
-                std::fs::read_link(fd.path())
-                    .is_ok_and(|l| l.to_string_lossy().starts_with(&want) && l.to_string_lossy().ends_with(" (deleted)"))
+                std::fs::read_link(fd.path()).is_ok_and(|l| {
+                    l.to_string_lossy().starts_with(&want) && l.to_string_lossy().ends_with(" (deleted)")
+                })
             })
         })
     })

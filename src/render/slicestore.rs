@@ -63,9 +63,9 @@ impl SliceStore {
                 v[off..off + data.len()].copy_from_slice(data);
                 Ok(())
             }
-            Storage::File { file, path } => file
-                .write_all_at(bytemuck::cast_slice(data), off as u64 * 8)
-                .map_err(|e| Error::io(&*path, e)),
+            Storage::File { file, path } => {
+                file.write_all_at(bytemuck::cast_slice(data), off as u64 * 8).map_err(|e| Error::io(&*path, e))
+            }
         }
     }
 
@@ -90,8 +90,7 @@ impl SliceStore {
                 let buf = buf
                     .get_mut(..len)
                     .ok_or_else(|| Error::usage(format!("slice buffer of {have} values, needs {len}")))?;
-                file.read_exact_at(bytemuck::cast_slice_mut(buf), off as u64 * 8)
-                    .map_err(|e| Error::io(path, e))?;
+                file.read_exact_at(bytemuck::cast_slice_mut(buf), off as u64 * 8).map_err(|e| Error::io(path, e))?;
                 Ok(buf)
             }
         }

@@ -159,7 +159,11 @@ impl PointPlan {
             std::array::from_fn(|a| {
                 if w <= m {
                     // q0 + a < 2m
-                    if q0 + a >= m { q0 + a - m } else { q0 + a }
+                    if q0 + a >= m {
+                        q0 + a - m
+                    } else {
+                        q0 + a
+                    }
                 } else {
                     (q + a as i64).rem_euclid(m as i64) as usize
                 }
@@ -278,7 +282,8 @@ mod tests {
                 let (full_d, half_d) = random_slice(nf, ns, &mut r);
                 let (full_e, half_e) = random_slice(nf, ns, &mut r);
                 let plan = PointPlan::new(PointSpec { n_fast: nf, n_slow: ns, sigma, width }, all).unwrap();
-                let plain = PointPlan::new(PointSpec { n_fast: nf, n_slow: ns, sigma, width }, all).unwrap().without_simd();
+                let plain =
+                    PointPlan::new(PointSpec { n_fast: nf, n_slow: ns, sigma, width }, all).unwrap().without_simd();
                 let [mf, ms] = plan.grid_size();
                 let mut scratch = vec![C32::new(f32::NAN, 7.0); plan.scratch_len()];
                 let mut g = SliceOut::default();

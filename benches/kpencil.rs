@@ -2,7 +2,7 @@
 //! execution only: maps, plans and buffers built outside the loop. Sizes: the standard scene
 //! (84 → 1458) and a 512³ volume at step 1 on an oblique view (512 → 675).
 use criterion::{criterion_group, criterion_main, Criterion};
-use fv::render::kpencil::pencil_transform;
+use fv::spectral::pencil_transform;
 use fv::spectral::{axis_map_full, deriv_factor};
 use fv::C32;
 use rustfft::FftPlanner;

@@ -593,3 +593,45 @@ pub fn predicted_bytes_read(fvs: &Fvs, plan: &RenderPlan) -> u64 {
 
 #[cfg(test)]
 mod tests;
+
+/// fv-render's single frame on several ranks: [`render::dist::render_frame`] of the batch's one frame; rank 0
+/// writes it (and pastes it into the contact sheet, if any) and reports.
+pub fn render_batch_frame(comm: &crate::dist::Comm, batch: &Batch, mut sheet: Option<&mut Planes>) -> Result<()> {
+    let t = std::time::Instant::now();
+    let plan = &batch.plans[0];
+    // A transfer-function file one rank cannot read ends every rank here.
+    let look = comm.check(batch.appearance(0))?;
+    let scratch = batch.config.settings.scratch.clone().unwrap_or_else(std::env::temp_dir);
+    let input = match &batch.source {
+        Source::File(f) => render::Input::File { fvs: f, scratch: &scratch },
+        Source::Field(field) => render::Input::Field { field: field.as_ref(), range: batch.value_range },
+    };
+    let quiet = batch.config.quiet;
+    let rep = render::dist::render_frame(comm, plan, input, &look, quiet, &mut |img| {
+        batch.write(0, &img)?;
+        match sheet.as_mut() {
+            Some(s) => batch.paste(s, 0, &img),
+            None => Ok(()),
+        }
+    })?;
+    if comm.is_root() && !quiet {
+        let f = &batch.config.frames[0];
+        let rows: Vec<String> = rep.rows.iter().map(|r| format!("{}..{}", r.start, r.end)).collect();
+        eprintln!(
+            "fv-render: {} ({}x{}) on {} ranks ({}) by accumulator rows [{}], rank 0: K stage {:.3}s, slices {:.3}s; \
+             {} sent by all ranks (predicted {}); {:.3}s",
+            f.output.as_ref().map(|o| o.display().to_string()).unwrap_or_else(|| format!("frame {}", f.name)),
+            plan.width(),
+            plan.height(),
+            comm.size(),
+            comm.transport_name(),
+            rows.join(", "),
+            rep.report.seconds_k_stage,
+            rep.report.seconds_slices,
+            crate::util::format_bytes(rep.bytes_sent.iter().sum()),
+            crate::util::format_bytes(rep.bytes_predicted),
+            t.elapsed().as_secs_f64()
+        );
+    }
+    Ok(())
+}

@@ -51,7 +51,7 @@ fn run(comm: &fv::dist::Comm) -> Result<()> {
     // One frame on several ranks: each renders its rows of it (fv::render::dist); rank 0 writes.
     let one_frame = batch.len() == 1 && comm.size() > 1;
     if one_frame {
-        fv::render::dist::render_batch_frame(comm, &batch, sheet.as_mut())?;
+        fv::batch::render_batch_frame(comm, &batch, sheet.as_mut())?;
     }
     // Whole frames per rank; rank 0 writes every output in frame order.
     fv::dist::for_each_frame(

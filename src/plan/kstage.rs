@@ -156,7 +156,7 @@ impl KStage {
         let c = 8u64;
         if let Some(l) = &self.lod {
             // the gathered band, and the box read into before gathering (at most as large)
-            return 2 * c * l.box_samples(self, band);
+            return 2 * c * l.box_samples(self.perm(), self.h_i, self.n_j, band);
         }
         match self.axis() {
             2 => bytes(&[half[0] as u64, band as u64, half[2] as u64, c]),
@@ -197,7 +197,11 @@ impl KStage {
     ) -> Vec<(BoxPart, [usize; 3], [usize; 3])> {
         let [hx, ny, nz] = half;
         if let Some(l) = &self.lod {
-            return l.band_boxes(self, j0, j1).into_iter().map(|(lo, hi)| (BoxPart::Direct, lo, hi)).collect();
+            return l
+                .band_boxes(self.axis(), self.h_i, j0, j1)
+                .into_iter()
+                .map(|(lo, hi)| (BoxPart::Direct, lo, hi))
+                .collect();
         }
         match self.axis() {
             2 => vec![(BoxPart::Direct, [0, j0, 0], [hx, j1, nz])],

@@ -29,7 +29,6 @@
 //! perspective camera (its pixel footprint changes with depth), for spatial resamplers and for
 //! exact functions (`--analytic`).
 
-use super::kstage::KStage;
 use crate::factor::StoredGeom;
 use crate::spectral::next_smooth;
 use crate::{Error, Result};
@@ -192,18 +191,20 @@ impl Lod {
     }
 
     /// The stored index sets per world axis (ascending, unique) the K stage reads for the coarse
-    /// J rows `j0..j1` of `ks`: the kept x bins, the stored rows of the band (K = x: with the
-    /// Hermitian partners of the I bins and of the band's rows) and the kept bins along K.
-    pub fn band_sets(&self, ks: &KStage, j0: usize, j1: usize) -> [Vec<usize>; 3] {
+    /// J rows `j0..j1` of a K stage along world axis `k_axis` with `h_i` half-spectrum I bins: the
+    /// kept x bins, the stored rows of the band (K = x: with the Hermitian partners of the I bins
+    /// and of the band's rows) and the kept bins along K. (It takes numbers, not the K-stage
+    /// recipe, so that the recipe can hold a level without a cycle.)
+    pub fn band_sets(&self, k_axis: usize, h_i: usize, j0: usize, j1: usize) -> [Vec<usize>; 3] {
         let [nx, ny, nz] = self.dims;
         let hx = nx / 2 + 1;
         let x: Vec<usize> = (0..self.half_len(hx)).collect();
         let rows = |a: usize| -> Vec<usize> { (j0..j1).filter_map(|j| self.stored_bin(a, j)).collect() };
-        let mut s = match ks.axis() {
+        let mut s = match k_axis {
             2 => [x, rows(1), self.full_bins(2)],
             1 => [x, self.full_bins(1), rows(2)],
             _ => {
-                let mut y: Vec<usize> = (0..ks.h_i()).filter_map(|p| self.stored_bin_half(1, p)).collect();
+                let mut y: Vec<usize> = (0..h_i).filter_map(|p| self.stored_bin_half(1, p)).collect();
                 let my: Vec<usize> = y.iter().map(|&p| (ny - p) % ny).collect();
                 y.extend(my);
                 let mut z = rows(2);
@@ -222,8 +223,8 @@ impl Lod {
     /// The boxes `[lo, hi)` of the half-spectrum the K stage reads for coarse J rows `j0..j1`: the
     /// product of the runs of [`band_sets`](Self::band_sets), in the order it reads them (z runs
     /// outer, y runs inner).
-    pub fn band_boxes(&self, ks: &KStage, j0: usize, j1: usize) -> Vec<([usize; 3], [usize; 3])> {
-        let s = self.band_sets(ks, j0, j1);
+    pub fn band_boxes(&self, k_axis: usize, h_i: usize, j0: usize, j1: usize) -> Vec<([usize; 3], [usize; 3])> {
+        let s = self.band_sets(k_axis, h_i, j0, j1);
         let mut v = Vec::new();
         if s.iter().any(|a| a.is_empty()) {
             return v;
@@ -238,14 +239,15 @@ impl Lod {
     }
 
     /// Samples of the gathered box of a band of at most `band` coarse J rows (an upper bound
-    /// over all bands: the dense array the K stage gathers the band into).
-    pub fn box_samples(&self, ks: &KStage, band: usize) -> u64 {
-        let b = band.min(ks.n_j());
-        let s = self.band_sets(ks, 0, ks.n_j());
+    /// over all bands: the dense array the K stage gathers the band into); `perm` = the K stage's
+    /// (I, J, K) world axes, `n_j` its J rows.
+    pub fn box_samples(&self, perm: [usize; 3], h_i: usize, n_j: usize, band: usize) -> u64 {
+        let (k_axis, j_axis) = (perm[2], perm[1]);
+        let b = band.min(n_j);
+        let s = self.band_sets(k_axis, h_i, 0, n_j);
         // J is the one axis a band restricts (K = x: the band's rows and their partners)
-        let j_axis = ks.perm()[1];
         let mut n = [s[0].len() as u64, s[1].len() as u64, s[2].len() as u64];
-        let per = if ks.axis() == 0 { 2 * b } else { b } as u64;
+        let per = if k_axis == 0 { 2 * b } else { b } as u64;
         n[j_axis] = n[j_axis].min(per);
         n.iter().product()
     }

@@ -100,6 +100,15 @@ impl Coverage {
         let last = row.iter().rposition(|&d| d == 0).unwrap_or(first);
         Some(a + first..a + last + 1)
     }
+    /// Marks every row (of `h` rows) outside `rows` finished: a rank of a distributed frame
+    /// composites its rows only (`render::dist`).
+    pub fn keep_rows(&mut self, h: usize, rows: Range<usize>) {
+        let (a, b) = (rows.start.min(h), rows.end.min(h));
+        self.rows_mut(0..a).fill(1);
+        self.shrink(0..a);
+        self.rows_mut(b..h).fill(1);
+        self.shrink(b..h);
+    }
 
     /// Mutable rows of the mask, for the compositor.
     pub fn rows_mut(&mut self, rows: Range<usize>) -> &mut [u8] {

@@ -6,7 +6,7 @@
 //! **The split: rows of the accumulator image** (the picture itself for the exact image, the
 //! intermediate image for `--warp 4ef`). Rank q composites the contiguous rows [`row_split`]
 //! gives it, balanced by an estimate of each row's work; every other row is marked finished in its
-//! coverage ([`keep_rows`]). Each pixel is composited independently (its own ray, its own "over"
+//! coverage ([`Coverage::keep_rows`]). Each pixel is composited independently (its own ray, its own "over"
 //! sequence in the fixed groups of the slice stage, its own iso state and pending hit), and marking
 //! other pixels finished changes no computed value (the slice sources compute only the rows the
 //! coverage asks for, each bit-identical to an unmasked evaluation). So every pixel sees exactly the
@@ -33,12 +33,10 @@
 //! at that step with one message (rank 0 prints it, `Comm::fail`); rank 0 writes only after every
 //! rank composited, so a failed job writes nothing.
 
-use crate::batch::{Batch, Source};
 use crate::budget::{bytes, Phase};
 use crate::dist::{split, Comm};
 use crate::plan::kstage::KStage;
 use crate::plan::{ImageStage, RenderPlan};
-use crate::render::coverage::Coverage;
 use crate::render::film::Planes;
 use crate::render::slicestore::SliceStore;
 use crate::render::{self, kpencil, Appearance, Input, RenderReport, Share};
@@ -63,15 +61,6 @@ pub struct FrameReport {
     pub bytes_sent: Vec<u64>,
     /// What [`predicted_bytes`] says they add up to.
     pub bytes_predicted: u64,
-}
-
-/// Marks every row of `cov` (of `h` rows) outside `rows` finished: a rank composites its rows only.
-pub fn keep_rows(cov: &mut Coverage, h: usize, rows: Range<usize>) {
-    let (a, b) = (rows.start.min(h), rows.end.min(h));
-    cov.rows_mut(0..a).fill(1);
-    cov.shrink(0..a);
-    cov.rows_mut(b..h).fill(1);
-    cov.shrink(b..h);
 }
 
 /// The accumulator rows of each of `p` ranks: contiguous, in rank order, covering every row,
@@ -467,46 +456,4 @@ pub fn render_frame(
         rows,
         bytes_sent,
     })
-}
-
-/// fv-render's single frame on several ranks: [`render_frame`] of the batch's one frame; rank 0
-/// writes it (and pastes it into the contact sheet, if any) and reports.
-pub fn render_batch_frame(comm: &Comm, batch: &Batch, mut sheet: Option<&mut Planes>) -> Result<()> {
-    let t = std::time::Instant::now();
-    let plan = &batch.plans[0];
-    // A transfer-function file one rank cannot read ends every rank here.
-    let look = comm.check(batch.appearance(0))?;
-    let scratch = batch.config.settings.scratch.clone().unwrap_or_else(std::env::temp_dir);
-    let input = match &batch.source {
-        Source::File(f) => Input::File { fvs: f, scratch: &scratch },
-        Source::Field(field) => Input::Field { field: field.as_ref(), range: batch.value_range },
-    };
-    let quiet = batch.config.quiet;
-    let rep = render_frame(comm, plan, input, &look, quiet, &mut |img| {
-        batch.write(0, &img)?;
-        match sheet.as_mut() {
-            Some(s) => batch.paste(s, 0, &img),
-            None => Ok(()),
-        }
-    })?;
-    if comm.is_root() && !quiet {
-        let f = &batch.config.frames[0];
-        let rows: Vec<String> = rep.rows.iter().map(|r| format!("{}..{}", r.start, r.end)).collect();
-        eprintln!(
-            "fv-render: {} ({}x{}) on {} ranks ({}) by accumulator rows [{}], rank 0: K stage {:.3}s, slices {:.3}s; \
-             {} sent by all ranks (predicted {}); {:.3}s",
-            f.output.as_ref().map(|o| o.display().to_string()).unwrap_or_else(|| format!("frame {}", f.name)),
-            plan.width(),
-            plan.height(),
-            comm.size(),
-            comm.transport_name(),
-            rows.join(", "),
-            rep.report.seconds_k_stage,
-            rep.report.seconds_slices,
-            crate::util::format_bytes(rep.bytes_sent.iter().sum()),
-            crate::util::format_bytes(rep.bytes_predicted),
-            t.elapsed().as_secs_f64()
-        );
-    }
-    Ok(())
 }

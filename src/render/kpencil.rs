@@ -10,7 +10,7 @@
 
 use crate::plan::kstage::{mirror_rows, mirror_y0, BoxPart, KStage};
 use crate::render::slicestore::SliceStore;
-use crate::spectral::{axis_map_full, deriv_factor, MapEntry};
+use crate::spectral::{axis_map_full, deriv_factor, pencil_transform, MapEntry};
 use crate::store::Fvs;
 use crate::{interrupt, Result, C32};
 use rayon::prelude::*;
@@ -18,31 +18,6 @@ use rustfft::{Fft, FftPlanner};
 use std::sync::Arc;
 
 const ZERO: C32 = C32 { re: 0.0, im: 0.0 };
-
-/// One K pencil: the resampling rule `map` (N_K → K′) into `dens` and, when `der` is given, with the
-/// derivative factors `dfac` into `der`, each followed by the inverse FFT of length K′ (`ifft`).
-pub fn pencil_transform(
-    map: &[MapEntry],
-    dfac: &[C32],
-    pencil: &[C32],
-    dens: &mut [C32],
-    der: Option<&mut [C32]>,
-    ifft: &dyn Fft<f32>,
-    scratch: &mut [C32],
-) {
-    dens.fill(ZERO);
-    for e in map {
-        dens[e.dst] += pencil[e.src] * e.w;
-    }
-    if let Some(der) = der {
-        der.fill(ZERO);
-        for (e, f) in map.iter().zip(dfac) {
-            der[e.dst] += pencil[e.src] * *f * e.w;
-        }
-        ifft.process_with_scratch(der, scratch);
-    }
-    ifft.process_with_scratch(dens, scratch);
-}
 
 /// Runs the K stage recipe `plan` into a new slice store.
 pub fn run(

@@ -10,8 +10,7 @@
 
 use crate::plan::kstage::KStage;
 use crate::plan::lod::{runs, Lod};
-use crate::render::kpencil::pencil_transform;
-use crate::spectral::{axis_map_full, deriv_factor, MapEntry};
+use crate::spectral::{axis_map_full, deriv_factor, pencil_transform, MapEntry};
 use crate::store::Fvs;
 use crate::{interrupt, Result, C32};
 use rayon::prelude::*;
@@ -103,7 +102,7 @@ pub fn run_rows(
         let j1 = (j0 + band).min(rows.end);
         let nb = j1 - j0;
         // Read the band's boxes and gather them into one dense array.
-        let sets = lod.band_sets(plan, j0, j1);
+        let sets = lod.band_sets(plan.axis(), plan.h_i(), j0, j1);
         g.yc.fill(ABSENT);
         g.zc.fill(ABSENT);
         g.lx = sets[0].len();

@@ -180,7 +180,7 @@ fn accumulate_in_pool(
         comp.new_image(w, h)
     } else {
         if let Some(s) = share {
-            dist::keep_rows(&mut cov, plan.target_size()[1], s.rows());
+            cov.keep_rows(plan.target_size()[1], s.rows());
         }
         match (input, plan.resampler()) {
             (Input::File { fvs, scratch }, Resampler::Fourier) => {

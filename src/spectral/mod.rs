@@ -165,6 +165,32 @@ pub fn apply_map(map: &[MapEntry], src: &[C32], f: impl Fn(i64) -> C64, dst: &mu
     }
 }
 
+/// One pencil along the viewing axis K (the K stage's unit of work, `render::kpencil` and
+/// `render::lodk`): the resampling rule `map` (N_K → K′) into `dens` and, when `der` is given, with the
+/// derivative factors `dfac` into `der`, each followed by the inverse FFT of length K′ (`ifft`).
+pub fn pencil_transform(
+    map: &[MapEntry],
+    dfac: &[C32],
+    pencil: &[C32],
+    dens: &mut [C32],
+    der: Option<&mut [C32]>,
+    ifft: &dyn rustfft::Fft<f32>,
+    scratch: &mut [C32],
+) {
+    dens.fill(C32::new(0.0, 0.0));
+    for e in map {
+        dens[e.dst] += pencil[e.src] * e.w;
+    }
+    if let Some(der) = der {
+        der.fill(C32::new(0.0, 0.0));
+        for (e, f) in map.iter().zip(dfac) {
+            der[e.dst] += pencil[e.src] * *f * e.w;
+        }
+        ifft.process_with_scratch(der, scratch);
+    }
+    ifft.process_with_scratch(dens, scratch);
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -227,6 +253,47 @@ mod tests {
                 .min_by_key(|&c| ((c as i64 - n as i64).abs(), std::cmp::Reverse(c)))
                 .unwrap();
             assert_eq!(nearest_smooth(n), best, "n={n}");
+        }
+    }
+
+    #[test]
+    fn pencil_transform_is_the_interpolant_and_its_derivative() {
+        // against the naive DFT and the direct interpolant sum: dens[t] = N·x(t·N/M), der[t] = N·x'(t·N/M)
+        for n in [1usize, 2, 3, 4, 5, 7, 8, 13] {
+            for m in [n, n + 1, 2 * n, 2 * n + 1, 17] {
+                if m < n {
+                    continue;
+                }
+                let x = rand_real(n, (7 * n + m) as u64);
+                let spec = naive::dft(&x.iter().map(|&v| C64::new(v, 0.0)).collect::<Vec<_>>());
+                let pencil: Vec<C32> = spec.iter().map(|c| C32::new(c.re as f32, c.im as f32)).collect();
+                let map = axis_map_full(n, m);
+                let dfac: Vec<C32> = map
+                    .iter()
+                    .map(|e| {
+                        let f = deriv_factor(e.k, n);
+                        C32::new(f.re as f32, f.im as f32)
+                    })
+                    .collect();
+                let ifft = rustfft::FftPlanner::new().plan_fft_inverse(m);
+                let mut scratch = vec![C32::new(0.0, 0.0); ifft.get_inplace_scratch_len()];
+                let (mut dens, mut der) = (vec![C32::new(0.0, 0.0); m], vec![C32::new(0.0, 0.0); m]);
+                pencil_transform(&map, &dfac, &pencil, &mut dens, Some(&mut der), &*ifft, &mut scratch);
+                for t in 0..m {
+                    let s = t as f64 * n as f64 / m as f64;
+                    let v = naive::interpolant(&spec, s) * n as f64;
+                    let d = naive::interpolant_deriv(&spec, s) * n as f64;
+                    let tol = 1e-5 * n as f64;
+                    assert!(
+                        (dens[t].re as f64 - v.re).abs() < tol && (dens[t].im as f64 - v.im).abs() < tol,
+                        "n={n} m={m} t={t}"
+                    );
+                    assert!(
+                        (der[t].re as f64 - d.re).abs() < tol * 7.0 && (der[t].im as f64 - d.im).abs() < tol * 7.0,
+                        "d n={n} m={m} t={t}"
+                    );
+                }
+            }
         }
     }
 

@@ -62,8 +62,9 @@ fn distributed_prep_is_byte_identical_for_any_rank_count() {
         ),
         ([1, 2, 5], PrepOptions { threads: 1, border: 0, ..Default::default() }),
         ([16, 16, 6], PrepOptions { threads: 2, compression: 3, tile: Some([3, 4, 2]), ..Default::default() }),
-        // The default is the slope fill; the zero border and the widest fill (taps of 3 planes per
-        // face, on the first and last ranks) too.
+        // The default is the predicting fill (made in space per plane, its mean summed from the
+        // filled planes); the zero border and the widest linear fill (taps of 3 planes per face, on
+        // the first and last ranks) too.
         ([13, 7, 11], PrepOptions { threads: 1, fill: BorderFill::Zero, border: 1, ..Default::default() }),
         (
             [9, 11, 10],

@@ -318,16 +318,24 @@ fn measure_rho_ml_faces() {
         (BorderFill::Slope, 16),
         (BorderFill::Curvature, 4),
         (BorderFill::Curvature, 8),
+        (BorderFill::Predict, 8),
+        (BorderFill::Predict, 10),
+        (BorderFill::Predict, 12),
     ] {
         let f = prep(&MarschnerLobb, &PrepOptions { fill, border, ..Default::default() }, &dir.path().join("m.fvs"));
         rows.push((format!("{} border {border}", fill.name()), f, 0));
     }
     for b in [4usize, 8, 16] {
-        let f = prep(&MarschnerLobbBeyond { b }, &PrepOptions::default(), &dir.path().join(format!("b{b}.fvs")));
+        let opts = PrepOptions { fill: BorderFill::Slope, border: 4, ..Default::default() };
+        let f = prep(&MarschnerLobbBeyond { b }, &opts, &dir.path().join(format!("b{b}.fvs")));
         rows.push((format!("rho_ml itself {b} beyond y, z faces, then slope border 4"), f, b));
     }
+    // FV_X="0 5 10": other y–z planes than x = 20 and 30.
+    let xs: Vec<f64> = std::env::var("FV_X")
+        .map(|v| v.split_whitespace().map(|x| x.parse().unwrap()).collect())
+        .unwrap_or(vec![20.0, 30.0]);
     for (name, f, at) in &rows {
-        for i in [20.0, 30.0] {
+        for &i in &xs {
             let ([ez, ey, ein], w) = face_errors_of(f, i, 4, *at);
             println!(
                 "| {name} | x = {i} | {ez:.4} | {ey:.4} (at y = {:.2}, z = {:.2}) | {ein:.4} | {:.1} |",
@@ -352,12 +360,31 @@ fn rho_ml_slice_zoom_near_its_faces() {
             "rho_ml y–z slice x = {i}, zoom 4: default fill z faces {ez:.4}, y faces {ey:.4}, interior {ein:.4}; \
              zero border {ez0:.4}, {ey0:.4}, {ein0:.4}"
         );
-        // The z seam (a jump of 0.8 with the zero border) is gone: near the z faces the error is that
-        // of the interior. (Near the y faces of these slices ρ_ml oscillates at 0.47 cycles/voxel,
-        // just under Nyquist: there no fill brings the error to the interior's, see
-        // docs/BENCHMARKS.md "Border fills".)
+        // The issue's criterion on both planes: within 3 samples of a face (z: ρ_ml's seam, a jump
+        // of 0.8 with the zero border; y: ρ_ml's chirp at up to 0.47 cycles/voxel, which the
+        // default continues by each line's predictor) at most twice the interior's error.
         assert!(ez <= 2.0 * ein, "x = {i}: z faces {ez} vs interior {ein}");
+        assert!(ey <= 2.0 * ein, "x = {i}: y faces {ey} vs interior {ein}");
         assert!(ez0 > 2.0 * ein0 && ez0 > 5.0 * ez, "the zero border's seam dominates: {ez0} vs {ein0}, {ez}");
+    }
+    // Every y–z plane x = 0…40: the largest error within 3 samples of a face, over all planes, is at
+    // most twice the largest interior error (measured 1.3×; the slope fill's 2.4×). Plane by plane
+    // the ratio exceeds 2 on a few planes (docs/BENCHMARKS.md "Border fills"), where the interior
+    // error is small; the face errors there stay below the largest interior error.
+    let (mut face, mut inner) = (0f64, 0f64);
+    let mut over = Vec::new();
+    for x in 0..=40 {
+        let [ez, ey, ein] = face_errors(&fvs, x as f64, 4);
+        face = face.max(ez).max(ey);
+        inner = inner.max(ein);
+        if ez.max(ey) > 2.0 * ein {
+            over.push((x, ez.max(ey), ein));
+        }
+    }
+    eprintln!("rho_ml every y–z plane: face max {face:.4}, interior max {inner:.4}; planes over 2×: {over:?}");
+    assert!(face <= 2.0 * inner, "face max {face} vs interior max {inner}");
+    for &(x, f, _) in &over {
+        assert!(f <= inner, "x = {x}: face error {f} above the largest interior error {inner}");
     }
 }
 
@@ -446,5 +473,283 @@ fn measure_fills() {
                 );
             }
         }
+    }
+}
+
+// ---- Measurement: the predictor's order, fit length and continuation chosen by simulation ----
+// (`measure_predict_sim`): each line of ρ_ml continued in the test by a predictor (Burg's, the
+// forward–backward least-squares one, or that one with the library's bound), then prepared with the
+// slope fill, and the face errors of every y–z plane printed.
+
+fn sim_burg(x: &[f64], p: usize) -> Vec<f64> {
+    let n = x.len();
+    let (mut f, mut b) = (x.to_vec(), x.to_vec());
+    let mut a = vec![1.0];
+    for m in 0..p.min(n.saturating_sub(1)) {
+        let (mut num, mut den) = (0.0, 0.0);
+        for i in m + 1..n {
+            num += f[i] * b[i - 1];
+            den += f[i] * f[i] + b[i - 1] * b[i - 1];
+        }
+        if den <= 1e-300 {
+            break;
+        }
+        let k = -2.0 * num / den;
+        for i in (m + 1..n).rev() {
+            let fi = f[i] + k * b[i - 1];
+            let bi = b[i - 1] + k * f[i];
+            f[i] = fi;
+            b[i] = bi;
+        }
+        let mut na = a.clone();
+        na.push(0.0);
+        for j in 1..=m + 1 {
+            na[j] = a.get(j).copied().unwrap_or(0.0) + k * a[m + 1 - j];
+        }
+        a = na;
+    }
+    a[1..].to_vec()
+}
+
+fn sim_fbls(x: &[f64], p: usize) -> Vec<f64> {
+    let n = x.len();
+    let mut m = vec![vec![0.0; p + 1]; p];
+    for i in 1..=p {
+        for j in 0..=p {
+            let mut s = 0.0;
+            for t in p..n {
+                s += x[t - i] * x[t - j] + x[t - p + i] * x[t - p + j];
+            }
+            if j == 0 {
+                m[i - 1][p] = -s;
+            } else {
+                m[i - 1][j - 1] = s;
+            }
+        }
+    }
+    for c in 0..p {
+        let piv = (c..p).max_by(|&a, &b| m[a][c].abs().total_cmp(&m[b][c].abs())).unwrap();
+        m.swap(c, piv);
+        let d = m[c][c];
+        if d.abs() < 1e-300 {
+            return vec![0.0; p];
+        }
+        for r in 0..p {
+            if r != c {
+                let f = m[r][c] / d;
+                for k in c..=p {
+                    m[r][k] -= f * m[c][k];
+                }
+            }
+        }
+    }
+    (0..p).map(|i| m[i][p] / m[i][i]).collect()
+}
+
+/// e samples continuing `x` beyond its end: the last `l` samples minus the face value, AR(p).
+fn sim_extend(x: &[f64], p: usize, l: usize, e: usize, meth: u8) -> Vec<f64> {
+    let n = x.len();
+    let l = l.min(n);
+    let seg = &x[n - l..];
+    let c = seg[l - 1];
+    let s: Vec<f64> = seg.iter().map(|v| v - c).collect();
+    let p = p.min(l.saturating_sub(1) / 2);
+    let run = |a: &[f64]| {
+        let mut h = s.clone();
+        for _ in 0..e {
+            let m = h.len();
+            let v: f64 = -a.iter().enumerate().map(|(j, aj)| aj * h[m - 1 - j]).sum::<f64>();
+            h.push(v);
+        }
+        h
+    };
+    let mut h = run(&if meth == 0 { sim_burg(&s, p) } else { sim_fbls(&s, p) });
+    let big = s.iter().fold(0f64, |m, v| m.max(v.abs()));
+    if meth == 2 && h[l..].iter().any(|v| v.abs() > 1.5 * big) {
+        h = run(&sim_burg(&s, p));
+    }
+    h[l..].iter().map(|v| v + c).collect()
+}
+
+/// The line continued e samples on both sides; with `blend`, instead one period: x then a gap of
+/// e samples, the C^∞ blend of the two faces' continuations.
+fn sim_line(x: &[f64], p: usize, l: usize, e: usize, meth: u8, blend: bool) -> Vec<f64> {
+    let hi = sim_extend(x, p, l, e, meth);
+    let rev: Vec<f64> = x.iter().rev().copied().collect();
+    let lo = sim_extend(&rev, p, l, e, meth);
+    if blend {
+        let mut out = x.to_vec();
+        for t in 1..=e {
+            let s = fv::prep::fill::smooth_step(t as f64 / (e + 1) as f64);
+            out.push((1.0 - s) * hi[t - 1] + s * lo[e - t]);
+        }
+        return out;
+    }
+    lo.iter().rev().chain(x).chain(&hi).copied().collect()
+}
+
+struct Grid {
+    dims: [usize; 3],
+    v: Vec<f64>,
+}
+
+impl Field for Grid {
+    fn dims(&self) -> [usize; 3] {
+        self.dims
+    }
+    fn spacing(&self) -> [f64; 3] {
+        [0.05; 3]
+    }
+    fn value(&self, p: [f64; 3]) -> f64 {
+        let i = p.map(|c| c.round() as usize);
+        self.v[i[0] + self.dims[0] * (i[1] + self.dims[1] * i[2])]
+    }
+    fn gradient(&self, _: [f64; 3]) -> [f64; 3] {
+        [0.0; 3]
+    }
+}
+
+/// ρ_ml continued along the axes `axes` (in that order) by `sim_line`.
+fn sim_grid(axes: &[usize], p: usize, l: usize, e: usize, meth: u8, blend: bool) -> Grid {
+    let o = MarschnerLobb::DIMS;
+    let mut g = Grid { dims: o, v: Vec::new() };
+    for z in 0..o[2] {
+        for y in 0..o[1] {
+            for x in 0..o[0] {
+                g.v.push(MarschnerLobb.value([x as f64, y as f64, z as f64]));
+            }
+        }
+    }
+    for &a in axes {
+        let d = g.dims;
+        let mut nd = d;
+        nd[a] += if blend { e } else { 2 * e };
+        let mut nv = vec![0.0; nd.iter().product()];
+        let (u, w) = ([1, 0, 0][a], [2, 2, 1][a]);
+        for j in 0..d[w] {
+            for i in 0..d[u] {
+                let at = |k: usize, dd: [usize; 3]| {
+                    let mut c = [0; 3];
+                    c[a] = k;
+                    c[u] = i;
+                    c[w] = j;
+                    c[0] + dd[0] * (c[1] + dd[1] * c[2])
+                };
+                let line: Vec<f64> = (0..d[a]).map(|k| g.v[at(k, d)]).collect();
+                for (k, v) in sim_line(&line, p, l, e, meth, blend).into_iter().enumerate() {
+                    nv[at(k, nd)] = v;
+                }
+            }
+        }
+        g = Grid { dims: nd, v: nv };
+    }
+    g
+}
+
+/// Measurement (not a check). `FV_SIM="meth p l e axes [b|e] [border]"`, cases separated by commas:
+/// meth 0 Burg, 1 forward–backward least squares, 2 the latter bounded (Burg if its continuation
+/// leaves 1.5× the fitted deviations), 9 ρ_ml itself; order p, fit length l, e samples beyond each
+/// face along `axes` (e.g. "yz"); `b`: instead the whole gap of e as the C^∞ blend of the two
+/// continuations (prepared with `--border 0`); then the slope fill with `border` (default 4).
+/// `FV_SIM_X="0 1 2 …"`: the planes.
+/// `FV_SIM="2 3 7 4 y e 4" cargo test --release --test prep_border_fill -- --ignored measure_predict_sim --nocapture`
+#[test]
+#[ignore = "measurement for docs/BENCHMARKS.md, prints a table"]
+fn measure_predict_sim() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = std::env::var("FV_SIM").unwrap_or("0 4 12 4 yz".into());
+    for case in spec.split(',') {
+        let w: Vec<&str> = case.split_whitespace().collect();
+        let (meth, p, l, e): (u8, usize, usize, usize) =
+            (w[0].parse().unwrap(), w[1].parse().unwrap(), w[2].parse().unwrap(), w[3].parse().unwrap());
+        let axes: Vec<usize> = w[4].chars().map(|c| (c as u8 - b'x') as usize).collect();
+        let blend = w.get(5) == Some(&"b");
+        let g = if meth == 9 {
+            let m = MarschnerLobbBeyond { b: e };
+            let d = m.dims();
+            let mut v = Vec::new();
+            for z in 0..d[2] {
+                for y in 0..d[1] {
+                    for x in 0..d[0] {
+                        v.push(m.value([x as f64, y as f64, z as f64]));
+                    }
+                }
+            }
+            Grid { dims: d, v }
+        } else {
+            sim_grid(&axes, p, l, e, meth, blend)
+        };
+        let border = w.get(6).map(|b| b.parse().unwrap()).unwrap_or(4);
+        let opts = if blend {
+            PrepOptions { border: 0, fill: BorderFill::Slope, ..Default::default() }
+        } else {
+            PrepOptions { border, fill: BorderFill::Slope, ..Default::default() }
+        };
+        let f = prep(&g, &opts, &dir.path().join("s.fvs"));
+        assert!(!blend || f.header().dims[1..] == g.dims[1..], "{:?} {:?}", f.header().dims, g.dims);
+        let e = if blend { 0 } else { e };
+        let xo = if axes.contains(&0) { e } else { 0 };
+        let (ye, ze) = (if axes.contains(&1) { e } else { 0 }, if axes.contains(&2) { e } else { 0 });
+        let xs: Vec<f64> = std::env::var("FV_SIM_X")
+            .map(|v| v.split_whitespace().map(|x| x.parse().unwrap()).collect())
+            .unwrap_or(vec![20.0, 30.0, 10.0, 35.0, 38.0]);
+        for &i in &xs {
+            let o = MarschnerLobb::DIMS;
+            let (mj, mk, v) = yz_slice_of(&f, i, 4, o, [xo, ye, ze]);
+            let (mut ez, mut ey, mut ein) = (0f64, 0f64, 0f64);
+            for k in 0..mk {
+                for j in 0..mj {
+                    let (y, z) = (j as f64 / 4.0, k as f64 / 4.0);
+                    let er = (v[k * mj + j] - MarschnerLobb.value([i, y, z])).abs();
+                    assert!(er.is_finite());
+                    let nz = z <= 3.0 || z >= 37.0;
+                    let ny = y <= 3.0 || y >= 37.0;
+                    match (nz, ny) {
+                        (true, false) => ez = ez.max(er),
+                        (_, true) => ey = ey.max(er),
+                        _ => ein = ein.max(er),
+                    }
+                }
+            }
+            println!(
+                "{case} | x = {i} | z {ez:.4} | y {ey:.4} | in {ein:.4} | y/in {:.2} z/in {:.2}",
+                ey / ein,
+                ez / ein
+            );
+        }
+    }
+}
+
+/// Measurement (not a check): the fills on white noise (σ = 1) and on a constant plus noise, per
+/// line of 64 samples in a period of 80 (border 8): RMS and largest |value − face mean| of the gap
+/// samples, over 20000 lines.
+/// `cargo test --release --test prep_border_fill -- --ignored measure_noise_gain --nocapture`
+#[test]
+#[ignore = "measurement for docs/BENCHMARKS.md, prints a table"]
+fn measure_noise_gain() {
+    let (n, off, len) = (64usize, 8usize, 80usize);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    for (name, f) in [
+        ("slope", fv::prep::AxisFill::new(BorderFill::Slope, n, off, len)),
+        ("curvature", fv::prep::AxisFill::new(BorderFill::Curvature, n, off, len)),
+        ("predict", fv::prep::AxisFill::predicted(n, off, len)),
+    ] {
+        let (mut s2, mut worst, mut count) = (0f64, 0f64, 0usize);
+        for _ in 0..20000 {
+            let mut buf = vec![0f32; len];
+            for v in &mut buf[off..off + n] {
+                let (u1, u2): (f64, f64) = (rng.gen_range(1e-12..1.0), rng.gen_range(0.0..1.0));
+                *v = ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32;
+            }
+            f.apply_lines(&mut buf, 1);
+            for (i, &v) in buf.iter().enumerate() {
+                if i < off || i >= off + n {
+                    s2 += (v as f64).powi(2);
+                    worst = worst.max((v as f64).abs());
+                    count += 1;
+                }
+            }
+        }
+        println!("| {name} | {:.2} | {worst:.1} |", (s2 / count as f64).sqrt());
     }
 }

@@ -61,10 +61,11 @@ fn plan_sizes_and_budget_error() {
     assert_eq!(plan.half, [25, 48, 84]);
     assert_eq!(plan.border, [1, 1, 1]);
     assert_eq!(plan.slab_planes, 84, "a 1G budget holds the whole volume per slab");
-    // The default: a smooth fill over a border of 4 (gaps of at least 8).
+    // The default: the predicting fill over a border of 8 (gaps of at least 16: 4 continued
+    // samples beyond each face, 8 to close).
     let d = PrepPlan::new(&meta, &PrepOptions::default()).unwrap();
-    assert_eq!((d.fill, d.border), (prep::DEFAULT_FILL, [4, 4, 4]));
-    assert!(d.dims.iter().zip(&meta.dims).all(|(&n, &o)| n >= o + 8 && fv::spectral::is_smooth(n)), "{d}");
+    assert_eq!((d.fill, d.border), (prep::DEFAULT_FILL, [8, 8, 8]));
+    assert!(d.dims.iter().zip(&meta.dims).all(|(&n, &o)| n >= o + 16 && fv::spectral::is_smooth(n)), "{d}");
     let p0 = PrepPlan::new(&meta, &PrepOptions { border: 0, ..Default::default() }).unwrap();
     assert_eq!(p0.dims, [42, 42, 80]);
     // Axes of 1 and 2 voxels become 3 even without a border.

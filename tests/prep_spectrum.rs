@@ -43,6 +43,30 @@ fn continue_face(f: &[f64], q: usize, t: f64) -> f64 {
     v
 }
 
+/// [`fill_line`] of an axis (0 = x, 1 = y, 2 = z): `predict` on x and y continues the line by
+/// `fv::prep::fill::continue_face` (the predictor, tested against mathematics in its unit tests)
+/// e = min(4, (G − 8)/2, border) samples beyond each face, stored as f32, then fills the rest as
+/// `slope` of the continued line; on z it is `slope`.
+fn fill_axis(x: &[f64], off: usize, len: usize, fill: BorderFill, axis: usize) -> Vec<f64> {
+    use fv::prep::fill::{continue_face, PREDICT_CLOSURE, PREDICT_EXTEND, PREDICT_FIT, PREDICT_ORDER};
+    if fill != BorderFill::Predict {
+        return fill_line(x, off, len, fill);
+    }
+    let n = x.len();
+    let e = PREDICT_EXTEND.min((len - n).saturating_sub(PREDICT_CLOSURE) / 2).min(off).min(len - off - n);
+    if axis == 2 || e == 0 {
+        return fill_line(x, off, len, BorderFill::Slope);
+    }
+    let l = PREDICT_FIT.min(n);
+    let (mut hi, mut lo) = (vec![0.0; e], vec![0.0; e]);
+    continue_face(&x[n - l..], PREDICT_ORDER, &mut hi);
+    let rev: Vec<f64> = x[..l].iter().rev().copied().collect();
+    continue_face(&rev, PREDICT_ORDER, &mut lo);
+    let f32r = |v: &f64| *v as f32 as f64;
+    let ext: Vec<f64> = lo.iter().rev().map(f32r).chain(x.iter().copied()).chain(hi.iter().map(f32r)).collect();
+    fill_line(&ext, off - e, len, BorderFill::Slope)
+}
+
 /// One stored line of length `len` with the input `x` at `off` and the gap filled by definition:
 /// gap sample t (1..=G after the last input sample, G = len − n) is (1 − S)·(high face continued by
 /// t) + S·(low face continued by G + 1 − t), S = step(t / (G + 1)); zeros for the zero fill.
@@ -65,6 +89,17 @@ fn fill_line(x: &[f64], off: usize, len: usize, fill: BorderFill) -> Vec<f64> {
     out
 }
 
+/// A filled sample as the next axis's fill reads it: `predict` fills in space and stores the x- and
+/// y-filled planes as f32 before the next axis is filled (its predictor sees those values); the
+/// linear fills are exact in f64 here.
+fn stored(v: f64, fill: BorderFill) -> f64 {
+    if fill == BorderFill::Predict {
+        v as f32 as f64
+    } else {
+        v
+    }
+}
+
 /// The stored (bordered, padded, filled) volume of the plan in f64, x fastest: the input placed at
 /// the border offset, then the gap of every line filled along x, then y, then z.
 fn padded(plan: &PrepPlan, data: &[f32]) -> Vec<f64> {
@@ -76,23 +111,23 @@ fn padded(plan: &PrepPlan, data: &[f32]) -> Vec<f64> {
     for z in 0..o[2] {
         for y in 0..o[1] {
             let row: Vec<f64> = (0..o[0]).map(|x| data[x + o[0] * (y + o[1] * z)] as f64).collect();
-            for (x, val) in fill_line(&row, b[0], d[0], plan.fill).into_iter().enumerate() {
-                v[idx(x, y + b[1], z + b[2])] = val;
+            for (x, val) in fill_axis(&row, b[0], d[0], plan.fill, 0).into_iter().enumerate() {
+                v[idx(x, y + b[1], z + b[2])] = stored(val, plan.fill);
             }
         }
     }
     for z in b[2]..b[2] + o[2] {
         for x in 0..d[0] {
             let line: Vec<f64> = (b[1]..b[1] + o[1]).map(|y| v[idx(x, y, z)]).collect();
-            for (y, val) in fill_line(&line, b[1], d[1], plan.fill).into_iter().enumerate() {
-                v[idx(x, y, z)] = val;
+            for (y, val) in fill_axis(&line, b[1], d[1], plan.fill, 1).into_iter().enumerate() {
+                v[idx(x, y, z)] = stored(val, plan.fill);
             }
         }
     }
     for y in 0..d[1] {
         for x in 0..d[0] {
             let line: Vec<f64> = (b[2]..b[2] + o[2]).map(|z| v[idx(x, y, z)]).collect();
-            for (z, val) in fill_line(&line, b[2], d[2], plan.fill).into_iter().enumerate() {
+            for (z, val) in fill_axis(&line, b[2], d[2], plan.fill, 2).into_iter().enumerate() {
                 v[idx(x, y, z)] = val;
             }
         }
@@ -249,6 +284,10 @@ fn every_fill_matches_its_definition_all_sizes() {
             for (border, window) in [(1, Window::None), (3, Window::Hamming), (4, Window::None)] {
                 run_case(dims, border, fill, window, None, 300 + i as u64);
             }
+        }
+        // `predict` continues lines only where the gap leaves 8 to close: its default border 8.
+        for window in [Window::None, Window::Hann] {
+            run_case(dims, 8, BorderFill::Predict, window, None, 400 + i as u64);
         }
     }
 }

@@ -61,14 +61,16 @@ struct Cli {
     /// Raw input: bytes to skip at the start of the file
     #[arg(long, value_name = "N", default_value_t = 0)]
     raw_header_bytes: u64,
-    /// Border added on every side of every axis (voxels; default 4 with a smooth fill, 1 with
-    /// zero). The stored length may be longer where that FFT length is faster
+    /// Border added on every side of every axis (voxels; default 8 with predict, 4 with the other
+    /// smooth fills, 1 with zero). The stored length may be longer where that FFT length is faster
     #[arg(long, value_name = "N")]
     border: Option<usize>,
     /// What the border holds: zero (the thesis), or a C^∞ blend between the two opposite faces'
     /// continuations matching their values (blend), values and slopes (slope) or values, slopes and
-    /// curvatures (curvature), so that the periodic extension has no seam
-    #[arg(long, value_name = "zero|blend|slope|curvature", default_value = fv::prep::DEFAULT_FILL.name())]
+    /// curvatures (curvature), so that the periodic extension has no seam; or (predict) each x and y
+    /// line continued 4 samples beyond its faces by a linear predictor fitted to the line, then the
+    /// slope blend (z: slope)
+    #[arg(long, value_name = "zero|blend|slope|curvature|predict", default_value = fv::prep::DEFAULT_FILL.name())]
     border_fill: String,
     /// Frequency window
     #[arg(long, value_name = "none|hamming|hann", default_value = "none")]
@@ -163,7 +165,7 @@ fn config(cli: &Cli) -> Result<(RawOptions, PrepOptions)> {
         }
     }
     let fill = prep::BorderFill::from_name(&cli.border_fill).ok_or_else(|| {
-        Error::usage(format!("--border-fill '{}': expected zero, blend, slope or curvature", cli.border_fill))
+        Error::usage(format!("--border-fill '{}': expected zero, blend, slope, curvature or predict", cli.border_fill))
     })?;
     let opts = PrepOptions {
         border: cli.border.unwrap_or(prep::default_border(fill)),

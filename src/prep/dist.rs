@@ -70,7 +70,7 @@ impl DistPrepPlan {
             return Err(Error::usage(format!("rank {rank} of {ranks} ranks")));
         }
         let one = PrepPlan::new(meta, opts)?;
-        let [_, yo, zo] = one.dims_orig;
+        let [_, _, zo] = one.dims_orig;
         let [_, ny, nz] = one.dims;
         let plane_spec = (one.half[0] * ny * 8) as u64;
         let n_cols = one.tile_counts[0] * one.tile_counts[1];
@@ -90,7 +90,8 @@ impl DistPrepPlan {
         let most_scan = split(zo, ranks, 0).len() as u64;
         let s_bytes = Summary::bytes_for(one.dims, one.summary_brick);
         // Pass 0: own row sums, the one message being folded at rank 0, and a received summary.
-        let rows = most_scan * yo as u64 * 8;
+        // (With a fill made in space, `predict`, a plane's row sums are its ny stored rows.)
+        let rows = most_scan * ny as u64 * 8;
         let pass0 = one.mem_pass[0] + 2 * (rows + 24) + 2 * s_bytes;
         // Pass 1 with B_z planes: the one-process slab and per-thread buffers, the packed send
         // buffer (the slab's spectrum) and the received pieces (every rank's slab × own columns).

@@ -108,11 +108,20 @@ pub(crate) struct Pass1Bufs {
     rscratch: Vec<C32>,
     block: Vec<C32>,
     yscratch: Vec<C32>,
+    /// A fill made in space (`predict`): the input plane (non-finite voxels replaced) and the
+    /// filled stored plane; empty otherwise.
+    clean: Vec<f32>,
+    filled: Vec<f32>,
 }
 
 impl Pass1Bufs {
     pub fn new(ctx: &Ctx) -> Pass1Bufs {
+        let in_space = super::fills_in_space(ctx.plan);
+        let [xo, yo, _] = ctx.plan.dims_orig;
+        let [nx, ny, _] = ctx.plan.dims;
         Pass1Bufs {
+            clean: if in_space { vec![0f32; xo * yo] } else { Vec::new() },
+            filled: if in_space { vec![0f32; nx * ny] } else { Vec::new() },
             row: vec![0f32; ctx.plan.dims[0]],
             rscratch: ctx.r2c.make_scratch_vec(),
             block: vec![C32::new(0.0, 0.0); PENCIL_BLOCK * ctx.plan.dims[1]],
@@ -138,37 +147,56 @@ pub(crate) fn plane_spectrum(ctx: &Ctx, zs: usize, inp: &[f32], spec: &mut [C32]
         spec[0] = C32::new((-mean * (nx * ny) as f64) as f32, 0.0);
         return Ok(());
     }
-    for y in 0..ny {
-        let out = &mut spec[y * hx..(y + 1) * hx];
-        if y < b[1] || y >= b[1] + yo {
-            // Zero border: the constant −mean, only its DC bin is non-zero. A fill is made below
-            // from the input rows' spectra.
-            out.fill(C32::new(0.0, 0.0));
-            out[0] = C32::new((-mean * nx as f64) as f32, 0.0);
-            continue;
+    let finite = |v: f32, i: usize| -> Result<f32> {
+        if v.is_finite() {
+            Ok(v)
+        } else if plan.nonfinite == NonFinite::Zero {
+            Ok(0.0)
+        } else {
+            Err(Error::invalid(
+                &plan.source,
+                format!("non-finite voxel at ({}, {}, {}) appeared after pass 0", i % xo, i / xo, zs - b[2]),
+            ))
         }
-        let row = &mut bufs.row;
-        row.fill(mean32);
-        let src = &inp[(y - b[1]) * xo..(y - b[1] + 1) * xo];
-        for (x, &v) in src.iter().enumerate() {
-            let v = if v.is_finite() {
-                v
-            } else if plan.nonfinite == NonFinite::Zero {
-                0.0
-            } else {
-                return Err(Error::invalid(
-                    &plan.source,
-                    format!("non-finite voxel at ({x}, {}, {}) appeared after pass 0", y - b[1], zs - b[2]),
-                ));
-            };
-            row[b[0] + x] = (v as f64 - mean) as f32;
+    };
+    if super::fills_in_space(plan) {
+        // `predict`: the stored plane filled in space (the same function as pass 0, on the
+        // input's values), then each of its rows, mean-free, r2c.
+        for (i, (c, &v)) in bufs.clean.iter_mut().zip(inp.iter()).enumerate() {
+            *c = finite(v, i)?;
         }
-        // The fill is linear and keeps constants, so it commutes with the mean removal.
-        plan.axis_fill[0].apply(row, 1);
-        ctx.r2c.process_with_scratch(row, out, &mut bufs.rscratch).map_err(|e| fft_err(plan, e))?;
+        super::fill_plane(plan, &bufs.clean, &mut bufs.filled);
+        for y in 0..ny {
+            let row = &mut bufs.row;
+            for (r, &v) in row.iter_mut().zip(&bufs.filled[y * nx..(y + 1) * nx]) {
+                *r = (v as f64 - mean) as f32;
+            }
+            let out = &mut spec[y * hx..(y + 1) * hx];
+            ctx.r2c.process_with_scratch(row, out, &mut bufs.rscratch).map_err(|e| fft_err(plan, e))?;
+        }
+    } else {
+        for y in 0..ny {
+            let out = &mut spec[y * hx..(y + 1) * hx];
+            if y < b[1] || y >= b[1] + yo {
+                // Zero border: the constant −mean, only its DC bin is non-zero. A fill is made
+                // below from the input rows' spectra.
+                out.fill(C32::new(0.0, 0.0));
+                out[0] = C32::new((-mean * nx as f64) as f32, 0.0);
+                continue;
+            }
+            let row = &mut bufs.row;
+            row.fill(mean32);
+            let src = &inp[(y - b[1]) * xo..(y - b[1] + 1) * xo];
+            for (x, &v) in src.iter().enumerate() {
+                row[b[0] + x] = (finite(v, (y - b[1]) * xo + x)? as f64 - mean) as f32;
+            }
+            // The fill is linear and keeps constants, so it commutes with the mean removal.
+            plan.axis_fill[0].apply(row, 1);
+            ctx.r2c.process_with_scratch(row, out, &mut bufs.rscratch).map_err(|e| fft_err(plan, e))?;
+        }
+        // y border rows: weighted sums of the input rows' x-spectra (the fill is linear).
+        plan.axis_fill[1].apply(spec, hx);
     }
-    // y border rows: weighted sums of the input rows' x-spectra (the fill is linear).
-    plan.axis_fill[1].apply(spec, hx);
     // c2c along y on blocks of kx columns, then the x·y window.
     let mut k0 = 0;
     while k0 < hx {

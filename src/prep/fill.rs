@@ -16,6 +16,14 @@
 //! values, slopes and curvatures (C²). The interpolating polynomials reproduce constants and the
 //! blend is a partition of unity, so a constant input stays constant (and the mean removal commutes
 //! with the fill).
+//!
+//! `predict` first continues each x and y line by [`PREDICT_EXTEND`] samples beyond each face with a
+//! linear predictor fitted to that line ([`continue_face`]: an autoregressive model of order
+//! [`PREDICT_ORDER`] fitted by forward–backward least squares to the [`PREDICT_FIT`] samples nearest
+//! the face, minus the face value), then closes the rest of the gap with the `slope` blend of the
+//! continued line. The predictor depends on the line, so this is not linear: fv-prep applies it to
+//! the spatial rows and columns of each plane (pass 0 and pass 1), where whole x and y lines are at
+//! hand. Along z, whose lines pass 2 only sees as x·y spectra, `predict` is the `slope` blend.
 
 pub use crate::store::header::BorderFill;
 
@@ -47,6 +55,154 @@ fn lagrange_back(q: usize, t: f64) -> [f64; 3] {
         *wj = p;
     }
     w
+}
+
+/// Order of the autoregressive predictor of `predict` (docs/BENCHMARKS.md, "Border fills").
+pub const PREDICT_ORDER: usize = 3;
+/// Samples nearest a face that the predictor is fitted to.
+pub const PREDICT_FIT: usize = 7;
+/// Samples beyond each face that `predict` continues by the predictor.
+pub const PREDICT_EXTEND: usize = 4;
+/// The least gap left to the `slope` closure after the continuation (shorter gaps continue less).
+pub const PREDICT_CLOSURE: usize = 8;
+/// A continuation whose deviation from the face value exceeds this many times the largest deviation
+/// among the fitted samples is refused (then Burg's predictor, then the face value).
+pub const PREDICT_BOUND: f64 = 2.5;
+
+/// Solves `m · a = r` (`m` p×p, row-major) by Gaussian elimination with partial pivoting; None when
+/// singular.
+fn solve(mut m: Vec<f64>, mut r: Vec<f64>, p: usize) -> Option<Vec<f64>> {
+    let scale = m.iter().fold(0f64, |a, v| a.max(v.abs()));
+    if scale == 0.0 || !scale.is_finite() {
+        return None;
+    }
+    for c in 0..p {
+        let piv = (c..p).max_by(|&a, &b| m[a * p + c].abs().total_cmp(&m[b * p + c].abs()))?;
+        if m[piv * p + c].abs() <= 1e-12 * scale {
+            return None;
+        }
+        if piv != c {
+            for k in 0..p {
+                m.swap(c * p + k, piv * p + k);
+            }
+            r.swap(c, piv);
+        }
+        for row in c + 1..p {
+            let f = m[row * p + c] / m[c * p + c];
+            for k in c..p {
+                m[row * p + k] -= f * m[c * p + k];
+            }
+            r[row] -= f * r[c];
+        }
+    }
+    let mut a = vec![0.0; p];
+    for c in (0..p).rev() {
+        let s: f64 = (c + 1..p).map(|k| m[c * p + k] * a[k]).sum();
+        a[c] = (r[c] - s) / m[c * p + c];
+    }
+    a.iter().all(|v| v.is_finite()).then_some(a)
+}
+
+/// The AR(p) predictor `x[t] ≈ Σ_j a[j] x[t−1−j]` of `x` minimising the sum of its squared forward
+/// and backward prediction errors (the modified covariance method): exact for noise-free sums of
+/// ⌊p/2⌋ sinusoids (and, for odd p, a constant). None when the normal equations are singular.
+pub fn fit_forward_backward(x: &[f64], p: usize) -> Option<Vec<f64>> {
+    let n = x.len();
+    if p == 0 || n <= p {
+        return None;
+    }
+    // Normal equations: Σ_t over forward (x[t] from x[t−1..t−p]) and backward (x[t−p] from
+    // x[t−p+1..t]) errors.
+    let c = |i: usize, j: usize| -> f64 { (p..n).map(|t| x[t - i] * x[t - j] + x[t - p + i] * x[t - p + j]).sum() };
+    let mut m = vec![0.0; p * p];
+    let mut r = vec![0.0; p];
+    for i in 1..=p {
+        for j in 1..=p {
+            m[(i - 1) * p + (j - 1)] = c(i, j);
+        }
+        r[i - 1] = c(i, 0);
+    }
+    solve(m, r, p)
+}
+
+/// Burg's AR(p) predictor (same convention as [`fit_forward_backward`]): reflection coefficients of
+/// magnitude < 1, so the predictor is minimum-phase and its continuation of any data decays.
+pub fn fit_burg(x: &[f64], p: usize) -> Vec<f64> {
+    let n = x.len();
+    let (mut f, mut b) = (x.to_vec(), x.to_vec());
+    let mut a: Vec<f64> = Vec::with_capacity(p); // prediction-error filter 1 + Σ a'_j z^−j, a = −a'
+    for m in 0..p.min(n.saturating_sub(1)) {
+        let (mut num, mut den) = (0.0, 0.0);
+        for i in m + 1..n {
+            num += f[i] * b[i - 1];
+            den += f[i] * f[i] + b[i - 1] * b[i - 1];
+        }
+        if den <= f64::MIN_POSITIVE {
+            break;
+        }
+        let k = -2.0 * num / den;
+        for i in (m + 1..n).rev() {
+            let fi = f[i] + k * b[i - 1];
+            b[i] = b[i - 1] + k * f[i];
+            f[i] = fi;
+        }
+        let prev = a.clone();
+        a.push(k);
+        for j in 0..m {
+            a[j] = prev[j] + k * prev[m - 1 - j];
+        }
+    }
+    a.into_iter().map(|v| -v).collect()
+}
+
+/// Runs the predictor `a` on from `s`, writing `out.len()` further samples; false when the
+/// continuation leaves `bound` (or is not finite).
+fn run_predictor(a: &[f64], s: &[f64], out: &mut [f64], bound: f64) -> bool {
+    let p = a.len();
+    let mut hist: Vec<f64> = s[s.len() - p..].to_vec();
+    for o in out.iter_mut() {
+        let m = hist.len();
+        let v: f64 = (0..p).map(|j| a[j] * hist[m - 1 - j]).sum();
+        if !(v.abs() <= bound) {
+            return false;
+        }
+        *o = v;
+        hist.push(v);
+    }
+    true
+}
+
+/// Continues a line beyond its face by `out.len()` samples: `seg` holds the samples nearest the
+/// face, in order towards it (the face sample last). The continuation is the face value plus the
+/// AR(`order`) continuation of the deviations from it, fitted to `seg` by
+/// [`fit_forward_backward`] (at the highest order ≤ `order` whose fit is regular and whose
+/// continuation stays within [`PREDICT_BOUND`] × the largest deviation in `seg`); else Burg's
+/// ([`fit_burg`]) if it stays within that bound; else the face value. So a constant or zero line
+/// continues exactly, a line that is zero near its face continues as exact zeros, any continuation
+/// stays within a bound of the data, and lines too short to fit (fewer than 2·order + 1 samples:
+/// the order is lowered to ⌊(len − 1)/2⌋) still continue.
+pub fn continue_face(seg: &[f64], order: usize, out: &mut [f64]) {
+    let Some(&face) = seg.last() else {
+        out.fill(0.0);
+        return;
+    };
+    let s: Vec<f64> = seg.iter().map(|v| v - face).collect();
+    let big = s.iter().fold(0f64, |m, v| m.max(v.abs()));
+    let p = order.min((seg.len().saturating_sub(1)) / 2);
+    let bound = PREDICT_BOUND * big;
+    // The highest order whose normal equations are regular (a line's are singular at order 3: it
+    // is continued exactly by order 2) and whose continuation stays bounded.
+    let ok = p > 0
+        && big > 0.0
+        && big.is_finite()
+        && ((1..=p).rev().any(|q| fit_forward_backward(&s, q).is_some_and(|a| run_predictor(&a, &s, out, bound)))
+            || run_predictor(&fit_burg(&s, p), &s, out, bound));
+    if !ok {
+        out.fill(0.0);
+    }
+    for o in out.iter_mut() {
+        *o += face;
+    }
 }
 
 /// One gap sample: its stored index and its weights on the face taps ([`AxisFill::taps`]).
@@ -91,8 +247,14 @@ pub struct AxisFill {
     pub taps: Vec<usize>,
     pub gap: Vec<GapSample>,
     /// Total weight each input sample gets in the filled line (1 + its share of the gap), for the
-    /// mean of the filled volume.
+    /// mean of the filled volume (of a linear fill only: empty when `extend` > 0).
     pub data_weight: Vec<f64>,
+    /// `predict`: samples continued beyond each face by the line's predictor before the linear
+    /// closure (`taps`, `gap`) of the continued line; 0 for a linear fill.
+    pub extend: usize,
+    /// The input's samples and their offset (for the continuation).
+    pub n: usize,
+    pub offset: usize,
 }
 
 impl AxisFill {
@@ -101,7 +263,7 @@ impl AxisFill {
         assert!(n >= 1 && offset + n <= len, "AxisFill: {n} samples at {offset} do not fit in {len}");
         let g = len - n;
         let q = fill.taps().min(n);
-        let mut out = AxisFill { taps: Vec::new(), gap: Vec::new(), data_weight: vec![1.0; n] };
+        let mut out = AxisFill { taps: Vec::new(), gap: Vec::new(), data_weight: vec![1.0; n], extend: 0, n, offset };
         if q == 0 || g == 0 {
             return out;
         }
@@ -128,6 +290,59 @@ impl AxisFill {
             out.gap.push(GapSample { pos: (offset + n - 1 + t) % len, w });
         }
         out
+    }
+
+    /// The `predict` fill of an x or y axis ([`BorderFill::Predict`]): [`PREDICT_EXTEND`] samples
+    /// continued beyond each face (fewer when the gap leaves less than [`PREDICT_CLOSURE`] to
+    /// close, or the border is shorter), then the `slope` blend of the continued line.
+    pub fn predicted(n: usize, offset: usize, len: usize) -> AxisFill {
+        assert!(n >= 1 && offset + n <= len, "AxisFill: {n} samples at {offset} do not fit in {len}");
+        let g = len - n;
+        let e = PREDICT_EXTEND.min(g.saturating_sub(PREDICT_CLOSURE) / 2).min(offset).min(len - offset - n);
+        let mut out = AxisFill::new(BorderFill::Slope, n + 2 * e, offset - e, len);
+        out.n = n;
+        out.offset = offset;
+        if e > 0 {
+            out.extend = e;
+            out.data_weight = Vec::new();
+        }
+        out
+    }
+
+    /// True when the fill is one linear map for every line (all but `predict`'s x and y).
+    pub fn is_linear(&self) -> bool {
+        self.extend == 0
+    }
+
+    /// Fills the gap of every line of `buf` (`len` rows of `row` elements, as [`AxisFill::apply`]):
+    /// first the continuation of each line by its own predictor (`predict`), then the linear part.
+    pub fn apply_lines(&self, buf: &mut [f32], row: usize) {
+        let e = self.extend;
+        if e > 0 {
+            let (n, off) = (self.n, self.offset);
+            let l = PREDICT_FIT.min(n);
+            let mut seg = vec![0f64; l];
+            let mut out = vec![0f64; e];
+            for c in 0..row {
+                // High face: the last l samples, towards the face.
+                for (j, v) in seg.iter_mut().enumerate() {
+                    *v = buf[(off + n - l + j) * row + c] as f64;
+                }
+                continue_face(&seg, PREDICT_ORDER, &mut out);
+                for (t, &v) in out.iter().enumerate() {
+                    buf[(off + n + t) * row + c] = v as f32;
+                }
+                // Low face: the first l samples, towards it (backwards).
+                for (j, v) in seg.iter_mut().enumerate() {
+                    *v = buf[(off + l - 1 - j) * row + c] as f64;
+                }
+                continue_face(&seg, PREDICT_ORDER, &mut out);
+                for (t, &v) in out.iter().enumerate() {
+                    buf[(off - 1 - t) * row + c] = v as f32;
+                }
+            }
+        }
+        self.apply(buf, row);
     }
 
     /// True when this axis has nothing to fill (zero fill, or no gap).
@@ -227,6 +442,108 @@ mod tests {
                 let s: f64 = f.data_weight.iter().sum();
                 let want = if fill == BorderFill::Zero { n as f64 } else { len as f64 };
                 assert!((s - want).abs() < 1e-9, "{fill:?} {n} {len}: {s}");
+            }
+        }
+    }
+
+    /// `continue_face` of the samples `x(t)`, t = −(l−1)…0, for t = 1…e, against `x(t)` itself.
+    fn continuation_error(x: impl Fn(f64) -> f64, l: usize, order: usize, e: usize) -> f64 {
+        let seg: Vec<f64> = (0..l).map(|j| x(j as f64 - (l - 1) as f64)).collect();
+        let mut out = vec![0.0; e];
+        continue_face(&seg, order, &mut out);
+        out.iter().enumerate().map(|(t, v)| (v - x((t + 1) as f64)).abs()).fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn the_predictor_continues_sinusoids_and_polynomials_of_its_order() {
+        use std::f64::consts::TAU;
+        // A sinusoid on a constant (the AR(3) roots 1, e^{±iω}) at frequencies up to just under
+        // Nyquist, fitted to the default 7 samples: continued to rounding.
+        for f in [0.005, 0.02, 0.1, 0.23, 0.41, 0.47] {
+            for phase in [0.0, 0.7, 2.0] {
+                let x = |t: f64| 0.5 + 0.1 * (TAU * f * t + phase).cos();
+                let err = continuation_error(x, PREDICT_FIT, PREDICT_ORDER, PREDICT_EXTEND);
+                assert!(err < 1e-9, "f {f} phase {phase}: {err:e}");
+            }
+        }
+        // Two sinusoids (orders 5: roots 1, e^{±iω1}, e^{±iω2}) from 15 samples, 8 beyond.
+        let x = |t: f64| 1.0 + 0.3 * (TAU * 0.13 * t + 0.4).sin() - 0.2 * (TAU * 0.37 * t).cos();
+        let err = continuation_error(x, 15, 5, 8);
+        assert!(err < 1e-6, "two sinusoids: {err:e}");
+        // Constants, lines (AR(2) double root 1 is within order 3) and zeros.
+        assert_eq!(continuation_error(|_| 3.25, PREDICT_FIT, PREDICT_ORDER, 4), 0.0);
+        assert!(continuation_error(|t| 2.0 - 0.3 * t, PREDICT_FIT, PREDICT_ORDER, 4) < 1e-12);
+        let mut out = [1.0; 4];
+        continue_face(&[0.0; 7], PREDICT_ORDER, &mut out);
+        assert_eq!(out, [0.0; 4]);
+        // Zero near the face, not further in (a bump ending 3 samples before the face): exact zeros.
+        continue_face(&[0.3, 0.9, 0.2, 0.0, 0.0, 0.0, 0.0], PREDICT_ORDER, &mut out);
+        assert_eq!(out, [0.0; 4]);
+    }
+
+    #[test]
+    fn the_predictor_stays_bounded_on_noise_and_short_lines() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let mut worst = 0f64;
+        for _ in 0..2000 {
+            let seg: Vec<f64> = (0..PREDICT_FIT).map(|_| rng.gen_range(-1.0..1.0)).collect();
+            let mut out = [0.0; PREDICT_EXTEND];
+            continue_face(&seg, PREDICT_ORDER, &mut out);
+            let face = seg[PREDICT_FIT - 1];
+            let big = seg.iter().map(|v| (v - face).abs()).fold(0.0, f64::max);
+            for v in out {
+                assert!(v.is_finite() && (v - face).abs() <= PREDICT_BOUND * big + 1e-12, "{seg:?} → {out:?}");
+                worst = worst.max((v - face).abs() / big);
+            }
+        }
+        assert!(worst <= PREDICT_BOUND);
+        // Lines too short to fit: 1 and 2 samples continue their face value; 3 fit an AR(1).
+        for seg in [vec![0.7], vec![0.2, 0.7], vec![0.1, 0.2, 0.7], vec![], vec![f64::NAN, 1.0, 2.0]] {
+            let mut out = [9.0; 3];
+            continue_face(&seg, PREDICT_ORDER, &mut out);
+            if seg.len() <= 2 {
+                assert_eq!(out, [seg.last().copied().unwrap_or(0.0); 3], "{seg:?}");
+            } else {
+                assert!(out.iter().all(|v| v.is_finite()), "{seg:?} → {out:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn predicted_lines_of_every_length_are_filled_without_panic() {
+        // Every input length, odd, even and prime, in every period it fits; the continued samples
+        // lie beyond the faces and the rest of the gap is the slope closure of the continued line.
+        for n in 1..=23usize {
+            for len in [n, n + 1, n + 2, n + 9, n + 16, n + 17, n + 30] {
+                for off in [0, (len - n) / 2, len - n] {
+                    let f = AxisFill::predicted(n, off, len);
+                    let x: Vec<f64> = (0..n).map(|i| (0.9 * i as f64).sin() + 0.1 * i as f64).collect();
+                    let mut buf = vec![f32::NAN; len];
+                    for (i, &v) in x.iter().enumerate() {
+                        buf[off + i] = v as f32;
+                    }
+                    f.apply_lines(&mut buf, 1);
+                    assert!(buf.iter().all(|v| v.is_finite()), "n {n} off {off} len {len}: {buf:?}");
+                    assert_eq!(f.gap.len() + 2 * f.extend, len - n);
+                    assert!(f.extend == 0 || len - n >= 2 * f.extend + PREDICT_CLOSURE);
+                }
+            }
+        }
+        // With a gap of 16 the default continues 4 samples: a sinusoid on a constant is continued
+        // beyond both faces to rounding (f32 storage).
+        let (n, off, len) = (30usize, 8usize, 46usize);
+        let x = |i: f64| 0.3 + 0.2 * (2.0 * std::f64::consts::PI * 0.31 * i + 0.5).cos();
+        let f = AxisFill::predicted(n, off, len);
+        assert_eq!(f.extend, PREDICT_EXTEND);
+        let mut buf = vec![0f32; len];
+        for i in 0..n {
+            buf[off + i] = x(i as f64) as f32;
+        }
+        f.apply_lines(&mut buf, 1);
+        for t in 1..=PREDICT_EXTEND {
+            for (pos, i) in [(off + n - 1 + t, (n - 1 + t) as f64), (off - t, -(t as f64))] {
+                assert!((buf[pos] as f64 - x(i)).abs() < 1e-5, "t {t}: {} vs {}", buf[pos], x(i));
             }
         }
     }

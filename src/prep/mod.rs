@@ -177,9 +177,15 @@ fn fill_plane(plan: &PrepPlan, plane: &[f32], out: &mut [f32]) {
     for y in 0..yo {
         let row = &mut out[(y + b[1]) * nx..(y + b[1] + 1) * nx];
         row[b[0]..b[0] + xo].copy_from_slice(&plane[y * xo..(y + 1) * xo]);
-        plan.axis_fill[0].apply(row, 1);
+        plan.axis_fill[0].apply_lines(row, 1);
     }
-    plan.axis_fill[1].apply(out, nx);
+    plan.axis_fill[1].apply_lines(out, nx);
+}
+
+/// True when the plan's x or y fill depends on the line (`predict`): then the filled stored planes
+/// are made in space (pass 0 and pass 1), and the mean is summed from them.
+pub(crate) fn fills_in_space(plan: &PrepPlan) -> bool {
+    !(plan.axis_fill[0].is_linear() && plan.axis_fill[1].is_linear())
 }
 
 /// Keeps the filled plane of input plane `z` where the z fill takes it as a tap.
@@ -222,8 +228,10 @@ fn check_finite(plan: &PrepPlan, z: usize, plane: &mut [f32]) -> Result<u64> {
 
 /// Scans input plane `z` (replacing non-finite voxels when asked) into `acc`; `row_sums` receives
 /// each row's share of the sum of the filled stored volume (its voxels weighted by the
-/// `AxisFill::data_weight`s of the three axes, all 1 for the zero fill), in row order: the mean
-/// is their sum in (z, y) order, so that any split of the planes sums them in the same order.
+/// `AxisFill::data_weight`s of the three axes, all 1 for the zero fill; with a fill made in space,
+/// [`fills_in_space`], each stored row of the filled plane weighted by the z fill's weight of the
+/// plane), in row order: the mean is their sum in (z, y) order, so that any split of the planes
+/// sums them in the same order.
 pub(crate) fn scan_plane(
     plan: &PrepPlan,
     z: usize,
@@ -239,21 +247,32 @@ pub(crate) fn scan_plane(
     acc.replaced += check_finite(plan, z, plane)?;
     row_sums.clear();
     let (mut mn, mut mx) = (f32::INFINITY, f32::NEG_INFINITY);
+    let in_space = fills_in_space(plan);
     for y in 0..yo {
         let row = &plane[y * xo..(y + 1) * xo];
         let mut row_sum = 0f64;
-        for (&v, &w) in row.iter().zip(&fx.data_weight) {
+        for &v in row {
             mn = mn.min(v);
             mx = mx.max(v);
-            row_sum += w * v as f64;
         }
-        row_sums.push(fz.data_weight[z] * (fy.data_weight[y] * row_sum));
+        if !in_space {
+            for (&v, &w) in row.iter().zip(&fx.data_weight) {
+                row_sum += w * v as f64;
+            }
+            row_sums.push(fz.data_weight[z] * (fy.data_weight[y] * row_sum));
+        }
     }
     acc.min = acc.min.min(mn as f64);
     acc.max = acc.max.max(mx as f64);
     if plan.fill != BorderFill::Zero {
         let mut filled = std::mem::take(&mut acc.filled);
         fill_plane(plan, plane, &mut filled);
+        if in_space {
+            let nx = plan.dims[0];
+            for r in filled.chunks_exact(nx) {
+                row_sums.push(fz.data_weight[z] * r.iter().map(|&v| v as f64).sum::<f64>());
+            }
+        }
         fold_plane(&mut acc.summary, &filled, plan.dims[0], plan.dims[1], bz);
         keep_taps(plan, z, &filled, &mut acc.taps);
         acc.filled = filled;

@@ -51,13 +51,15 @@ pub struct PrepOptions {
 }
 
 /// The border fill fv-prep uses unless told otherwise (docs/BENCHMARKS.md, "Border fills").
-pub const DEFAULT_FILL: BorderFill = BorderFill::Slope;
+pub const DEFAULT_FILL: BorderFill = BorderFill::Predict;
 
 /// The default border per side for a fill: 1 voxel for zeros (the thesis), 4 for the smooth fills
-/// (a gap of at least 8 samples, so that the blend between two faces is gentle).
+/// (a gap of at least 8 samples, so that the blend between two faces is gentle), 8 for `predict`
+/// (4 continued samples beyond each face, then the same gap of 8 to close).
 pub fn default_border(fill: BorderFill) -> usize {
     match fill {
         BorderFill::Zero => 1,
+        BorderFill::Predict => super::fill::PREDICT_EXTEND + super::fill::PREDICT_CLOSURE / 2,
         _ => 4,
     }
 }
@@ -248,6 +250,8 @@ struct Sizes {
     /// fill's taps), 0 for the zero fill.
     fill_planes: u64,
     plane_stored: u64,
+    /// The x and y fill is made in space (`predict`): pass 1 fills each plane before its FFT.
+    in_space: bool,
 }
 
 impl Sizes {
@@ -285,6 +289,9 @@ impl Sizes {
         p.add(format!("{bz} plane spectra"), bytes(&[bz, hx, ny, 8]));
         let per_thread = nx * 4 + 2 * hx * 8 + 2 * pb * ny * 8 + ny * 8 + bz * tile_area * 8;
         p.add(format!("{t} × (row, r2c, y-pencils, scatter buffer)"), bytes(&[t, per_thread]));
+        if self.in_space {
+            p.add(format!("{t} × (input plane, filled stored plane: predict)"), bytes(&[t, xo * yo * 4 + nx * ny * 4]));
+        }
         p
     }
 
@@ -363,7 +370,12 @@ impl PrepPlan {
         let threads = crate::budget::resolve_threads(opts.threads);
         let mem = opts.mem;
         let summary_brick = summary_brick(dims, opts.summary_brick)?;
-        let axis_fill = [0, 1, 2].map(|a| AxisFill::new(opts.fill, dims_orig[a], border[a], dims[a]));
+        // `predict` continues the x and y lines by their predictors; along z it is the slope blend.
+        let axis_fill = [0, 1, 2].map(|a| match opts.fill {
+            BorderFill::Predict if a < 2 => AxisFill::predicted(dims_orig[a], border[a], dims[a]),
+            f => AxisFill::new(f, dims_orig[a], border[a], dims[a]),
+        });
+        let in_space = !(axis_fill[0].is_linear() && axis_fill[1].is_linear());
         let sz = Sizes {
             dims_orig: dims_orig.map(usz),
             dims: dims.map(usz),
@@ -374,6 +386,7 @@ impl PrepPlan {
             compression: opts.compression,
             fill_planes: if opts.fill == BorderFill::Zero { 0 } else { 1 + usz(axis_fill[2].taps.len()) },
             plane_stored: bytes(&[usz(dims[0]), usz(dims[1]), 4]),
+            in_space,
         };
         let tile = choose_tile(opts.tile, half, &sz, mem)?;
         let (p0, p1_min, p2) = (sz.pass0(), sz.pass1(tile, 1), sz.pass2(tile));
@@ -517,11 +530,15 @@ mod tests {
     fn plan_fields() {
         let meta = VolumeMeta { dims: [40, 36, 32], spacing: [1.0; 3], dtype: Dtype::F32, source: "m".into() };
         let p = PrepPlan::new(&meta, &PrepOptions::default()).unwrap();
-        assert_eq!(p.border, [4; 3]);
         assert_eq!(p.fill, DEFAULT_FILL);
+        assert_eq!(p.border, [default_border(DEFAULT_FILL); 3]);
         for a in 0..3 {
-            assert_eq!(p.dims[a], stored_len(meta.dims[a] + 8));
-            assert_eq!(p.axis_fill[a].gap.len(), p.dims[a] - meta.dims[a]);
+            assert_eq!(p.dims[a], stored_len(meta.dims[a] + 2 * p.border[a]));
+            // `predict`: x and y continue 4 samples beyond each face, then the slope closure; z is
+            // the slope closure of the whole gap.
+            let e = if a < 2 { crate::prep::fill::PREDICT_EXTEND } else { 0 };
+            assert_eq!(p.axis_fill[a].extend, e);
+            assert_eq!(p.axis_fill[a].gap.len(), p.dims[a] - meta.dims[a] - 2 * e);
             assert_eq!(p.axis_fill[a].taps.len(), 2 * DEFAULT_FILL.taps());
         }
         assert!(p.phases.iter().all(|ph| ph.items[0].bytes == crate::budget::BASE_BYTES));

@@ -58,17 +58,21 @@ pub struct FvsHeader {
 
 /// What fv-prep stores in the border (docs/FORMAT.md, `prep::fill`): zeros (the thesis), or a blend
 /// of the two opposite faces' polynomial continuations matching their values (`Blend`), values and
-/// slopes (`Slope`) or values, slopes and curvatures (`Curvature`).
+/// slopes (`Slope`) or values, slopes and curvatures (`Curvature`); or (`Predict`) each x and y
+/// line continued beyond its faces by a linear predictor fitted to the line, then closed by the
+/// `Slope` blend (z: the `Slope` blend).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 pub enum BorderFill {
     Zero,
     Blend,
     Slope,
     Curvature,
+    Predict,
 }
 
 impl BorderFill {
-    pub const ALL: [BorderFill; 4] = [BorderFill::Zero, BorderFill::Blend, BorderFill::Slope, BorderFill::Curvature];
+    pub const ALL: [BorderFill; 5] =
+        [BorderFill::Zero, BorderFill::Blend, BorderFill::Slope, BorderFill::Curvature, BorderFill::Predict];
 
     /// The name on the command line and in `--print-plan`.
     pub const fn name(self) -> &'static str {
@@ -77,6 +81,7 @@ impl BorderFill {
             BorderFill::Blend => "blend",
             BorderFill::Slope => "slope",
             BorderFill::Curvature => "curvature",
+            BorderFill::Predict => "predict",
         }
     }
 
@@ -84,12 +89,13 @@ impl BorderFill {
         BorderFill::ALL.into_iter().find(|f| f.name() == s.to_ascii_lowercase())
     }
 
-    /// Samples per face that the fill continues (0 for zeros).
+    /// Samples per face that the fill's polynomial blend continues (0 for zeros; `Predict` closes
+    /// with the `Slope` blend).
     pub fn taps(self) -> usize {
         match self {
             BorderFill::Zero => 0,
             BorderFill::Blend => 1,
-            BorderFill::Slope => 2,
+            BorderFill::Slope | BorderFill::Predict => 2,
             BorderFill::Curvature => 3,
         }
     }
@@ -100,6 +106,7 @@ impl BorderFill {
             BorderFill::Blend => 1,
             BorderFill::Slope => 2,
             BorderFill::Curvature => 3,
+            BorderFill::Predict => 4,
         }
     }
 

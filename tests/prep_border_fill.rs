@@ -650,7 +650,8 @@ fn sim_grid(axes: &[usize], p: usize, l: usize, e: usize, meth: u8, blend: bool)
 /// meth 0 Burg, 1 forward–backward least squares, 2 the latter bounded (Burg if its continuation
 /// leaves 1.5× the fitted deviations), 9 ρ_ml itself; order p, fit length l, e samples beyond each
 /// face along `axes` (e.g. "yz"); `b`: instead the whole gap of e as the C^∞ blend of the two
-/// continuations (prepared with `--border 0`); then the slope fill with `border` (default 4).
+/// continuations (prepared with `--border 0`); then the slope fill (or the fill named last) with
+/// `border` (default 4).
 /// `FV_SIM_X="0 1 2 …"`: the planes.
 /// `FV_SIM="2 3 7 4 y e 4" cargo test --release --test prep_border_fill -- --ignored measure_predict_sim --nocapture`
 #[test]
@@ -680,10 +681,11 @@ fn measure_predict_sim() {
             sim_grid(&axes, p, l, e, meth, blend)
         };
         let border = w.get(6).map(|b| b.parse().unwrap()).unwrap_or(4);
+        let fill = w.get(7).map(|f| BorderFill::from_name(f).unwrap()).unwrap_or(BorderFill::Slope);
         let opts = if blend {
-            PrepOptions { border: 0, fill: BorderFill::Slope, ..Default::default() }
+            PrepOptions { border: 0, fill, ..Default::default() }
         } else {
-            PrepOptions { border, fill: BorderFill::Slope, ..Default::default() }
+            PrepOptions { border, fill, ..Default::default() }
         };
         let f = prep(&g, &opts, &dir.path().join("s.fvs"));
         assert!(!blend || f.header().dims[1..] == g.dims[1..], "{:?} {:?}", f.header().dims, g.dims);

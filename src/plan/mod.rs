@@ -760,9 +760,10 @@ impl RenderPlan {
             self.k_stage.phase(half, 1, in_ram, threads).total() <= self.mem && slice_phase(in_ram).total() <= self.mem
         };
         let in_ram = fits(true);
-        self.k_stage.phase(half, 1, in_ram, threads).check(self.mem)?;
-        slice_phase(in_ram).check(self.mem)?;
-        output.check(self.mem)?;
+        // The stage that needs the most names itself and its minimum in the error, so that the
+        // budget the message names is one that works for every stage.
+        let need = [self.k_stage.phase(half, 1, in_ram, threads), slice_phase(in_ram)];
+        need.iter().chain([&output]).max_by_key(|p| p.total()).expect("three stages").check(self.mem)?;
         // The largest band that fits; more rows per band means fewer, longer reads.
         let n_j = self.k_stage.n_j();
         let mut band = 1usize;

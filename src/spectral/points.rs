@@ -203,10 +203,50 @@ impl PointPlan {
         self
     }
 
+    /// [`eval_inline`](Self::eval_inline) with the row sums in AVX registers: the same additions
+    /// and multiplications in the same order as [`combine`] (no FMA), so the same bits.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx")]
     unsafe fn eval_avx<const N: usize>(&self, fields: [&[f32]; N], row0: usize, tf: f64, ts: f64) -> [f32; N] {
-        self.eval_inline(fields, row0, tf, ts)
+        let t = self.taps(tf, ts);
+        let (mf, ms) = (self.m[0], self.m[1]);
+        let w = self.spec.width;
+        // each tap row's offset in the fields (rows wrap periodically; a point near a face of
+        // the volume reads rows from both ends), when the columns need no wrap
+        let mut off = [0usize; LANES];
+        let mut rows_ok = t.q[0] >= 0 && t.q[0] as usize + LANES <= mf;
+        if rows_ok {
+            // (no division unless the taps wrap)
+            let q0 = if t.q[1] >= 0 && t.q[1] as usize + w <= ms {
+                t.q[1] as usize
+            } else {
+                t.q[1].rem_euclid(ms as i64) as usize
+            };
+            for (b, o) in off.iter_mut().enumerate().take(w) {
+                let q = if q0 + b < ms {
+                    q0 + b
+                } else if q0 + b < 2 * ms {
+                    q0 + b - ms
+                } else {
+                    (q0 + b) % ms
+                };
+                match q.checked_sub(row0) {
+                    Some(r) => *o = r * mf + t.q[0] as usize,
+                    None => rows_ok = false,
+                }
+            }
+        }
+        let last = off[..w].iter().copied().max().unwrap_or(0) + LANES;
+        let mut out = [0.0f32; N];
+        for (o, f) in out.iter_mut().zip(fields) {
+            if rows_ok && last <= f.len() {
+                // SAFETY: every row offset + LANES ≤ f.len() (checked above)
+                *o = combine_avx(|b| f.as_ptr().add(off[b]), w, &t.w);
+            } else {
+                *o = self.interpolate_rows(f, row0, &t);
+            }
+        }
+        out
     }
 
     #[inline(always)]
@@ -250,6 +290,30 @@ fn combine(row: impl Fn(usize) -> [f32; LANES], w: usize, tw: &[[f32; LANES]; 2]
         s[a] = (e[a] + o[a]) * tw[0][a];
     }
     ((s[0] + s[1]) + (s[2] + s[3])) + ((s[4] + s[5]) + (s[6] + s[7]))
+}
+
+/// [`combine`] in AVX registers: `row(b)` points at LANES readable values of row b (b < w).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+#[inline]
+unsafe fn combine_avx(row: impl Fn(usize) -> *const f32, w: usize, tw: &[[f32; LANES]; 2]) -> f32 {
+    use std::arch::x86_64::*;
+    let (mut e, mut o) = (_mm256_setzero_ps(), _mm256_setzero_ps());
+    let mut b = 0;
+    while b + 1 < w {
+        let (r0, r1) = (_mm256_loadu_ps(row(b)), _mm256_loadu_ps(row(b + 1)));
+        e = _mm256_add_ps(e, _mm256_mul_ps(_mm256_set1_ps(tw[1][b]), r0));
+        o = _mm256_add_ps(o, _mm256_mul_ps(_mm256_set1_ps(tw[1][b + 1]), r1));
+        b += 2;
+    }
+    if b < w {
+        e = _mm256_add_ps(e, _mm256_mul_ps(_mm256_set1_ps(tw[1][b]), _mm256_loadu_ps(row(b))));
+    }
+    let s = _mm256_mul_ps(_mm256_add_ps(e, o), _mm256_loadu_ps(tw[0].as_ptr()));
+    // lanes (s0+s1, s2+s3, ·, ·, s4+s5, s6+s7, ·, ·), then ((s0+s1)+(s2+s3)) and ((s4+s5)+(s6+s7))
+    let h = _mm256_hadd_ps(s, s);
+    let h = _mm256_hadd_ps(h, h);
+    _mm_cvtss_f32(_mm_add_ss(_mm256_castps256_ps128(h), _mm256_extractf128_ps(h, 1)))
 }
 
 #[cfg(test)]

@@ -271,8 +271,8 @@ pub struct Compositing {
     pub aov_depth: bool,
     /// Gradients are computed (shading, iso normals or the normal AOV need them).
     pub need_gradient: bool,
-    /// Consecutive slices per group: composited front to back into a partial image (DVR) that is
-    /// then combined with "over" in plan order.
+    /// Consecutive slices per group: the slices whose evaluation shares the coverage at the
+    /// group's start (then composited front to back into the accumulators).
     pub group: usize,
     /// True world distance between samples along a ray (perspective: along the flattest ray), and
     /// its ratio to the unit step s.
@@ -738,9 +738,6 @@ impl RenderPlan {
                 p.add("stored-slice cache of the spatial kernel", cache);
             }
             p.add("image accumulators", target);
-            if self.comp.iso.is_none() {
-                p.add("partial image of a slice group", target);
-            }
             p.add("coverage mask (finished pixels)", bytes(&[tw, th]));
             p
         };

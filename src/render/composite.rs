@@ -6,11 +6,10 @@
 //! accumulators. Gradient → shading → transfer function → front-to-back "over" with the opacity
 //! corrected for the true step (NUMERICS §8).
 //!
-//! Determinism: DVR slices are composited in fixed groups ([`crate::plan::GROUP`]) into a partial
-//! image that starts transparent, and partials are combined in plan order ([`Compositor::combine`]);
-//! a pixel whose accumulated opacity reached [`OPAQUE`] at a group boundary takes no later group.
-//! Iso mode keeps the first crossing, which does not depend on grouping. Each pixel sees the same
-//! operations in the same order whatever the thread count or the number of processes.
+//! Determinism: every pixel is composited front to back in plan order and stops when its
+//! accumulated opacity reaches [`OPAQUE`] (DVR) or at its first crossing (iso), whatever pixels
+//! the slice stage evaluated; so each pixel sees the same operations in the same order whatever
+//! the thread count or the number of processes.
 
 use crate::plan::RenderPlan;
 use crate::render::shade::Shading;
@@ -242,24 +241,6 @@ impl Compositor {
         }
     }
 
-    /// `acc ← acc over part` for one pixel of DVR accumulators (RGBA premultiplied; the normal
-    /// and depth accumulators are opacity-weighted sums, combined the same way).
-    #[inline]
-    pub fn combine(&self, acc: &mut [f32], part: &[f32]) {
-        let t = 1.0 - acc[3];
-        for c in 0..4 {
-            acc[c] += t * part[c];
-        }
-        if self.aov_normal {
-            for c in self.ch_normal..self.ch_normal + 3 {
-                acc[c] += t * part[c];
-            }
-        }
-        if self.aov_depth {
-            acc[self.ch_depth] += t * part[self.ch_depth];
-        }
-    }
-
     /// Whether a pixel of the accumulators is finished (opaque, or an iso hit).
     #[inline]
     pub fn finished(&self, px: &[f32]) -> bool {
@@ -272,7 +253,7 @@ impl Compositor {
     }
 
     /// Composites one slice's zoomed grid (4EF path) into the image `img` of width `w` (the
-    /// group's partial image for DVR, the accumulators for iso). `done` marks pixels finished
+    /// accumulators). `done` marks pixels finished
     /// before the group (`[v][u]`, 1 = finished or never read by the warp): they are not sampled;
     /// pixels that become opaque in `img` take no more samples.
     pub fn composite(&self, img: &mut [f32], done: &[u8], w: usize, f: &GridSamples) {

@@ -4,11 +4,11 @@
 //!
 //! Slices go in fixed groups of [`GROUP`](crate::plan::GROUP) consecutive slices. Within a group,
 //! up to `in_flight` slices are evaluated at once (the expensive, independent part), then
-//! composited in order. DVR groups composite into a partial image that starts transparent and is
-//! then combined with "over"; iso hits go straight into the accumulators. What a slice skips is
-//! decided from the coverage at the start of its group only, and skipping never changes the value
-//! of a computed sample, so the result is bit-identical for any thread count — and a process that
-//! computes a group without knowing the coverage (an MPI rank) gets the same partial.
+//! composited in order straight into the accumulators, each pixel front to back until it is
+//! finished (DVR: opaque; iso: hit). Which pixels a slice evaluates is decided from the coverage at
+//! the start of its group only, and evaluating a pixel that is not needed never changes a value
+//! (the compositor skips finished pixels itself), so every pixel sees the same operations in the
+//! same order for any thread count: the result is bit-identical.
 
 use crate::plan::RenderPlan;
 use crate::render::composite::{Compositor, GridSamples};
@@ -34,8 +34,8 @@ pub trait SliceWork: Sync {
     fn history(&self) -> usize {
         0
     }
-    /// Composites an evaluated slice into `img` (the group's partial image, or the accumulators in
-    /// iso mode) given `done` (finished before the group). `prev` holds the previous slices in
+    /// Composites an evaluated slice into the accumulators `img` given `done` (finished before
+    /// the group; pixels finished since are recognised from `img` itself). `prev` holds the previous slices in
     /// traversal order that were evaluated, most recent first (consecutive only, at most
     /// [`history`](Self::history)). Returns the rows of `img` touched.
     fn composite(
@@ -64,8 +64,6 @@ pub fn run<W: SliceWork>(
     let [w, h] = plan.target_size();
     let nch = comp.nch;
     let mut acc = comp.new_image(w, h);
-    let dvr = comp.iso.is_none();
-    let mut partial = if dvr { comp.new_image(w, h) } else { Vec::new() };
     let k = plan.samples();
     let order: Vec<usize> =
         if plan.comp().k_increasing { (k.first()..k.end()).collect() } else { (k.first()..k.end()).rev().collect() };
@@ -119,8 +117,7 @@ pub fn run<W: SliceWork>(
                     pv.push((pm, &bufs[s]));
                     want = pm;
                 }
-                let img = if dvr { &mut partial } else { &mut acc };
-                let rows = work.composite(m, &bufs[slot], &pv, img, &cov.done);
+                let rows = work.composite(m, &bufs[slot], &pv, &mut acc, &cov.done);
                 if !rows.is_empty() {
                     touched = Some(match touched {
                         None => rows,
@@ -134,17 +131,8 @@ pub fn run<W: SliceWork>(
             }
             pb.inc(wave.len() as u64);
         }
-        // the group's end: DVR partials combined in order; the coverage follows the accumulators
+        // the group's end: the coverage follows the accumulators
         if let Some(rows) = touched {
-            let (a, b) = (rows.start * w * nch, rows.end * w * nch);
-            if dvr {
-                acc[a..b].par_chunks_mut(w * nch).zip(partial[a..b].par_chunks_mut(w * nch)).for_each(|(ar, pr)| {
-                    for (ap, pp) in ar.chunks_exact_mut(nch).zip(pr.chunks_exact_mut(nch)) {
-                        comp.combine(ap, pp);
-                    }
-                    comp.reset(pr);
-                });
-            }
             for v in rows.clone() {
                 let row = &acc[v * w * nch..(v + 1) * w * nch];
                 for (u, px) in row.chunks_exact(nch).enumerate() {

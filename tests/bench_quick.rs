@@ -109,11 +109,42 @@ fn quick_tiny_suite_structure_and_known_bounds() {
         }
     }
 
-    // 5: Pareto fronts are computed for every scene
+    // 5: every resampler with every image stage (exact, 4ef, 4ef warp-zoom) at every step, against
+    // fv-bench's own ray caster; Pareto fronts for every scene; the error images exist
     let sa = &e["speed_accuracy"]["result"]["scenes"];
+    let steps = v["suite"]["sa_steps"].as_array().unwrap().len();
     for sc in ["dvr_rho_mlext", "iso_rho_mlext", "iso_rho_ml"] {
-        assert!(!sa[sc]["pareto_rms"]["front"].as_array().unwrap().is_empty(), "{sc}");
-        assert!(sa[sc]["pareto_rms"]["fourier_on_front"].is_boolean());
+        let x = &sa[sc];
+        let metrics: &[&str] = if sc.starts_with("iso") { &["pareto_rms", "pareto_angle"] } else { &["pareto_rms"] };
+        for m in metrics {
+            assert!(!x[m]["front"].as_array().unwrap().is_empty(), "{sc} {m}");
+            assert!(x[m]["fourier_on_front"].is_boolean() && x[m]["fourier_on_front_beyond_fastest"].is_boolean());
+            assert!(x[m]["by_cpu_time"]["fourier_on_front_beyond_fastest"].is_boolean());
+        }
+        let rows = x["rows"].as_array().unwrap();
+        assert_eq!(rows.len(), 5 * 3 * steps, "{sc}: 5 resamplers x 3 image stages x {steps} steps");
+        for stage in ["exact", "4ef", "4ef warp-zoom"] {
+            assert!(rows.iter().filter(|r| r["image_stage"] == stage).count() == 5 * steps, "{sc} {stage}");
+        }
+        for r in rows {
+            let rms = num(&r["rms"], "rms");
+            assert!(rms > 0.0 && rms < 0.5, "{sc}: {r}");
+            if sc.starts_with("iso") {
+                assert!(r["iso"]["both_hit"].as_u64().unwrap() > 0, "{sc}: {r}");
+            }
+        }
+        let imgs = x["error_images"].as_object().unwrap();
+        // the analytic render and 5 resamplers x 3 stages at the finest step
+        assert_eq!(imgs.len(), 1 + 15, "{sc}: {imgs:?}");
+        for im in imgs.values() {
+            for k in ["rgba_error", "normal_error"] {
+                if let Some(f) = im.get(k) {
+                    let b = std::fs::read(dir.path().join(f.as_str().unwrap())).unwrap();
+                    assert_eq!(&b[..8], b"\x89PNG\r\n\x1a\n", "{f}");
+                }
+            }
+            assert_eq!(im.get("normal_error").is_some(), sc.starts_with("iso"), "{sc}");
+        }
     }
 
     // 7: the real binaries were measured, and every run stayed within its --mem (BENCHMARKS)
@@ -206,39 +237,42 @@ fn small_dimension_with_border_renders() {
     let fvs = fv::store::Fvs::open(&path).unwrap();
     let h = fvs.header();
     let geom = fv::factor::StoredGeom::from(h);
-    let opts = RenderOptions {
-        view: fv::view::ViewSpec {
-            dir: [0.4, -0.3, 1.0],
-            up: None,
-            center: None,
-            zoom: 2.0,
-            size: Some([40, 40]),
-            projection: fv::view::Projection::Orthographic,
-        },
-        step: 0.5,
-        iso: None,
-        shading: true,
-        aov_normal: true,
-        aov_depth: true,
-        resampler: Resampler::Fourier,
-        warp: fv::plan::Warp::Cubic4ef,
-        zoom_in: ZoomIn::Slices,
-        slice_eval: SliceEval::Auto,
-        mem: 1 << 30,
-        threads: fv::util::all_threads(),
-    };
-    let rp = RenderPlan::new(&geom, &opts).unwrap();
-    let look = fv::render::Appearance {
-        tf: fv::render::tf::TransferFunction::preset("grey", h.value_min, h.value_max).unwrap(),
-        shading: None,
-        background: [0.0; 3],
-        iso_rgb: [1.0; 3],
-    };
-    let (img, _) =
-        fv::render::render_file(&fvs, &rp, &look, dir.path(), true).expect("renders (or a typed error), never panics");
-    assert!(img.ch.iter().all(|c| c.iter().all(|v| v.is_finite())));
-    assert_eq!(rp.slice_count(), 1, "one resampled slice lies exactly on the one-sample axis");
-    assert!(img.ch[3].iter().sum::<f32>() > 0.0, "the one-sample slab is drawn");
+    // both image stages: fv-render's default (exact) and the 4EF warp of the original report
+    for warp in [fv::plan::Warp::Exact, fv::plan::Warp::Cubic4ef] {
+        let opts = RenderOptions {
+            view: fv::view::ViewSpec {
+                dir: [0.4, -0.3, 1.0],
+                up: None,
+                center: None,
+                zoom: 2.0,
+                size: Some([40, 40]),
+                projection: fv::view::Projection::Orthographic,
+            },
+            step: 0.5,
+            iso: None,
+            shading: true,
+            aov_normal: true,
+            aov_depth: true,
+            resampler: Resampler::Fourier,
+            warp,
+            zoom_in: ZoomIn::Slices,
+            slice_eval: SliceEval::Auto,
+            mem: 1 << 30,
+            threads: fv::util::all_threads(),
+        };
+        let rp = RenderPlan::new(&geom, &opts).unwrap();
+        let look = fv::render::Appearance {
+            tf: fv::render::tf::TransferFunction::preset("grey", h.value_min, h.value_max).unwrap(),
+            shading: None,
+            background: [0.0; 3],
+            iso_rgb: [1.0; 3],
+        };
+        let (img, _) = fv::render::render_file(&fvs, &rp, &look, dir.path(), true)
+            .expect("renders (or a typed error), never panics");
+        assert!(img.ch.iter().all(|c| c.iter().all(|v| v.is_finite())));
+        assert_eq!(rp.slice_count(), 1, "one resampled slice lies exactly on the one-sample axis");
+        assert!(img.ch[3].iter().sum::<f32>() > 0.0, "{warp:?}: the one-sample slab is drawn");
+    }
 }
 
 /// BENCHMARKS, experiment 3 (full suite, the sizes the document reports): the Fourier
@@ -266,5 +300,66 @@ fn gradient_accuracy_full_suite_as_documented() {
             assert_eq!(g[ds][b]["lowest_mean"], "fourier", "{ds} {b}");
         }
         assert!(mean(ds, "border1", "fourier") < mean(ds, "border0", "fourier"), "{ds}: border 1 helps Fourier");
+    }
+}
+
+/// BENCHMARKS, experiment 5 (full suite, one timed run per configuration: the errors do not depend
+/// on the timing): against fv-bench's own ray caster, the Fourier method with the exact image stage
+/// (fv-render's default) has a lower DVR image error than every spatial resampler with any image
+/// stage at any step, and a lower error than the Fourier method through the 4EF warp at every step;
+/// on both iso scenes its mean normal error is below the 4EF-warp path's and below every spatial
+/// resampler's at every step. The comparison's floor (fv's analytic render at the reference's step)
+/// is small: the ray caster and fv agree on the camera contract. The Pareto fronts are wall-time
+/// observations and are not asserted.
+#[test]
+fn speed_accuracy_full_suite_errors_as_documented() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_fv-bench"))
+        .args(["--suite", "full", "--only", "5", "--runs", "1", "-o"])
+        .arg(dir.path())
+        .output()
+        .expect("run fv-bench");
+    assert!(out.status.success(), "fv-bench failed:\n{}", String::from_utf8_lossy(&out.stderr));
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("results.json")).unwrap()).unwrap();
+    let r = &v["experiments"]["speed_accuracy"]["result"];
+    let ref_step = num(&v["suite"]["sa_ref_step"], "ref step");
+    for (sc, iso) in [("dvr_rho_mlext", false), ("iso_rho_mlext", true), ("iso_rho_ml", true)] {
+        let x = &r["scenes"][sc];
+        let rows = x["rows"].as_array().unwrap();
+        let err = |q: &Value| if iso { num(&q["iso"]["mean_angle_deg"], "angle") } else { num(&q["rms"], "rms") };
+        let pick = |m: &str, stage: &str| -> Vec<&Value> {
+            rows.iter().filter(|q| q["resampler"] == m && q["image_stage"] == stage).collect()
+        };
+        let exact = pick("fourier", "exact");
+        let warped = pick("fourier", "4ef");
+        assert_eq!(exact.len(), 4, "{sc}");
+        let worst_exact = exact.iter().map(|q| err(q)).fold(0.0, f64::max);
+        for q in rows.iter().filter(|q| q["resampler"] != "fourier") {
+            assert!(
+                worst_exact < err(q),
+                "{sc}: fourier (exact) up to {worst_exact} is not below {} ({}) step {}: {}",
+                q["resampler"],
+                q["image_stage"],
+                q["step"],
+                err(q)
+            );
+        }
+        for (e, w) in exact.iter().zip(&warped) {
+            assert_eq!(e["step"], w["step"]);
+            assert!(err(e) < err(w), "{sc} step {}: exact {} vs 4ef {}", e["step"], err(e), err(w));
+        }
+        let floor = x["analytic_exact_stage"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|q| num(&q["step"], "step") == ref_step)
+            .expect("the analytic render at the reference step");
+        if iso {
+            let a = num(&floor["iso"]["mean_angle_deg"], "floor angle");
+            assert!(a < 0.5, "{sc}: fv's analytic render vs the ray caster: {a} degrees");
+        } else {
+            let e = num(&floor["rms"], "floor rms");
+            assert!(e < 1e-3, "{sc}: fv's analytic render vs the ray caster: RMS {e}");
+        }
     }
 }

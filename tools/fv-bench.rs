@@ -17,6 +17,8 @@ mod exp_render;
 mod exp_slices;
 #[path = "bench/exp_stability.rs"]
 mod exp_stability;
+#[path = "bench/raycast.rs"]
+mod raycast;
 #[path = "bench/scene.rs"]
 mod scene;
 #[path = "bench/slice.rs"]
@@ -51,6 +53,11 @@ struct Cli {
     /// Only rewrite DIR/summary.md from an existing DIR/results.json (no experiment is run).
     #[arg(long)]
     summarize: bool,
+    /// With --summarize: also copy the summary's marked blocks (`<!-- fv-bench:N -->`) into this
+    /// Markdown file (docs/BENCHMARKS.md), every image it links under `bench/` from DIR into the
+    /// file's `bench/` folder, and DIR/results.json as `bench/results-SUITE.json` there.
+    #[arg(long, value_name = "FILE", requires = "summarize")]
+    update_doc: Option<PathBuf>,
     /// Timed repetitions per configuration (median is reported; at least 3 outside --tiny).
     #[arg(long)]
     runs: Option<usize>,
@@ -142,12 +149,29 @@ impl Ctx {
     }
 }
 
+/// The 1-, 5- and 15-minute load averages (`/proc/loadavg`), recorded beside every timing: the
+/// machine's cores are shared, and a load above the core count slows every wall time.
+pub fn load_avg() -> Option<[f64; 3]> {
+    let s = std::fs::read_to_string("/proc/loadavg").ok()?;
+    let v: Vec<f64> = s.split_whitespace().take(3).filter_map(|x| x.parse().ok()).collect();
+    (v.len() == 3).then(|| [v[0], v[1], v[2]])
+}
+
 fn command_output(cmd: &str, args: &[&str]) -> Option<String> {
     let o = std::process::Command::new(cmd).args(args).output().ok()?;
     o.status.success().then(|| String::from_utf8_lossy(&o.stdout).trim().to_string())
 }
 
-fn machine() -> Value {
+/// The commit and whether tracked files differ from it, taken when the run starts (editing the
+/// tree during a run must not change what the run says it measured).
+fn git_state() -> Value {
+    json!({
+        "git_commit": command_output("git", &["rev-parse", "HEAD"]),
+        "git_dirty": command_output("git", &["status", "--porcelain", "--untracked-files=no"]).map(|s| !s.is_empty()),
+    })
+}
+
+fn machine(git: &Value) -> Value {
     let cpu = std::fs::read_to_string("/proc/cpuinfo").ok().and_then(|s| {
         s.lines().find(|l| l.starts_with("model name")).and_then(|l| l.split(':').nth(1)).map(|s| s.trim().to_string())
     });
@@ -160,7 +184,9 @@ fn machine() -> Value {
         "cpu_model": cpu,
         "mem_total": mem_total,
         "rayon_threads": rayon::current_num_threads(),
-        "git_commit": command_output("git", &["rev-parse", "HEAD"]),
+        "git_commit": git["git_commit"],
+        "git_dirty": git["git_dirty"],
+        "load_avg_at_end": load_avg(),
     })
 }
 
@@ -180,6 +206,52 @@ fn check_output_dir(cli: &Cli) -> Result<(), String> {
     fv::guard::check_output_dir(&cli.output, "-o", &inputs).map_err(|e| e.to_string())
 }
 
+/// `--update-doc FILE`: the marked blocks, the linked images and the raw results (see `Cli`).
+fn update_doc(file: &std::path::Path, dir: &std::path::Path, doc: &Value, summary_text: &str) -> Result<(), String> {
+    let text = std::fs::read_to_string(file).map_err(|e| format!("{}: {e}", file.display()))?;
+    let (new_text, keys) = summary::update_doc(&text, summary_text)?;
+    let bench_dir = file.parent().unwrap_or(std::path::Path::new(".")).join("bench");
+    // every image the document links under bench/ must come from this run
+    let mut images = Vec::new();
+    for part in new_text.split("](bench/").skip(1) {
+        if let Some(end) = part.find(')') {
+            let name = &part[..end];
+            if name.ends_with(".png") || name.ends_with(".svg") {
+                images.push(name.to_string());
+            }
+        }
+    }
+    images.sort();
+    images.dedup();
+    let missing: Vec<&String> = images.iter().filter(|n| !dir.join(n).is_file()).collect();
+    if !missing.is_empty() {
+        return Err(format!("{} links images this run did not write: {missing:?}", file.display()));
+    }
+    std::fs::create_dir_all(&bench_dir).map_err(|e| format!("{}: {e}", bench_dir.display()))?;
+    // copying a file onto itself would truncate it
+    let same = |a: &std::path::Path, b: &std::path::Path| matches!((a.canonicalize(), b.canonicalize()), (Ok(x), Ok(y)) if x == y);
+    if same(dir, &bench_dir) {
+        return Err(format!(
+            "-o {} is the document's own bench/ folder; give the run's output directory",
+            dir.display()
+        ));
+    }
+    for n in &images {
+        std::fs::copy(dir.join(n), bench_dir.join(n)).map_err(|e| format!("{n}: {e}"))?;
+    }
+    let suite = doc["suite"]["name"].as_str().unwrap_or("unknown");
+    let raw = bench_dir.join(format!("results-{suite}.json"));
+    std::fs::copy(dir.join("results.json"), &raw).map_err(|e| format!("{}: {e}", raw.display()))?;
+    fv::util::write_atomic(file, new_text.as_bytes()).map_err(|e| e.to_string())?;
+    eprintln!(
+        "fv-bench: {}: replaced blocks {keys:?}, copied {} images and {}",
+        file.display(),
+        images.len(),
+        raw.display()
+    );
+    Ok(())
+}
+
 fn run(cli: Cli) -> Result<bool, String> {
     fv::interrupt::install();
     check_output_dir(&cli)?;
@@ -189,7 +261,11 @@ fn run(cli: Cli) -> Result<bool, String> {
         let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
         let doc: Value = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
         let md = cli.output.join("summary.md");
-        fv::util::write_atomic(&md, summary::markdown(&doc).as_bytes()).map_err(|e| e.to_string())?;
+        let summary_text = summary::markdown(&doc);
+        fv::util::write_atomic(&md, summary_text.as_bytes()).map_err(|e| e.to_string())?;
+        if let Some(file) = &cli.update_doc {
+            update_doc(file, &cli.output, &doc, &summary_text)?;
+        }
         return Ok(true);
     }
     let suite = Suite::new(&cli.suite, cli.tiny, cli.huge, cli.runs);
@@ -205,6 +281,8 @@ fn run(cli: Cli) -> Result<bool, String> {
     let mut ctx = Ctx { out: cli.output.clone(), charts: Vec::new(), scratch };
     let command = std::env::args().collect::<Vec<_>>().join(" ");
     let t_all = Instant::now();
+    let load_start = load_avg();
+    let git = git_state();
     type Exp = fn(&mut Ctx, &Suite) -> Result<Value, String>;
     let exps: [(usize, &str, Exp); 8] = [
         (1, "super_sampling", exp_slices::super_sampling),
@@ -225,6 +303,7 @@ fn run(cli: Cli) -> Result<bool, String> {
             }
         }
         eprintln!("fv-bench: experiment {n} ({name})");
+        let load_before = load_avg();
         let t = Instant::now();
         let v = match f(&mut ctx, &suite) {
             Ok(v) => v,
@@ -236,15 +315,19 @@ fn run(cli: Cli) -> Result<bool, String> {
         };
         let secs = t.elapsed().as_secs_f64();
         eprintln!("fv-bench: experiment {n} done in {secs:.1} s");
-        results.insert(name.into(), json!({"number": n, "seconds": secs, "result": v}));
+        results.insert(
+            name.into(),
+            json!({"number": n, "seconds": secs, "load_avg_before": load_before, "load_avg_after": load_avg(), "result": v}),
+        );
     }
     let doc = json!({
         "tool": "fv-bench",
         "command": command,
         "suite": suite,
-        "machine": machine(),
+        "machine": machine(&git),
         "fonts": chart::have_font(),
         "seconds_total": t_all.elapsed().as_secs_f64(),
+        "load_avg_at_start": load_start,
         "experiments": results,
         "charts": ctx.charts,
     });

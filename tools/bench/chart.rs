@@ -52,11 +52,20 @@ pub struct Series {
     pub points: Vec<(f64, f64)>,
     /// Draw the connecting line (false: markers only).
     pub line: bool,
+    pub marker: Marker,
+}
+
+/// The point marker of a series (same colour per resampler; the marker tells the variants apart).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Marker {
+    Circle,
+    Triangle,
+    Cross,
 }
 
 impl Series {
     pub fn new(name: impl Into<String>, points: Vec<(f64, f64)>) -> Series {
-        Series { name: name.into(), points, line: true }
+        Series { name: name.into(), points, line: true, marker: Marker::Circle }
     }
 }
 
@@ -142,14 +151,22 @@ pub fn draw(stem: &Path, c: &Chart, series: &[Series]) -> Result<Vec<PathBuf>, S
     let png = stem.with_extension("png");
     let svg = stem.with_extension("svg");
     {
-        let root = BitMapBackend::new(&png, (760, 480)).into_drawing_area();
+        let root = BitMapBackend::new(&png, (width(series), 480)).into_drawing_area();
         draw_on(root, c, series)?;
     }
     {
-        let root = SVGBackend::new(&svg, (760, 480)).into_drawing_area();
+        let root = SVGBackend::new(&svg, (width(series), 480)).into_drawing_area();
         draw_on(root, c, series)?;
     }
     Ok(vec![png, svg])
+}
+
+/// Charts with many series get their legend in a panel right of the plot (it would hide points).
+const LEGEND_PANEL_FROM: usize = 7;
+const LEGEND_PANEL_WIDTH: u32 = 230;
+
+fn width(series: &[Series]) -> u32 {
+    760 + if series.len() >= LEGEND_PANEL_FROM { LEGEND_PANEL_WIDTH } else { 0 }
 }
 
 fn draw_on<DB: DrawingBackend>(
@@ -163,6 +180,13 @@ where
     let e = |x: &dyn std::fmt::Display| x.to_string();
     root.fill(&WHITE).map_err(|x| e(&x))?;
     let text = have_font();
+    let panel = series.len() >= LEGEND_PANEL_FROM;
+    let (root, legend) = if panel {
+        let (a, b) = root.split_horizontally(760);
+        (a, Some(b))
+    } else {
+        (root, None)
+    };
     let pts: Vec<Vec<(f64, f64)>> = series
         .iter()
         .map(|s| s.points.iter().filter_map(|&(x, y)| Some((tr(x, c.log_x)?, tr(y, c.log_y)?))).collect())
@@ -199,13 +223,46 @@ where
         if s.line {
             ch.draw_series(LineSeries::new(p.clone(), col.stroke_width(2))).map_err(|x| e(&x))?;
         }
-        let anno = ch.draw_series(p.iter().map(|&q| Circle::new(q, 3, col.filled()))).map_err(|x| e(&x))?;
+        let anno = match s.marker {
+            Marker::Circle => ch.draw_series(p.iter().map(|&q| Circle::new(q, 3, col.filled()))),
+            Marker::Triangle => ch.draw_series(p.iter().map(|&q| TriangleMarker::new(q, 5, col.filled()))),
+            Marker::Cross => ch.draw_series(p.iter().map(|&q| Cross::new(q, 4, col.stroke_width(2)))),
+        }
+        .map_err(|x| e(&x))?;
         if text {
-            anno.label(s.name.clone())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], col.stroke_width(3)));
+            let line =
+                move |c: (i32, i32)| EmptyElement::at(c) + PathElement::new(vec![(0, 0), (18, 0)], col.stroke_width(2));
+            let a = anno.label(s.name.clone());
+            // the legend shows the series' line and its marker
+            match s.marker {
+                Marker::Circle => {
+                    a.legend(move |c| line(c) + Circle::new((9, 0), 3, col.filled()));
+                }
+                Marker::Triangle => {
+                    a.legend(move |c| line(c) + TriangleMarker::new((9, 0), 5, col.filled()));
+                }
+                Marker::Cross => {
+                    a.legend(move |c| line(c) + Cross::new((9, 0), 4, col.stroke_width(2)));
+                }
+            }
         }
     }
-    if text && !series.is_empty() {
+    if let (true, Some(area)) = (text, &legend) {
+        for (i, se) in series.iter().enumerate() {
+            let col = colour_of(&se.name, i);
+            let (x, y) = (8i32, 40 + 18 * i as i32);
+            let at = |dx: i32| (x + dx, y);
+            area.draw(&PathElement::new(vec![at(0), at(18)], col.stroke_width(2))).map_err(|q| e(&q))?;
+            match se.marker {
+                Marker::Circle => area.draw(&Circle::new(at(9), 3, col.filled())),
+                Marker::Triangle => area.draw(&TriangleMarker::new(at(9), 5, col.filled())),
+                Marker::Cross => area.draw(&Cross::new(at(9), 4, col.stroke_width(2))),
+            }
+            .map_err(|q| e(&q))?;
+            area.draw(&Text::new(se.name.clone(), (x + 26, y - 7), ("sans-serif", 13))).map_err(|q| e(&q))?;
+        }
+    }
+    if text && !series.is_empty() && !panel {
         ch.configure_series_labels()
             .background_style(WHITE.mix(0.85))
             .border_style(BLACK)
@@ -215,6 +272,9 @@ where
             .map_err(|x| e(&x))?;
     }
     root.present().map_err(|x| e(&x))?;
+    if let Some(l) = legend {
+        l.present().map_err(|x| e(&x))?;
+    }
     Ok(())
 }
 

@@ -9,7 +9,7 @@
 use super::scene::{self, View};
 use super::slice::{self, Img};
 use super::{Ctx, Suite};
-use fv::plan::ZoomIn;
+use fv::plan::{Warp, ZoomIn};
 use fv::spectral::Window;
 use fv::synth::{Bandlimited, Field, MarschnerLobb, MarschnerLobbExt};
 use serde_json::{json, Value};
@@ -227,6 +227,7 @@ fn axis_switch(ctx: &Ctx, s: &Suite) -> Result<Value, String> {
                 step: 0.5,
                 iso: None,
                 zoom_in: ZoomIn::Slices,
+                warp: Warp::Exact,
                 threads: 0,
                 size: Some([160, 160]),
             };
@@ -269,8 +270,16 @@ pub fn stability(ctx: &mut Ctx, s: &Suite) -> Result<Value, String> {
     let switch = axis_switch(ctx, s)?;
     let bl = Bandlimited::new([12, 10, 9], 3);
     let (hz, hs) = if s.tiny { (8.0, 0.2) } else { (40.0, 0.05) };
-    let base =
-        View { dir: [0.4, -0.3, 1.0], zoom: hz, step: 0.5, iso: None, zoom_in: ZoomIn::Slices, threads: 0, size: None };
+    let base = View {
+        dir: [0.4, -0.3, 1.0],
+        zoom: hz,
+        step: 0.5,
+        iso: None,
+        zoom_in: ZoomIn::Slices,
+        warp: Warp::Exact,
+        threads: 0,
+        size: None,
+    };
     let huge_zoom = render_pair(&bl, 0, &base, ctx, "bl-huge-zoom")?;
     let tiny_step = render_pair(&bl, 0, &View { zoom: 2.0, step: hs / 2.0, ..base.clone() }, ctx, "bl-tiny-step")?;
     let mut small_dims = serde_json::Map::new();
@@ -283,6 +292,7 @@ pub fn stability(ctx: &mut Ctx, s: &Suite) -> Result<Value, String> {
                 step: 0.5,
                 iso: None,
                 zoom_in: ZoomIn::Slices,
+                warp: Warp::Exact,
                 threads: 0,
                 size: Some([40, 40]),
             };
@@ -298,6 +308,7 @@ pub fn stability(ctx: &mut Ctx, s: &Suite) -> Result<Value, String> {
         step: 0.5,
         iso: None,
         zoom_in: ZoomIn::Slices,
+        warp: Warp::Exact,
         threads: 0,
         size: None,
     };

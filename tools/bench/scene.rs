@@ -4,7 +4,7 @@
 //! against the analytic gradient at the render's own hit point (from the depth AOV).
 
 use fv::factor::StoredGeom;
-use fv::plan::{RenderOptions, RenderPlan, Resampler, SliceEval, ZoomIn};
+use fv::plan::{RenderOptions, RenderPlan, Resampler, SliceEval, Warp, ZoomIn};
 use fv::prep::{PrepOptions, PrepPlan};
 use fv::render::{self, film::Planes, shade::Shading, tf::TfPoint, tf::TransferFunction, Appearance, RenderReport};
 use fv::spectral::Window;
@@ -85,6 +85,8 @@ pub struct View {
     pub step: f64,
     pub iso: Option<f64>,
     pub zoom_in: ZoomIn,
+    /// The image stage: `Warp::Exact` (fv-render's default) or the thesis's 4EF warp.
+    pub warp: Warp,
     pub threads: usize,
     pub size: Option<[usize; 2]>,
 }
@@ -106,7 +108,7 @@ impl View {
             aov_normal: true,
             aov_depth: true,
             resampler,
-            warp: fv::plan::Warp::Cubic4ef,
+            warp: self.warp,
             zoom_in: self.zoom_in,
             slice_eval: SliceEval::Auto,
             mem: 4 << 30,
@@ -155,7 +157,9 @@ pub fn render_fvs(
     Ok((Rendered { img, report, plan, seconds }, times))
 }
 
-/// Renders the exact field at the sample positions of a file prepared with `border`.
+/// Renders the exact field at the sample positions of a file prepared with `border` (fv's
+/// `--analytic`): with `Warp::Exact`, the function where every pixel's own ray crosses each slice;
+/// with `Warp::Cubic4ef`, on the intermediate image's grid, then warped like the file's render.
 pub fn render_exact(
     field: &dyn Field,
     border: usize,
@@ -302,4 +306,105 @@ pub fn angle_errors_vs(r: &Rendered, exact: &Rendered, tol: f64) -> Result<Angle
     vals.sort_by(f64::total_cmp);
     let qf = |f: f64| if hits > 0 { vals[((hits - 1) as f64 * f).round() as usize] } else { f64::NAN };
     Ok(AngleStats { w: a.w, h: a.h, mean, p95: qf(0.95), max: qf(1.0), hits, deg, iso_residual: median(&resid) })
+}
+
+/// RMS over the RGBA channels of a render against the ray-cast reference (same size).
+pub fn rms_vs_ref(a: &Planes, r: &super::raycast::Reference) -> f64 {
+    if a.w != r.w || a.h != r.h {
+        return f64::NAN;
+    }
+    let mut s = 0.0;
+    for c in 0..4 {
+        for (x, y) in a.ch[c].iter().zip(&r.rgba) {
+            let d = *x as f64 - y[c];
+            s += d * d;
+        }
+    }
+    (s / (4 * a.w * a.h) as f64).sqrt()
+}
+
+/// Full scale of the RGBA error images: 255 = this absolute error (clamped).
+pub const ERR_IMAGE_FULL_SCALE: f64 = 0.1;
+
+/// The per-pixel error image against the reference: max over R, G, B, A of |render − reference|,
+/// 255 = [`ERR_IMAGE_FULL_SCALE`] (clamped).
+pub fn error_image(a: &Planes, r: &super::raycast::Reference) -> Vec<u8> {
+    (0..a.w * a.h)
+        .map(|p| {
+            let e = (0..4).map(|c| (a.ch[c][p] as f64 - r.rgba[p][c]).abs()).fold(0.0, f64::max);
+            (e / ERR_IMAGE_FULL_SCALE * 255.0).round().clamp(0.0, 255.0) as u8
+        })
+        .collect()
+}
+
+/// Iso render against the ray-cast reference's first crossing: over the pixels where both hit
+/// (render alpha ≥ 0.99 with a non-zero normal; reference crossing found), the angle between the
+/// normal AOV and the exact normal at the true crossing, and |depth AOV − true depth| (world
+/// units); plus the pixels where only one of them hits.
+pub struct IsoVsRef {
+    pub deg: Vec<f64>,
+    pub w: usize,
+    pub h: usize,
+    pub mean_deg: f64,
+    pub median_deg: f64,
+    pub mean_depth: f64,
+    pub median_depth: f64,
+    pub both: usize,
+    pub only_render: usize,
+    pub only_reference: usize,
+}
+
+pub fn iso_vs_ref(img: &Planes, r: &super::raycast::Reference) -> Result<IsoVsRef, String> {
+    if img.w != r.w || img.h != r.h {
+        return Err(format!("image sizes differ: {}x{} vs {}x{}", img.w, img.h, r.w, r.h));
+    }
+    let ch = |n: &str| img.index(n).ok_or_else(|| format!("render has no channel {n}"));
+    let (a, nx, ny, nz, z) = (ch("A")?, ch("N.X")?, ch("N.Y")?, ch("N.Z")?, ch("Z")?);
+    let mut deg = vec![f64::NAN; img.w * img.h];
+    let (mut angles, mut depths) = (Vec::new(), Vec::new());
+    let (mut only_render, mut only_reference) = (0, 0);
+    for p in 0..img.w * img.h {
+        let n = DVec3::new(img.ch[nx][p] as f64, img.ch[ny][p] as f64, img.ch[nz][p] as f64);
+        let hit = img.ch[a][p] >= 0.99 && n.length() >= 0.5;
+        let ref_hit = r.depth[p].is_finite();
+        match (hit, ref_hit) {
+            (true, true) => {
+                let d = n.normalize().dot(DVec3::from_array(r.normal[p])).clamp(-1.0, 1.0).acos().to_degrees();
+                deg[p] = d;
+                angles.push(d);
+                depths.push((img.ch[z][p] as f64 - r.depth[p]).abs());
+            }
+            (true, false) => only_render += 1,
+            (false, true) => only_reference += 1,
+            (false, false) => {}
+        }
+    }
+    let mean = |v: &[f64]| if v.is_empty() { f64::NAN } else { v.iter().sum::<f64>() / v.len() as f64 };
+    Ok(IsoVsRef {
+        w: img.w,
+        h: img.h,
+        mean_deg: mean(&angles),
+        median_deg: median(&angles),
+        mean_depth: mean(&depths),
+        median_depth: median(&depths),
+        both: angles.len(),
+        only_render,
+        only_reference,
+        deg,
+    })
+}
+
+/// The grey normal-error image against the reference: 255 = 20° (clamped), no common hit = 0.
+pub fn iso_error_image(s: &IsoVsRef) -> Vec<u8> {
+    s.deg.iter().map(|&d| if d.is_nan() { 0 } else { (d / 20.0 * 255.0).round().clamp(0.0, 255.0) as u8 }).collect()
+}
+
+/// The reference's look for `look`: same TF, shading, surface colour and early termination.
+pub fn ref_look(look: &Appearance) -> super::raycast::Look<'_> {
+    super::raycast::Look {
+        tf: &look.tf,
+        shading: look.shading,
+        iso_rgb: look.iso_rgb,
+        opaque: fv::render::composite::OPAQUE as f64,
+    }
 }

@@ -4,8 +4,10 @@
 use crate::{Error, Result};
 
 /// Resident bytes of the process before any stage allocates: code, libraries, thread stacks,
-/// allocator slack, and the pages of the mapped file that one read touches. Measured with
-/// `/usr/bin/time -v` on a tiny render (docs/BENCHMARKS.md) and rounded up.
+/// allocator slack, and the pages of the mapped file that one read touches; fv-prep and fv-render
+/// plan with the same base. Checked from outside by tests/mem_budget.rs, which runs both tools at
+/// the smallest budget their plans accept under a hard cgroup limit of the budget + 10 % and asserts
+/// peak RSS ≤ `--mem`.
 pub const BASE_BYTES: u64 = 24 << 20;
 
 /// One line of a memory plan: what holds the bytes and how many.

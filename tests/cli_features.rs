@@ -298,15 +298,19 @@ fn compress_shrinks_the_file_and_changes_no_render() {
     let tmp = tempfile::tempdir().unwrap();
     let d = tmp.path();
     let nrrd = d.join("p.nrrd");
-    run(SYNTH, &["phantom", "--dims", "40,36,32", "-q", "-o", s(&nrrd)]);
+    run(SYNTH, &["phantom", "--dims", "128", "-q", "-o", s(&nrrd)]);
     let (plain, packed) = (d.join("plain.fvs"), d.join("packed.fvs"));
     run(PREP, &[s(&nrrd), "-o", s(&plain), "-q"]);
     run(PREP, &[s(&nrrd), "-o", s(&packed), "-q", "--compress", "9"]);
     let (hp, hc) = (fv::store::Fvs::open(&plain).unwrap(), fv::store::Fvs::open(&packed).unwrap());
     assert_eq!((hp.header().compression, hc.header().compression), (0, 9));
     let (lp, lc) = (std::fs::metadata(&plain).unwrap().len(), std::fs::metadata(&packed).unwrap().len());
-    // f32 spectra barely compress (README: "zstd ratio ≈ 1.08 on the phantom"); smaller all the same
-    assert!(lc < lp, "--compress 9: {lc} bytes against {lp} uncompressed");
+    // f32 spectra barely compress: README and BENCHMARKS state a file ratio of 1.063 on the 128³
+    // phantom with the default prep (zstd is deterministic for a level and input; measured 1.0634
+    // at levels 1, 3 and 9)
+    let ratio = lp as f64 / lc as f64;
+    eprintln!("--compress 9 on the 128³ phantom: {lp} → {lc} bytes, ratio {ratio:.4}");
+    assert!((1.058..1.068).contains(&ratio), "--compress 9: {lc} bytes against {lp} uncompressed (ratio {ratio})");
     for (what, args) in [("dvr", &["--tf", "ct-bone"][..]), ("iso", &["--iso", "1500", "--aov", "normal,depth"][..])] {
         let (a, b) = (d.join(format!("{what}-plain.exr")), d.join(format!("{what}-packed.exr")));
         let view = ["--view-dir", "1,0.6,0.3", "--zoom", "1.5"];

@@ -120,7 +120,8 @@ fn measure(m: &Meter, limit: u64, cmd: &[&str]) -> Measured {
 fn smallest_budget(cmd: &[&str], plan_args: &[&str]) -> u64 {
     let mut mem = 1u64 << 20;
     for _ in 0..8 {
-        let o = Command::new(cmd[0]).args(&cmd[1..]).args(plan_args).args(["--mem", &mem.to_string()]).output().unwrap();
+        let o =
+            Command::new(cmd[0]).args(&cmd[1..]).args(plan_args).args(["--mem", &mem.to_string()]).output().unwrap();
         let err = String::from_utf8_lossy(&o.stderr);
         match o.status.code() {
             Some(0) => return mem,
@@ -153,7 +154,9 @@ fn within_budget(m: &Meter, what: &str, cmd: &[&str], mem: u64, planned: Option<
         mem as f64 / MIB,
         planned.map(|p| format!("{:.1} MiB", p as f64 / MIB)).unwrap_or_else(|| "-".into()),
         r.peak_rss as f64 / MIB,
-        r.cgroup_peak.map(|p| format!(", cgroup peak {:.1} MiB (page cache included)", p as f64 / MIB)).unwrap_or_default(),
+        r.cgroup_peak
+            .map(|p| format!(", cgroup peak {:.1} MiB (page cache included)", p as f64 / MIB))
+            .unwrap_or_default(),
         if matches!(m, Meter::Time) { " [FV_MEMCAP=off: no hard limit]" } else { "" }
     );
     assert!(r.oom_kills == 0 && r.rc != 137, "{what}: killed at the limit {limit} (--mem {mem} + 10 %): {}", r.stderr);
@@ -258,7 +261,13 @@ fn render_within_budget_for_every_path() {
         let cmd = [&plan_cmd[..], &["-o", s(out)]].concat();
         let small = smallest_budget(&plan_cmd, &["--print-plan", "--json"]);
         let full = planned_peak(&plan_cmd, 1 << 40);
-        within_budget(&m, &format!("fv-render {what}, smallest budget"), &cmd, small, Some(planned_peak(&plan_cmd, small)));
+        within_budget(
+            &m,
+            &format!("fv-render {what}, smallest budget"),
+            &cmd,
+            small,
+            Some(planned_peak(&plan_cmd, small)),
+        );
         if full > small {
             within_budget(&m, &format!("fv-render {what}, K-stage output in RAM"), &cmd, full, Some(full));
         } else {

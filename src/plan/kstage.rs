@@ -3,6 +3,7 @@
 //! memory, FLOPs and bytes read. Built once by [`RenderPlan`](super::RenderPlan); read by
 //! `render::kpencil` (execution) and by the bytes-read prediction, so the two cannot drift.
 
+use super::lod::runs;
 use crate::budget::{bytes, Phase};
 use crate::factor::StoredGeom;
 use crate::store::Fvs;
@@ -268,21 +269,6 @@ pub fn mirror_y0(ny: usize, h_i: usize, tile_y: usize) -> usize {
     } else {
         y0
     }
-}
-
-/// Maximal runs [a, b) of consecutive values in a sorted list.
-fn runs(v: &[usize]) -> Vec<(usize, usize)> {
-    let mut out = Vec::new();
-    let mut i = 0;
-    while i < v.len() {
-        let mut j = i + 1;
-        while j < v.len() && v[j] == v[j - 1] + 1 {
-            j += 1;
-        }
-        out.push((v[i], v[j - 1] + 1));
-        i = j;
-    }
-    out
 }
 
 /// The mirrored z-rows of a band (sorted, unique) — the row order of the mirror buffers.

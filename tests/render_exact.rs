@@ -399,4 +399,8 @@ fn marschner_lobb_ext_iso_normals() {
     // fv / interpolant 1.53; 1.18 with the slope fill, 1.37 with the zero border): no pipeline
     // that renders this interpolant can bring its normals to the interpolant's at the true surface.
     assert!(e_fv <= 0.4 * e_cr, "fv {e_fv}° vs Catmull–Rom's {e_cr}°");
+    // the figures README and docs/BENCHMARKS.md state (deterministic: fixed pixels, fixed prep)
+    assert!((3.90..3.94).contains(&e_fv), "fv {e_fv}° (documented 3.92°)");
+    assert!((2.54..2.58).contains(&e_ti), "interpolant {e_ti}° (documented 2.56°)");
+    assert!((0.100..0.114).contains(&(e_dbg2 / k)), "surface offset {} voxel (documented 0.107)", e_dbg2 / k);
 }

@@ -202,81 +202,219 @@ fn full_spectrum(fvs: &Fvs) -> Vec<C64> {
     full
 }
 
-/// The stored volume's trigonometric interpolant on the y–z plane through input voxel x = `i` of
-/// the box of `o` samples at input offset `at` of the prepared file (zoom `zoom`: points j/zoom,
-/// k/zoom of that box), by the naive oracle's weights: z contracted first, then the 2D plane as
-/// two matrix products.
-fn yz_slice_of(fvs: &Fvs, i: f64, zoom: usize, o: [usize; 3], at: [usize; 3]) -> (usize, usize, Vec<f64>) {
-    let hd = fvs.header();
-    let (d, b) = (hd.dims, [0, 1, 2].map(|a| hd.border[a] + at[a]));
-    let full = full_spectrum(fvs);
-    let wx = naive::interp_weights(d[0], i + b[0] as f64, false);
-    // plane[ky][kz] = Σ_kx wx·F
-    let mut plane = vec![C64::new(0.0, 0.0); d[1] * d[2]];
-    for kz in 0..d[2] {
-        for ky in 0..d[1] {
-            let mut s = C64::new(0.0, 0.0);
-            for kx in 0..d[0] {
-                s += wx[kx] * full[kx + d[0] * (ky + d[1] * kz)];
-            }
-            plane[ky + d[1] * kz] = s;
-        }
+/// The axes (u, w), u < w, of the plane that holds axis `fixed` constant: y–z for x, x–z for y,
+/// x–y for z.
+fn in_plane(fixed: usize) -> (usize, usize) {
+    match fixed {
+        0 => (1, 2),
+        1 => (0, 2),
+        _ => (0, 1),
     }
-    let (mj, mk) = ((o[1] - 1) * zoom + 1, (o[2] - 1) * zoom + 1);
-    let wy: Vec<Vec<C64>> =
-        (0..mj).map(|j| naive::interp_weights(d[1], j as f64 / zoom as f64 + b[1] as f64, false)).collect();
-    let wz: Vec<Vec<C64>> =
-        (0..mk).map(|k| naive::interp_weights(d[2], k as f64 / zoom as f64 + b[2] as f64, false)).collect();
-    // rows[kz][j] = Σ_ky wy[j][ky]·plane[ky][kz]
-    let mut rows = vec![C64::new(0.0, 0.0); d[2] * mj];
-    for kz in 0..d[2] {
-        for (j, w) in wy.iter().enumerate() {
-            rows[kz * mj + j] = (0..d[1]).map(|ky| w[ky] * plane[ky + d[1] * kz]).sum();
-        }
-    }
-    let mut out = vec![0.0; mj * mk];
-    for (k, w) in wz.iter().enumerate() {
-        for j in 0..mj {
-            out[k * mj + j] = (0..d[2]).map(|kz| w[kz] * rows[kz * mj + j]).sum::<C64>().re;
-        }
-    }
-    (mj, mk, out)
 }
 
-/// Max error of the zoomed y–z slice through x = `i` of a prepared ρ_ml against ρ_ml: within 3
-/// samples of a z face (and not of a y face), within 3 samples of a y face, and in the interior
-/// (further than 3 from every face).
-fn face_errors(fvs: &Fvs, i: f64, zoom: usize) -> [f64; 3] {
-    face_errors_of(fvs, i, zoom, 0).0
+const AXIS: [&str; 3] = ["x", "y", "z"];
+
+/// The naive oracle of a prepared file: its full spectrum (f64) and where an input box sits in it,
+/// independent of fv's render pipeline.
+struct Oracle {
+    full: Vec<C64>,
+    d: [usize; 3],
+    /// Stored coordinate of the box's sample 0 on each axis: the border plus the box's input offset.
+    b: [usize; 3],
 }
 
-/// [`face_errors`] of ρ_ml's box at input offset (0, `at`, `at`) of the prepared file, and where
-/// (y, z) the y-face maximum is.
-fn face_errors_of(fvs: &Fvs, i: f64, zoom: usize, at: usize) -> ([f64; 3], [f64; 2]) {
-    let o = MarschnerLobb::DIMS;
-    let (mj, mk, v) = yz_slice_of(fvs, i, zoom, o, [0, at, at]);
-    let [_, ny, nz] = o;
-    let mut where_y = [0.0; 2];
-    let (mut ez, mut ey, mut ein) = (0f64, 0f64, 0f64);
-    for k in 0..mk {
-        for j in 0..mj {
-            let (y, z) = (j as f64 / zoom as f64, k as f64 / zoom as f64);
-            let e = (v[k * mj + j] - MarschnerLobb.value([i, y, z])).abs();
-            let near_z = z <= 3.0 || z >= (nz - 1) as f64 - 3.0;
-            let near_y = y <= 3.0 || y >= (ny - 1) as f64 - 3.0;
-            match (near_z, near_y) {
-                (true, false) => ez = ez.max(e),
-                (_, true) => {
-                    if e > ey {
-                        ey = e;
-                        where_y = [y, z];
+impl Oracle {
+    /// The box at input offset `at` of the prepared file.
+    fn new(fvs: &Fvs, at: [usize; 3]) -> Self {
+        let hd = fvs.header();
+        Oracle { full: full_spectrum(fvs), d: hd.dims, b: [0, 1, 2].map(|a| hd.border[a] + at[a]) }
+    }
+
+    /// The stored volume's trigonometric interpolant on the plane that holds axis `fixed` at input
+    /// voxel coordinate `c`, over the box of `o` samples, zoom `zoom` on the in-plane axes
+    /// (u, w) = `in_plane(fixed)`: points u = j/zoom, w = k/zoom, returned as (mj, mk, v[k·mj + j]).
+    /// By the naive oracle's weights: axis `fixed` contracted first, in one pass over the spectrum
+    /// in storage order (for z: plane by plane), then the 2D plane as two matrix products.
+    fn plane(&self, fixed: usize, c: f64, zoom: usize, o: [usize; 3]) -> (usize, usize, Vec<f64>) {
+        let (d, b, full) = (self.d, self.b, &self.full);
+        let (u, w) = in_plane(fixed);
+        let wf = naive::interp_weights(d[fixed], c + b[fixed] as f64, false);
+        // plane[ku + d[u]·kw] = Σ_kf wf[kf]·F
+        let mut plane = vec![C64::new(0.0, 0.0); d[u] * d[w]];
+        for kz in 0..d[2] {
+            for ky in 0..d[1] {
+                let row = &full[d[0] * (ky + d[1] * kz)..][..d[0]];
+                match fixed {
+                    0 => plane[ky + d[1] * kz] = wf.iter().zip(row).map(|(a, f)| a * f).sum(),
+                    1 => {
+                        let a = wf[ky];
+                        for (p, f) in plane[d[0] * kz..][..d[0]].iter_mut().zip(row) {
+                            *p += a * f;
+                        }
+                    }
+                    _ => {
+                        let a = wf[kz];
+                        for (p, f) in plane[d[0] * ky..][..d[0]].iter_mut().zip(row) {
+                            *p += a * f;
+                        }
                     }
                 }
-                (false, false) => ein = ein.max(e),
             }
         }
+        let (mj, mk) = ((o[u] - 1) * zoom + 1, (o[w] - 1) * zoom + 1);
+        let weights = |a: usize, m: usize| -> Vec<Vec<C64>> {
+            (0..m).map(|j| naive::interp_weights(d[a], j as f64 / zoom as f64 + b[a] as f64, false)).collect()
+        };
+        let (wu, ww) = (weights(u, mj), weights(w, mk));
+        // rows[kw][j] = Σ_ku wu[j][ku]·plane[ku][kw]
+        let mut rows = vec![C64::new(0.0, 0.0); d[w] * mj];
+        for kw in 0..d[w] {
+            let col = &plane[d[u] * kw..][..d[u]];
+            for (j, wj) in wu.iter().enumerate() {
+                rows[kw * mj + j] = wj.iter().zip(col).map(|(a, p)| a * p).sum();
+            }
+        }
+        let mut out = vec![0.0; mj * mk];
+        for (k, wk) in ww.iter().enumerate() {
+            for j in 0..mj {
+                out[k * mj + j] = (0..d[w]).map(|kw| wk[kw] * rows[kw * mj + j]).sum::<C64>().re;
+            }
+        }
+        (mj, mk, out)
     }
-    ([ez, ey, ein], where_y)
+}
+
+/// Max errors of a zoomed plane of a prepared ρ_ml against ρ_ml, classified by the in-plane axes
+/// (u, w) only: within 3 samples of a u face (corners included), within 3 samples of a w face (and
+/// not of a u face), and the interior (further than 3 samples from every face of u and w).
+#[derive(Clone, Copy, Debug)]
+struct FaceErrors {
+    /// [u faces, w faces]
+    near: [f64; 2],
+    interior: f64,
+    /// (u, w) of the largest face error
+    worst: [f64; 2],
+}
+
+impl FaceErrors {
+    fn face(&self) -> f64 {
+        self.near[0].max(self.near[1])
+    }
+    /// The issue's ratio: max error within 3 samples of a face over the interior max error.
+    fn ratio(&self) -> f64 {
+        self.face() / self.interior
+    }
+}
+
+/// [`FaceErrors`] of the plane holding axis `fixed` at input voxel `c` of the ρ_ml box of `oracle`,
+/// zoom `zoom`.
+fn plane_errors(oracle: &Oracle, fixed: usize, c: f64, zoom: usize) -> FaceErrors {
+    let o = MarschnerLobb::DIMS;
+    let (u, w) = in_plane(fixed);
+    let (mj, mk, v) = oracle.plane(fixed, c, zoom, o);
+    let near = |a: usize, t: f64| t <= 3.0 || t >= (o[a] - 1) as f64 - 3.0;
+    let mut r = FaceErrors { near: [0.0; 2], interior: 0.0, worst: [0.0; 2] };
+    for k in 0..mk {
+        for j in 0..mj {
+            let (pu, pw) = (j as f64 / zoom as f64, k as f64 / zoom as f64);
+            let mut p = [c; 3];
+            p[u] = pu;
+            p[w] = pw;
+            let e = (v[k * mj + j] - MarschnerLobb.value(p)).abs();
+            assert!(e.is_finite(), "{} = {c}: error {e} at {p:?}", AXIS[fixed]);
+            let slot = match (near(u, pu), near(w, pw)) {
+                (true, _) => 0,
+                (false, true) => 1,
+                (false, false) => {
+                    r.interior = r.interior.max(e);
+                    continue;
+                }
+            };
+            if e > r.face() {
+                r.worst = [pu, pw];
+            }
+            r.near[slot] = r.near[slot].max(e);
+        }
+    }
+    r
+}
+
+/// Planes of one orientation (axis `fixed` at 0, 1, …, 40, or at 0.5, 1.5, …, 39.5): per plane, and
+/// the maxima over the orientation.
+struct Orientation {
+    fixed: usize,
+    /// (coordinate on axis `fixed`, errors) per plane
+    planes: Vec<(f64, FaceErrors)>,
+    /// largest face error of all planes, and its plane
+    face: (f64, f64),
+    /// largest interior error of all planes, and its plane
+    interior: (f64, f64),
+}
+
+impl Orientation {
+    /// Every input voxel plane.
+    fn of(oracle: &Oracle, fixed: usize, zoom: usize) -> Self {
+        Self::at(oracle, fixed, zoom, 0.0)
+    }
+    /// The planes `offset` + 0, 1, … within the box (`offset` in [0, 1)).
+    fn at(oracle: &Oracle, fixed: usize, zoom: usize, offset: f64) -> Self {
+        let n = MarschnerLobb::DIMS[fixed] - if offset > 0.0 { 1 } else { 0 };
+        let planes: Vec<(f64, FaceErrors)> =
+            (0..n).map(|c| c as f64 + offset).map(|c| (c, plane_errors(oracle, fixed, c, zoom))).collect();
+        let arg = |f: &dyn Fn(&FaceErrors) -> f64| {
+            planes.iter().map(|(c, e)| (f(e), *c)).fold((0f64, 0.0), |m, x| if x.0 > m.0 { x } else { m })
+        };
+        let (face, interior) = (arg(&|e| e.face()), arg(&|e| e.interior));
+        Orientation { fixed, planes, face, interior }
+    }
+    /// The issue's criterion over the orientation as a whole: max face error over max interior error.
+    fn ratio(&self) -> f64 {
+        self.face.0 / self.interior.0
+    }
+    /// [`Self::ratio`] with the classification of the box instead of the plane: a plane within 3
+    /// samples of a face of axis `fixed` is near a face everywhere, and only the other planes'
+    /// in-plane interiors are interior. Returns (face max, interior max).
+    fn box_maxima(&self) -> (f64, f64) {
+        let n = (MarschnerLobb::DIMS[self.fixed] - 1) as f64;
+        let (mut face, mut inner) = (0f64, 0f64);
+        for (c, e) in &self.planes {
+            if *c <= 3.0 || *c >= n - 3.0 {
+                face = face.max(e.face()).max(e.interior);
+            } else {
+                face = face.max(e.face());
+                inner = inner.max(e.interior);
+            }
+        }
+        (face, inner)
+    }
+    /// The planes whose own ratio exceeds 2.
+    fn over(&self) -> Vec<(f64, FaceErrors)> {
+        self.planes.iter().copied().filter(|(_, e)| e.ratio() > 2.0).collect()
+    }
+    /// One line: planes over 2× (coordinate and ratio), the largest per-plane ratio, the maxima over
+    /// the orientation and their ratio.
+    fn summary(&self) -> String {
+        let (u, w) = in_plane(self.fixed);
+        let a = AXIS[self.fixed];
+        let over = self.over();
+        let (worst, at) =
+            self.planes.iter().map(|(c, e)| (e.ratio(), *c)).fold((0f64, 0.0), |m, x| if x.0 > m.0 { x } else { m });
+        let (first, last) = (self.planes[0].0, self.planes[self.planes.len() - 1].0);
+        format!(
+            "| {}–{} ({a} = {first}…{last}) | {} of {}: {} | {worst:.2} ({a} = {at}) | {:.4} ({a} = {}) | {:.4} ({a} = {}) | {:.2} | {:.2} |",
+            AXIS[u],
+            AXIS[w],
+            over.len(),
+            self.planes.len(),
+            over.iter().map(|(c, e)| format!("{c} ({:.1})", e.ratio())).collect::<Vec<_>>().join(", "),
+            self.face.0,
+            self.face.1,
+            self.interior.0,
+            self.interior.1,
+            self.ratio(),
+            self.box_maxima().0 / self.box_maxima().1
+        )
+    }
 }
 
 /// ρ_ml continued by its own formula `b` samples beyond its y and z faces (x: its 41 samples).
@@ -335,56 +473,163 @@ fn measure_rho_ml_faces() {
         .map(|v| v.split_whitespace().map(|x| x.parse().unwrap()).collect())
         .unwrap_or(vec![20.0, 30.0]);
     for (name, f, at) in &rows {
+        let oracle = Oracle::new(f, [0, *at, *at]);
         for &i in &xs {
-            let ([ez, ey, ein], w) = face_errors_of(f, i, 4, *at);
+            let e = plane_errors(&oracle, 0, i, 4);
+            let [ey, ez] = e.near;
             println!(
-                "| {name} | x = {i} | {ez:.4} | {ey:.4} (at y = {:.2}, z = {:.2}) | {ein:.4} | {:.1} |",
-                w[0],
-                w[1],
-                ey / ein
+                "| {name} | x = {i} | {ez:.4} | {ey:.4} | {:.4} | {:.1} | face max at y = {:.2}, z = {:.2} |",
+                e.interior,
+                ey / e.interior,
+                e.worst[0],
+                e.worst[1]
             );
         }
     }
 }
 
+/// Measurement (not a check): the ρ_ml slice zoom (×4) on every plane of every orientation, for the
+/// default prep and for the zero border 1: per plane the max error within 3 samples of a face of
+/// each in-plane axis and in the interior, and per orientation the planes over 2× and the maxima.
+/// `FV_OFFSET=0.5`: the planes between the input voxels instead (0.5, 1.5, …, 39.5).
+/// `cargo test --release --test prep_border_fill -- --ignored measure_rho_ml_planes --nocapture`
+#[test]
+#[ignore = "measurement for docs/BENCHMARKS.md, prints a table"]
+fn measure_rho_ml_planes() {
+    let dir = tempfile::tempdir().unwrap();
+    let preps = [
+        ("default (predict, border 8)", PrepOptions::default()),
+        ("zero, border 1", PrepOptions { fill: BorderFill::Zero, border: 1, ..Default::default() }),
+    ];
+    let offset: f64 = std::env::var("FV_OFFSET").ok().map(|v| v.parse().unwrap()).unwrap_or(0.0);
+    let mut summary = Vec::new();
+    for (name, opts) in preps {
+        let f = prep(&MarschnerLobb, &opts, &dir.path().join("m.fvs"));
+        let (fill, dims) = (f.header().fill, f.header().dims);
+        println!("\n{name}: fill {fill:?}, stored {dims:?}");
+        let oracle = Oracle::new(&f, [0; 3]);
+        for fixed in [0, 1, 2] {
+            let (u, w) = in_plane(fixed);
+            let o = Orientation::at(&oracle, fixed, 4, offset);
+            println!(
+                "\n| {} | {} faces | {} faces | interior | ratio | largest face error at |",
+                AXIS[fixed], AXIS[u], AXIS[w]
+            );
+            println!("|---|---|---|---|---|---|");
+            for (c, e) in &o.planes {
+                println!(
+                    "| {c} | {:.4} | {:.4} | {:.4} | {:.2}{} | {} = {:.2}, {} = {:.2} |",
+                    e.near[0],
+                    e.near[1],
+                    e.interior,
+                    e.ratio(),
+                    if e.ratio() > 2.0 { " **> 2**" } else { "" },
+                    AXIS[u],
+                    e.worst[0],
+                    AXIS[w],
+                    e.worst[1]
+                );
+            }
+            summary.push(format!("| {name} {}", o.summary()));
+        }
+    }
+    println!("\n| prep | planes | planes with ratio > 2 (ratio) | largest ratio | max face error | max interior error | whole orientation | whole, box classification |");
+    println!("|---|---|---|---|---|---|---|---|");
+    for s in summary {
+        println!("{s}");
+    }
+}
+
+/// The issue's criterion for a slice zoom of ρ_ml (non-periodic on every axis), in every
+/// orientation: the stored volume's trigonometric interpolant by the naive oracle (independent of
+/// fv's render pipeline) on planes through input voxels, zoom 4, against ρ_ml; the error within 3
+/// samples of a face of either in-plane axis against the interior's (further than 3 from every
+/// in-plane face).
 #[test]
 fn rho_ml_slice_zoom_near_its_faces() {
     let dir = tempfile::tempdir().unwrap();
     let fvs = prep(&MarschnerLobb, &PrepOptions::default(), &dir.path().join("ml.fvs"));
     let zero = PrepOptions { fill: BorderFill::Zero, border: 1, ..Default::default() };
     let fz = prep(&MarschnerLobb, &zero, &dir.path().join("ml0.fvs"));
-    for i in [20.0, 30.0] {
-        let [ez, ey, ein] = face_errors(&fvs, i, 4);
-        let [ez0, ey0, ein0] = face_errors(&fz, i, 4);
-        eprintln!(
-            "rho_ml y–z slice x = {i}, zoom 4: default fill z faces {ez:.4}, y faces {ey:.4}, interior {ein:.4}; \
-             zero border {ez0:.4}, {ey0:.4}, {ein0:.4}"
+    let (od, oz) = (Oracle::new(&fvs, [0; 3]), Oracle::new(&fz, [0; 3]));
+    // The three orientations' planes through (20, 20, 20) agree on the lines they share.
+    let (mj, _, yz) = od.plane(0, 20.0, 4, MarschnerLobb::DIMS);
+    let (_, _, xz) = od.plane(1, 20.0, 4, MarschnerLobb::DIMS);
+    let (_, _, xy) = od.plane(2, 20.0, 4, MarschnerLobb::DIMS);
+    for t in 0..mj {
+        // x = 20, z = 20 (y = t/4); y = 20, z = 20 (x = t/4); x = 20, y = 20 (z = t/4)
+        let (a, b) = (yz[80 * mj + t], xy[t * mj + 80]);
+        let (c, d) = (xz[80 * mj + t], xy[80 * mj + t]);
+        let (e, f) = (yz[t * mj + 80], xz[t * mj + 80]);
+        assert!(
+            (a - b).abs() < 1e-9 && (c - d).abs() < 1e-9 && (e - f).abs() < 1e-9,
+            "t = {t}: {a} {b}, {c} {d}, {e} {f}"
         );
-        // The issue's criterion on both planes: within 3 samples of a face (z: ρ_ml's seam, a jump
-        // of 0.8 with the zero border; y: ρ_ml's chirp at up to 0.47 cycles/voxel, which the
-        // default continues by each line's predictor) at most twice the interior's error.
-        assert!(ez <= 2.0 * ein, "x = {i}: z faces {ez} vs interior {ein}");
-        assert!(ey <= 2.0 * ein, "x = {i}: y faces {ey} vs interior {ein}");
-        assert!(ez0 > 2.0 * ein0 && ez0 > 5.0 * ez, "the zero border's seam dominates: {ez0} vs {ein0}, {ez}");
     }
-    // Every y–z plane x = 0…40: the largest error within 3 samples of a face, over all planes, is at
-    // most twice the largest interior error (measured 1.3×; the slope fill's 2.4×). Plane by plane
-    // the ratio exceeds 2 on a few planes (docs/BENCHMARKS.md "Border fills"), where the interior
-    // error is small; the face errors there stay below the largest interior error.
-    let (mut face, mut inner) = (0f64, 0f64);
-    let mut over = Vec::new();
-    for x in 0..=40 {
-        let [ez, ey, ein] = face_errors(&fvs, x as f64, 4);
-        face = face.max(ez).max(ey);
-        inner = inner.max(ein);
-        if ez.max(ey) > 2.0 * ein {
-            over.push((x, ez.max(ey), ein));
+    // The central plane of each orientation (and the y–z plane x = 30 of the issue's first check):
+    // within 3 samples of a face of each in-plane axis at most twice the interior's error. Faces x
+    // and y: ρ_ml's chirp at up to 0.47 cycles/voxel, which the default continues by each line's
+    // predictor; faces z: ρ_ml's seam, a jump of 0.8 with the zero border, `slope` in the default.
+    for (fixed, c) in [(0, 20.0), (0, 30.0), (1, 20.0), (2, 20.0)] {
+        let (u, w) = in_plane(fixed);
+        let (e, e0) = (plane_errors(&od, fixed, c, 4), plane_errors(&oz, fixed, c, 4));
+        eprintln!(
+            "rho_ml {}–{} slice {} = {c}, zoom 4: default {} faces {:.4}, {} faces {:.4}, interior {:.4} \
+             ({:.2}×); zero border 1 {:.4}, {:.4}, {:.4} ({:.2}×)",
+            AXIS[u],
+            AXIS[w],
+            AXIS[fixed],
+            AXIS[u],
+            e.near[0],
+            AXIS[w],
+            e.near[1],
+            e.interior,
+            e.ratio(),
+            e0.near[0],
+            e0.near[1],
+            e0.interior,
+            e0.ratio()
+        );
+        assert!(e.ratio() <= 2.0, "{} = {c}: faces {:?} vs interior {}", AXIS[fixed], e.near, e.interior);
+        assert!(
+            e0.ratio() > 2.0 && e0.face() > 5.0 * e.face(),
+            "{} = {c}: the zero border's seam dominates: {e0:?} vs default {e:?}",
+            AXIS[fixed]
+        );
+    }
+    // Every plane of every orientation, on the input voxels (0…40 on the fixed axis) and between
+    // them (0.5…39.5): over the orientation as a whole, the largest face error is at most twice the
+    // largest interior error, and the zero border's is not. On the voxel planes with the planes'
+    // own classification; on the planes between them with the box's (a plane within 3 samples of a
+    // face of the fixed axis is near a face everywhere: with the planes' own, the zero border's
+    // x = 0.5 plane ringing everywhere makes its whole-orientation ratio 1.98). Plane by plane the
+    // ratio exceeds 2 on some planes (docs/BENCHMARKS.md "Border fills"), where the interior error
+    // is small; the face errors there stay below the orientation's largest interior error.
+    for fixed in [0, 1, 2] {
+        let a = AXIS[fixed];
+        let (o, o0) = (Orientation::of(&od, fixed, 4), Orientation::of(&oz, fixed, 4));
+        let (h, h0) = (Orientation::at(&od, fixed, 4, 0.5), Orientation::at(&oz, fixed, 4, 0.5));
+        for (name, x) in [("default", &o), ("zero border 1", &o0), ("default", &h), ("zero border 1", &h0)] {
+            eprintln!("{name}: {}", x.summary());
         }
-    }
-    eprintln!("rho_ml every y–z plane: face max {face:.4}, interior max {inner:.4}; planes over 2×: {over:?}");
-    assert!(face <= 2.0 * inner, "face max {face} vs interior max {inner}");
-    for &(x, f, _) in &over {
-        assert!(f <= inner, "x = {x}: face error {f} above the largest interior error {inner}");
+        assert!(o.ratio() <= 2.0, "{a} planes: face max {:?} vs interior max {:?}", o.face, o.interior);
+        assert!(o0.ratio() > 2.0, "{a} planes, zero border 1: {:?} vs {:?}", o0.face, o0.interior);
+        for (x, x0) in [(&o, &o0), (&h, &h0)] {
+            let ((f, i), (f0, i0)) = (x.box_maxima(), x0.box_maxima());
+            assert!(f <= 2.0 * i, "{a} planes from {}, box classification: {f} vs {i}", x.planes[0].0);
+            assert!(
+                f0 > 2.0 * i0,
+                "{a} planes from {}, zero border 1, box classification: {f0} vs {i0}",
+                x.planes[0].0
+            );
+            for (c, e) in x.over() {
+                assert!(
+                    e.face() <= x.interior.0,
+                    "{a} = {c}: face error {e:?} above the largest interior error {:?}",
+                    x.interior
+                );
+            }
+        }
     }
 }
 
@@ -695,24 +940,10 @@ fn measure_predict_sim() {
         let xs: Vec<f64> = std::env::var("FV_SIM_X")
             .map(|v| v.split_whitespace().map(|x| x.parse().unwrap()).collect())
             .unwrap_or(vec![20.0, 30.0, 10.0, 35.0, 38.0]);
+        let oracle = Oracle::new(&f, [xo, ye, ze]);
         for &i in &xs {
-            let o = MarschnerLobb::DIMS;
-            let (mj, mk, v) = yz_slice_of(&f, i, 4, o, [xo, ye, ze]);
-            let (mut ez, mut ey, mut ein) = (0f64, 0f64, 0f64);
-            for k in 0..mk {
-                for j in 0..mj {
-                    let (y, z) = (j as f64 / 4.0, k as f64 / 4.0);
-                    let er = (v[k * mj + j] - MarschnerLobb.value([i, y, z])).abs();
-                    assert!(er.is_finite());
-                    let nz = z <= 3.0 || z >= 37.0;
-                    let ny = y <= 3.0 || y >= 37.0;
-                    match (nz, ny) {
-                        (true, false) => ez = ez.max(er),
-                        (_, true) => ey = ey.max(er),
-                        _ => ein = ein.max(er),
-                    }
-                }
-            }
+            let fe = plane_errors(&oracle, 0, i, 4);
+            let ([ey, ez], ein) = (fe.near, fe.interior);
             println!(
                 "{case} | x = {i} | z {ez:.4} | y {ey:.4} | in {ein:.4} | y/in {:.2} z/in {:.2}",
                 ey / ein,

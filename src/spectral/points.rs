@@ -211,6 +211,24 @@ impl PointPlan {
         let t = self.taps(tf, ts);
         let (mf, ms) = (self.m[0], self.m[1]);
         let w = self.spec.width;
+        // the common case: no wrap on either axis, the rows in place one after the other
+        if t.q[0] >= 0 && t.q[0] as usize + LANES <= mf && t.q[1] >= row0 as i64 && t.q[1] as usize + w <= ms {
+            let base = (t.q[1] as usize - row0) * mf + t.q[0] as usize;
+            let last = base + (w - 1) * mf + LANES;
+            let mut out = [0.0f32; N];
+            for (o, f) in out.iter_mut().zip(fields) {
+                *o = if last > f.len() {
+                    self.interpolate_rows(f, row0, &t)
+                } else if w == LANES {
+                    // SAFETY: every row's LANES values end at or before `last` ≤ f.len()
+                    combine_avx::<LANES>(|b| f.as_ptr().add(base + b * mf), &t.w)
+                } else {
+                    // SAFETY: as above
+                    combine_avx_w(|b| f.as_ptr().add(base + b * mf), w, &t.w)
+                };
+            }
+            return out;
+        }
         // each tap row's offset in the fields (rows wrap periodically; a point near a face of
         // the volume reads rows from both ends), when the columns need no wrap
         let mut off = [0usize; LANES];
@@ -241,7 +259,7 @@ impl PointPlan {
         for (o, f) in out.iter_mut().zip(fields) {
             if rows_ok && last <= f.len() {
                 // SAFETY: every row offset + LANES ≤ f.len() (checked above)
-                *o = combine_avx(|b| f.as_ptr().add(off[b]), w, &t.w);
+                *o = combine_avx_w(|b| f.as_ptr().add(off[b]), w, &t.w);
             } else {
                 *o = self.interpolate_rows(f, row0, &t);
             }
@@ -292,11 +310,19 @@ fn combine(row: impl Fn(usize) -> [f32; LANES], w: usize, tw: &[[f32; LANES]; 2]
     ((s[0] + s[1]) + (s[2] + s[3])) + ((s[4] + s[5]) + (s[6] + s[7]))
 }
 
+/// [`combine_avx_w`] for a width known at compile time (unrolled; the same operations).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+#[inline]
+unsafe fn combine_avx<const W: usize>(row: impl Fn(usize) -> *const f32, tw: &[[f32; LANES]; 2]) -> f32 {
+    combine_avx_w(row, W, tw)
+}
+
 /// [`combine`] in AVX registers: `row(b)` points at LANES readable values of row b (b < w).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx")]
 #[inline]
-unsafe fn combine_avx(row: impl Fn(usize) -> *const f32, w: usize, tw: &[[f32; LANES]; 2]) -> f32 {
+unsafe fn combine_avx_w(row: impl Fn(usize) -> *const f32, w: usize, tw: &[[f32; LANES]; 2]) -> f32 {
     use std::arch::x86_64::*;
     let (mut e, mut o) = (_mm256_setzero_ps(), _mm256_setzero_ps());
     let mut b = 0;

@@ -407,7 +407,11 @@ tests)
     i=$((i+1)); c="cargo test --release $what -- --nocapture"
     [ "$LIST" = 1 ] && { echo "  (cd $REPO && $c)"; continue; }
     (cd "$REPO" && eval "cargo test --release $what -- --nocapture") > "$OUT/raw/test_$i.out" 2>&1 < /dev/null || rec fail "$S" "$what" "rc=$?" "$c"
-    fig "$S" "output (raw/test_$i.out)" "$(grep -ciE 'worst|measured|mean|max|error' "$OUT/raw/test_$i.out") figure lines" "$c"
+    # every printed figure line of the test (the docs quote them), one record each
+    grep -E '[0-9]' "$OUT/raw/test_$i.out" | grep -iE 'worst|measured|mean|max|error|ratio|offset|pixels|fv |interpolant|catmull' |
+      grep -vE '^(test |running |     Running|   Compiling|    Finished)' | head -60 |
+      while IFS= read -r line; do fig "$S" "$what" "$(echo "$line" | tr '\t' ' ' | tr -s ' ')" "$c"; done
+    fig "$S" "$what: result" "$(grep -E '^test result' "$OUT/raw/test_$i.out" | tail -1)" "$c"
   done <<'LIST_'
 --test render_fourier zoomed
 --test render_fourier bandlimited_matches

@@ -30,7 +30,7 @@
 # Environment: SMALL=1 shrinks every size (1024³ → 64³, 512³ → 48³, 256³ → 32³, zoom 10 → 2) and
 # skips benches/tests/identity, to test the script in a minute; RUNS=N overrides every "3 runs";
 # MPI_BIN=dir; OLD=dir; DATA=dir (default ../shared/data); MEMCAP=path (default
-# ../shared/tools/memcap); UPDATE_DOC=1; LIST=1 prints the commands only.
+# ../shared/tools/memcap); UPDATE_DOC=1; LIST=1 prints the commands only; KEEP=1 keeps the .fvs files.
 #
 # Output: OUT/remeasure.log (also on stdout), tab-separated, one record a line:
 #   meta    KEY          VALUE
@@ -471,4 +471,5 @@ identity)
 *) echo "remeasure: unknown block '$blk'" >&2; exit 2 ;;
 esac
 done
-[ "$LIST" = 1 ] || { rec meta end "$(date -u +%FT%TZ)"; rm -rf "$W"/*.nrrd; }
+# the large files (1024³ .fvs ≈ 5 GB) go unless KEEP=1
+[ "$LIST" = 1 ] || { rec meta end "$(date -u +%FT%TZ)"; rm -rf "$W"/*.nrrd "$W"/scratch; [ "${KEEP:-0}" = 1 ] || rm -f "$W"/*.fvs; }

@@ -215,20 +215,32 @@ impl PointPlan {
         if t.q[0] >= 0 && t.q[0] as usize + LANES <= mf && t.q[1] >= row0 as i64 && t.q[1] as usize + w <= ms {
             let base = (t.q[1] as usize - row0) * mf + t.q[0] as usize;
             let last = base + (w - 1) * mf + LANES;
-            let mut out = [0.0f32; N];
-            for (o, f) in out.iter_mut().zip(fields) {
-                *o = if last > f.len() {
-                    self.interpolate_rows(f, row0, &t)
-                } else if w == LANES {
-                    // SAFETY: every row's LANES values end at or before `last` ≤ f.len()
-                    combine_avx::<LANES>(|b| f.as_ptr().add(base + b * mf), &t.w)
-                } else {
-                    // SAFETY: as above
-                    combine_avx_w(|b| f.as_ptr().add(base + b * mf), w, &t.w)
-                };
+            if fields.iter().all(|f| last <= f.len()) {
+                let mut out = [0.0f32; N];
+                for (o, f) in out.iter_mut().zip(fields) {
+                    *o = if w == LANES {
+                        // SAFETY: every row's LANES values end at or before `last` ≤ f.len()
+                        combine_avx::<LANES>(|b| f.as_ptr().add(base + b * mf), &t.w)
+                    } else {
+                        // SAFETY: as above
+                        combine_avx_w(|b| f.as_ptr().add(base + b * mf), w, &t.w)
+                    };
+                }
+                return out;
             }
-            return out;
         }
+        self.eval_avx_wrapped(fields, row0, &t)
+    }
+
+    /// [`eval_avx`](Self::eval_avx) for the taps that wrap (points near a face of the volume) or
+    /// reach past a field: kept out of line so that the common case stays small.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    #[inline(never)]
+    #[cold]
+    unsafe fn eval_avx_wrapped<const N: usize>(&self, fields: [&[f32]; N], row0: usize, t: &Taps) -> [f32; N] {
+        let (mf, ms) = (self.m[0], self.m[1]);
+        let w = self.spec.width;
         // each tap row's offset in the fields (rows wrap periodically; a point near a face of
         // the volume reads rows from both ends), when the columns need no wrap
         let mut off = [0usize; LANES];
@@ -261,7 +273,7 @@ impl PointPlan {
                 // SAFETY: every row offset + LANES ≤ f.len() (checked above)
                 *o = combine_avx_w(|b| f.as_ptr().add(off[b]), w, &t.w);
             } else {
-                *o = self.interpolate_rows(f, row0, &t);
+                *o = self.interpolate_rows(f, row0, t);
             }
         }
         out

@@ -9,8 +9,9 @@ use rustfft::FftPlanner;
 
 fn c2c(c: &mut Criterion) {
     let mut g = c.benchmark_group("c2c_forward_x64");
-    // 1029: 1024³ + border; 525: 512³ + border; 84/1458: the standard scene's K; 450: its slices.
-    for n in [84usize, 450, 525, 1029, 1372, 1458] {
+    // The default prep's stored lengths (border 8, lengths by cost): 1080 for 1024³, 540 for 512³;
+    // the standard scene (ρ_mlext, `--print-plan`): K 96 → 1680, 4EF slices 588, exact-image grid 90.
+    for n in [90usize, 96, 540, 588, 1080, 1680] {
         let fft = FftPlanner::<f32>::new().plan_fft_forward(n);
         let mut data = vec![Complex32::new(0.5, -0.25); n * 64];
         let mut scratch = vec![Complex32::new(0.0, 0.0); fft.get_inplace_scratch_len()];
@@ -25,7 +26,7 @@ fn c2c(c: &mut Criterion) {
 
 fn r2c(c: &mut Criterion) {
     let mut g = c.benchmark_group("r2c_x64");
-    for n in [450usize, 525, 1029] {
+    for n in [90usize, 540, 588, 1080] {
         let r2c = realfft::RealFftPlanner::<f32>::new().plan_fft_forward(n);
         let mut input = vec![0.5f32; n];
         let mut out = r2c.make_output_vec();

@@ -394,8 +394,8 @@ impl<S: PointSource> SliceWork for ExactWork<'_, S> {
                                 }
                                 continue;
                             }
-                            let s = self.src.sample(&buf.grid, i, j, grad);
-                            let val = s.d + comp.mean;
+                            // the density only: the gradient is needed at a hit alone
+                            let val = self.src.sample(&buf.grid, i, j, false).d + comp.mean;
                             let Some(t) = comp.iso_crossing(px[ci], val, iso) else {
                                 px[ci] = val;
                                 continue;
@@ -418,7 +418,9 @@ impl<S: PointSource> SliceWork for ExactWork<'_, S> {
                                 }
                                 back.push(self.src.sample(pg, pi, pj, true).g);
                             }
-                            let gc = s.g;
+                            // (the same taps and sums as the density's: the same bits as evaluating
+                            // all four fields at every crossing)
+                            let gc = self.src.sample(&buf.grid, i, j, true).g;
                             // the root by the cubic Hermite interpolant (density and its derivative
                             // along the ray, per slice step)
                             let along = |g: &[f32; 3]| -> f64 {

@@ -985,4 +985,17 @@ fn measure_noise_gain() {
         }
         println!("| {name} | {:.2} | {worst:.1} |", (s2 / count as f64).sqrt());
     }
+    // The linear fills' largest noise gain of a gap sample: the L2 norm of its weights on the face
+    // taps (white noise σ = 1 at the taps gives that σ at the sample), gaps of 8 and 16.
+    for fill in [BorderFill::Blend, BorderFill::Slope, BorderFill::Curvature] {
+        let gains: Vec<String> = [8usize, 16]
+            .iter()
+            .map(|&g| {
+                let f = fv::prep::AxisFill::new(fill, n, 0, n + g);
+                let w = f.gap.iter().map(|s| s.w.iter().map(|w| w * w).sum::<f64>().sqrt()).fold(0.0, f64::max);
+                format!("gap {g}: {w:.2}")
+            })
+            .collect();
+        println!("largest noise gain (L2 norm of a gap sample's weights) {}: {}", fill.name(), gains.join(", "));
+    }
 }

@@ -165,7 +165,8 @@ fn config(cli: &Cli) -> Result<(RawOptions, PrepOptions)> {
         }
     }
     let fill = prep::BorderFill::from_name(&cli.border_fill).ok_or_else(|| {
-        Error::usage(format!("--border-fill '{}': expected zero, blend, slope, curvature or predict", cli.border_fill))
+        let names: Vec<&str> = prep::BorderFill::ALL.iter().map(|f| f.name()).collect();
+        Error::usage(format!("--border-fill '{}': expected one of {}", cli.border_fill, names.join(", ")))
     })?;
     let opts = PrepOptions {
         border: cli.border.unwrap_or(prep::default_border(fill)),

@@ -286,32 +286,14 @@ pub fn stability(ctx: &mut Ctx, s: &Suite) -> Result<Value, String> {
     for dims in [[12usize, 10, 1], [12, 2, 9], [1, 1, 7], [2, 2, 2]] {
         for border in [0usize, 1] {
             let f = Bandlimited::new(dims, 4);
-            let v = View {
-                dir: [0.4, -0.3, 1.0],
-                zoom: 2.0,
-                step: 0.5,
-                iso: None,
-                zoom_in: ZoomIn::Slices,
-                warp: Warp::Exact,
-                threads: 0,
-                size: Some([40, 40]),
-            };
+            let v = View { zoom: 2.0, size: Some([40, 40]), ..base.clone() };
             let key = format!("{}x{}x{}_border{border}", dims[0], dims[1], dims[2]);
             let r = render_pair(&f, border, &v, ctx, &key).unwrap_or_else(|e| json!({"error": e}));
             small_dims.insert(key, r);
         }
     }
     let c = Constant { dims: [8, 8, 8], c: 7.0 };
-    let cv = View {
-        dir: [0.4, -0.3, 1.0],
-        zoom: 2.0,
-        step: 0.5,
-        iso: None,
-        zoom_in: ZoomIn::Slices,
-        warp: Warp::Exact,
-        threads: 0,
-        size: None,
-    };
+    let cv = View { zoom: 2.0, ..base.clone() };
     let constant_dvr = render_pair(&c, 1, &cv, ctx, "const").unwrap_or_else(|e| json!({"error": e}));
     let constant_iso = render_pair(&c, 0, &View { iso: Some(7.0), ..cv.clone() }, ctx, "const-iso")
         .unwrap_or_else(|e| json!({"error": e}));

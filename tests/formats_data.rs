@@ -217,3 +217,51 @@ fn real_files_are_recognised_by_content() {
     let o = volume::open(&d.join("ct-head.nhdr"), &OpenOptions::default()).unwrap();
     assert_eq!(o.orientation.source, OrientationSource::Assumed);
 }
+
+/// The CT's OME-Zarr store (written by another tool, zstd chunks) transcoded chunk by chunk to
+/// zlib and to uncompressed chunks (the `.zarray` compressor set to `{"id": "zlib"}` / `null`),
+/// then read through fv: the same voxels as expected.json's checksums.
+#[test]
+fn ct_ome_zarr_zlib_and_uncompressed_chunks() {
+    use std::io::Write;
+    let src = data_dir().join("ct-head/ct-head.ome.zarr");
+    let tmp = tempfile::tempdir().unwrap();
+    for (name, compressor) in [("zlib", r#"{"id": "zlib", "level": 1}"#), ("none", "null")] {
+        let dst = tmp.path().join(format!("ct-{name}.ome.zarr"));
+        let mut chunks = 0;
+        let mut stack = vec![src.clone()];
+        while let Some(dir) = stack.pop() {
+            let out = dst.join(dir.strip_prefix(&src).unwrap());
+            std::fs::create_dir_all(&out).unwrap();
+            for e in std::fs::read_dir(&dir).unwrap() {
+                let p = e.unwrap().path();
+                let to = out.join(p.file_name().unwrap());
+                let fname = p.file_name().unwrap().to_string_lossy().to_string();
+                if p.is_dir() {
+                    stack.push(p);
+                } else if fname == ".zarray" {
+                    let a = std::fs::read_to_string(&p).unwrap();
+                    let (i, j) = (a.find("\"compressor\"").unwrap(), a.find("\"zarr_format\"").unwrap());
+                    let a = format!("{}\"compressor\": {compressor},\n  {}", &a[..i], &a[j..]);
+                    std::fs::write(&to, a).unwrap();
+                } else if fname.starts_with('.') {
+                    std::fs::copy(&p, &to).unwrap();
+                } else {
+                    let raw = zstd::decode_all(std::fs::File::open(&p).unwrap()).unwrap();
+                    let bytes = if name == "zlib" {
+                        let mut z = flate2::write::ZlibEncoder::new(Vec::new(), flate2::Compression::fast());
+                        z.write_all(&raw).unwrap();
+                        z.finish().unwrap()
+                    } else {
+                        raw
+                    };
+                    std::fs::write(&to, bytes).unwrap();
+                    chunks += 1;
+                }
+            }
+        }
+        assert!(chunks >= 16, "{name}: {chunks} chunks transcoded");
+        let mut o = open(&dst, Format::OmeZarr);
+        check("ct-head", o.reader.as_mut());
+    }
+}

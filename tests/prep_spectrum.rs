@@ -228,6 +228,7 @@ fn run_case_bz(
     // long gaps, docs/BENCHMARKS.md), which the stored spectrum's rounding follows.
     let tol = if fill == BorderFill::Curvature { 1e-4 } else { 1e-5 };
     let rel = maxdiff / maxref;
+    eprintln!("dims {dims:?} border {border} {fill:?} window {window:?}: spectrum vs naive DFT, max relative error {rel:.2e} (bound {tol:.0e})");
     assert!(rel < tol, "dims {dims:?} border {border} {fill:?} window {window:?} mem {mem:?}: rel err {rel:e}");
     // The inverse transform of the file reproduces the input (window off only).
     if window == Window::None {
@@ -259,6 +260,7 @@ fn run_case_bz(
             }
         }
         let rms = (e2 / v2).sqrt();
+        eprintln!("dims {dims:?} {fill:?}: inverse of the file vs the input, relative RMS {rms:.2e} (bound {tol:.0e})");
         assert!(rms < tol, "dims {dims:?} {fill:?}: inverse relative RMS {rms:e}");
     }
     plan

@@ -138,6 +138,11 @@ fn iso_depth_matches_an_independent_ray_caster() {
         errs.sort_by(|a, b| a.partial_cmp(b).unwrap());
         let median = errs[errs.len() / 2];
         let worst = errs[0].abs().max(errs[errs.len() - 1].abs());
+        eprintln!(
+            "view {v:?} (K = {}): {} interior hits, depth error worst {worst:.2e}, median {median:.2e}",
+            plan.k_axis(),
+            errs.len()
+        );
         assert!(worst < 0.02, "view {v:?} (K = {}): depth error up to {worst}", plan.k_axis());
         assert!(median.abs() < 0.005, "view {v:?} (K = {}): median depth error {median}", plan.k_axis());
     }

@@ -195,6 +195,10 @@ fn continuous_across_principal_axis_switch() {
     let (_, bf) = at(45.1, 0.1);
     let d_switch = mean_diff(&a, &b);
     let d_same = mean_diff(&a, &af) + mean_diff(&b, &bf);
+    eprintln!(
+        "axis switch 44.9° / 45.1°: mean change across the switch {d_switch:.2e}, step errors of the two sides {d_same:.2e}, at step 0.1 {:.2e}",
+        mean_diff(&af, &bf)
+    );
     if std::env::var("FV_DEBUG").is_ok() {
         for y in (0..120).step_by(3) {
             let row: String = (0..120)
@@ -368,6 +372,11 @@ fn chirp_z_uses_the_exact_zoom() {
             o.slice_eval = SliceEval::ChirpZ;
             let plan = RenderPlan::new(&geom, &o).unwrap();
             let want = [5.3 * spacing[plan.perm()[0]] / smin, 5.3 * spacing[plan.perm()[1]] / smin];
+            eprintln!(
+                "spacing {spacing:?} view {v:?}: chirp-z zeta {:?}, requested {want:?}, difference {:.1e}",
+                plan.zoomed().unwrap().zeta,
+                (0..2).map(|t| (plan.zoomed().unwrap().zeta[t] - want[t]).abs()).fold(0.0, f64::max)
+            );
             for t in 0..2 {
                 assert!(
                     (plan.zoomed().unwrap().zeta[t] - want[t]).abs() < 1e-12,

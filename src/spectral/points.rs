@@ -419,6 +419,10 @@ mod tests {
                         worst[c] = worst[c].max((got[c] - want[c]).abs() / s.max(1.0));
                     }
                 }
+                eprintln!(
+                    "{nf}×{ns} σ {sigma} width {width}: worst relative error per field {:.2e} (bound {tol:.0e})",
+                    worst.iter().cloned().fold(0.0, f64::max)
+                );
                 for c in 0..4 {
                     assert!(worst[c] < tol, "{nf}×{ns} σ {sigma}: field {c} error {:.2e}", worst[c]);
                 }

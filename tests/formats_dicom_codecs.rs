@@ -1,10 +1,11 @@
-//! DICOM transfer syntaxes on files written by another tool (pydicom's test data, provenance and
-//! checksums in tests/data/pydicom/PROVENANCE.md): the uncompressed variants (implicit and explicit
-//! VR little endian, explicit big endian, with trailing padding) and RLE lossless decode to the
-//! pixel data of the implicit-VR file, read here by a minimal parser of its own; 12-bit JPEG
-//! extended fails cleanly (a known limit); JPEG-LS and JPEG 2000 are refused by name
-//! (docs/FORMATS.md). No CT or MR file in 8-bit JPEG written by another tool is at hand: that
-//! decoding is not tested on output values here.
+//! DICOM transfer syntaxes on files written by other tools (pydicom's and pydicom-data's test data;
+//! provenance, licences and checksums in tests/data/pydicom/PROVENANCE.md): the uncompressed
+//! variants (implicit and explicit VR little endian, explicit big endian, with trailing padding),
+//! RLE, JPEG-LS and JPEG 2000 lossless decode to the pixel data of the implicit-VR file, read here
+//! by a minimal parser of its own; the files of references.json (Enhanced MR multi-frame in RLE,
+//! JPEG-LS, JPEG 2000; WG04's lossy JPEG 2000 MR and lossless CT; 8-bit JPEG lossless and baseline
+//! CT) decode to values from decoders that share no code with fv; 12-bit JPEG extended fails
+//! cleanly (a known limit, docs/FORMATS.md).
 
 use fv::volume::{open, OpenOptions, PlaneReader};
 use std::path::{Path, PathBuf};
@@ -86,16 +87,93 @@ fn jpeg_extended_12_bit_fails_cleanly() {
     assert!(s.contains("jpeg-extended-as-ct.dcm") && s.contains("cannot decode pixel data"), "{s}");
 }
 
+/// Every compressed file of references.json (provenance in PROVENANCE.md, made by
+/// make_references.py) decodes to the stored values that a source sharing no code with fv gives:
+/// the uncompressed twin's pixel bytes or a C decoder. Lossless and WG04's lossy JPEG 2000 must
+/// match exactly (sha256 of the values as int32); the 8-bit baseline JPEG, whose IDCT rounding
+/// the JPEG standard leaves to the decoder, within one grey level of libjpeg-turbo's decode.
 #[test]
-fn jpeg_ls_and_jpeg_2000_are_refused_by_name() {
-    for (name, uid, words) in [
-        ("MR_small_jpeg_ls_lossless.dcm", "1.2.840.10008.1.2.4.80", "JPEG-LS"),
-        ("MR_small_jp2klossless.dcm", "1.2.840.10008.1.2.4.90", "JPEG 2000"),
-    ] {
-        let e = open(&file(name), &OpenOptions::default()).err().unwrap_or_else(|| panic!("{name} opened"));
-        let s = e.to_string();
-        for w in [name, uid, words] {
-            assert!(s.contains(w), "{name}: error {s:?} does not name {w:?}");
+fn compressed_files_decode_to_their_references() {
+    use sha2::{Digest, Sha256};
+    let refs: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(file("references.json")).unwrap()).unwrap();
+    let refs = refs.as_object().unwrap();
+    assert_eq!(refs.len(), 8, "references.json lists the eight files of PROVENANCE.md");
+    for (name, r) in refs {
+        let ts = r["transfer_syntax"].as_str().unwrap();
+        if !cfg!(feature = "jpeg-ls") && (ts == "1.2.840.10008.1.2.4.80" || ts == "1.2.840.10008.1.2.4.81") {
+            // built without CharLS: refused by name instead (jpeg_ls_without_its_feature_is_refused_by_name)
+            let e = open(&file(name), &OpenOptions::default()).err().unwrap_or_else(|| panic!("{name} opened"));
+            assert!(e.to_string().contains("jpeg-ls"), "{e}");
+            println!("{name}: refused, this build has no `jpeg-ls` feature");
+            continue;
         }
+        let (d, got) = read(name);
+        let want_dims: Vec<usize> =
+            r["dims"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap() as usize).collect();
+        assert_eq!(d.to_vec(), want_dims, "{name}");
+        // back to stored values: fv applies the rescale, the references are stored values
+        let (m, b) = (r["rescale"][0].as_f64().unwrap(), r["rescale"][1].as_f64().unwrap());
+        let stored: Vec<i64> = got
+            .iter()
+            .map(|&v| {
+                let s = ((v as f64 - b) / m).round();
+                assert!(
+                    (s * m + b - v as f64).abs() <= 1e-6 * (1.0 + (v as f64).abs()),
+                    "{name}: {v} is not a rescaled integer"
+                );
+                s as i64
+            })
+            .collect();
+        let (lo, hi, sum) = (*stored.iter().min().unwrap(), *stored.iter().max().unwrap(), stored.iter().sum::<i64>());
+        if let Some(raw) = r["source"].as_str().unwrap().split("raw in ").nth(1) {
+            let want = std::fs::read(file(raw)).unwrap();
+            assert_eq!(want.len(), stored.len(), "{name}");
+            let diff: Vec<i64> = stored.iter().zip(&want).map(|(&a, &w)| (a - w as i64).abs()).collect();
+            let (worst, n) = (*diff.iter().max().unwrap(), diff.iter().filter(|&&e| e != 0).count());
+            println!("{name}: max |fv - libjpeg-turbo| = {worst} grey level, {n} of {} pixels differ (libjpeg vs libjpeg-turbo: {} / {})",
+                stored.len(), r["libjpeg_max_abs_diff"], r["libjpeg_pixels_differing"]);
+            assert!(worst <= 1, "{name}: {worst} grey levels from libjpeg-turbo's decode");
+        } else {
+            let mut h = Sha256::new();
+            for &s in &stored {
+                h.update((s as i32).to_le_bytes());
+            }
+            let hex: String = h.finalize().iter().map(|b| format!("{b:02x}")).collect();
+            println!("{name}: {} voxels, stored {lo}..{hi}, sum {sum}: identical to {}", stored.len(), r["source"]);
+            assert_eq!(
+                (lo, hi, sum),
+                (r["min"].as_i64().unwrap(), r["max"].as_i64().unwrap(), r["sum"].as_i64().unwrap()),
+                "{name}: min, max, sum against {}",
+                r["source"]
+            );
+            assert_eq!(hex, r["sha256_int32_le"].as_str().unwrap(), "{name}: values differ from {}", r["source"]);
+        }
+    }
+}
+
+/// MR_small in JPEG-LS and JPEG 2000 lossless (pydicom's files, the decoders of the `jpeg-ls`
+/// feature and openjp2) decodes like its uncompressed variants.
+#[cfg(feature = "jpeg-ls")]
+#[test]
+fn mr_small_jpeg_ls_and_jpeg_2000_decode_to_the_same_pixels() {
+    let want = reference_mr();
+    for name in ["MR_small_jpeg_ls_lossless.dcm", "MR_small_jp2klossless.dcm"] {
+        let (d, got) = read(name);
+        assert_eq!(d, [64, 64, 1], "{name}");
+        let bad = got.iter().zip(&want).filter(|(a, b)| a != b).count();
+        assert_eq!(bad, 0, "{name}: {bad} of 4096 voxels differ from the implicit-VR pixel data");
+    }
+}
+
+/// Built without the `jpeg-ls` feature (no CMake / C++ compiler), JPEG-LS is refused by name.
+#[cfg(not(feature = "jpeg-ls"))]
+#[test]
+fn jpeg_ls_without_its_feature_is_refused_by_name() {
+    let name = "MR_small_jpeg_ls_lossless.dcm";
+    let e = open(&file(name), &OpenOptions::default()).err().unwrap_or_else(|| panic!("{name} opened"));
+    let s = e.to_string();
+    for w in [name, "1.2.840.10008.1.2.4.80", "JPEG-LS", "jpeg-ls"] {
+        assert!(s.contains(w), "{name}: error {s:?} does not name {w:?}");
     }
 }

@@ -203,25 +203,39 @@ fn patch_transfer_syntax(path: &Path, new: &str) {
 #[test]
 fn dicom_unsupported_transfer_syntax() {
     let (tmp, files) = copy_series(&[]);
-    // JPEG-LS lossless: not decodable without the charls codec.
-    patch_transfer_syntax(&files[12], "1.2.840.10008.1.2.4.80");
+    // JPEG XL lossless: not decodable by any build of fv (dicom-pixeldata's `jpegxl` is not enabled).
+    patch_transfer_syntax(&files[12], "1.2.840.10008.1.2.4.110");
     let e = open_err(tmp.path());
     assert!(matches!(e, Error::Unsupported { .. }), "{e}");
     let name = files[12].file_name().unwrap().to_string_lossy().to_string();
-    assert_msg(&e, &name, &["1.2.840.10008.1.2.4.80", "JPEG-LS"]);
+    assert_msg(&e, &name, &["1.2.840.10008.1.2.4.110", "JPEG XL"]);
     // An undecodable file of another series does not stop the chosen one.
     let (tmp, files) = copy_series(&[]);
     edit_dicom(&files[107], |o| {
         o.put(DataElement::new(tags::SERIES_INSTANCE_UID, VR::UI, PrimitiveValue::from("1.2.3")));
     });
-    patch_transfer_syntax(&files[107], "1.2.840.10008.1.2.4.80");
+    patch_transfer_syntax(&files[107], "1.2.840.10008.1.2.4.110");
     let main_uid = ct_expected()["files"]["dicom/"]["series_instance_uid"].as_str().unwrap().to_string();
     let opts = OpenOptions { dicom_series: Some(main_uid), ..Default::default() };
     let o = volume::open(tmp.path(), &opts).unwrap();
     assert_eq!(o.reader.meta().dims, [256, 256, 107]);
     let opts = OpenOptions { dicom_series: Some("1.2.3".into()), ..Default::default() };
     let e = volume::open(tmp.path(), &opts).unwrap_err();
-    assert_msg(&e, &files[107].file_name().unwrap().to_string_lossy(), &["JPEG-LS"]);
+    assert_msg(&e, &files[107].file_name().unwrap().to_string_lossy(), &["JPEG XL"]);
+    // Native pixel data labelled JPEG-LS (decodable by this build): the headers open, and reading
+    // the planes gives a typed error naming the file, not a panic or wrong values.
+    #[cfg(feature = "jpeg-ls")]
+    {
+        let (tmp, files) = copy_series(&[]);
+        patch_transfer_syntax(&files[12], "1.2.840.10008.1.2.4.80");
+        let mut o = volume::open(tmp.path(), &OpenOptions::default()).unwrap();
+        let d = o.reader.meta().dims;
+        let mut plane = vec![0f32; d[0] * d[1]];
+        let errs: Vec<String> =
+            (0..d[2]).filter_map(|z| o.reader.read_plane(z, &mut plane).err()).map(|e| e.to_string()).collect();
+        assert_eq!(errs.len(), 1, "{errs:?}");
+        assert!(errs[0].contains(&*files[12].file_name().unwrap().to_string_lossy()), "{}", errs[0]);
+    }
     // An unknown UID.
     let (tmp, files) = copy_series(&[]);
     patch_transfer_syntax(&files[3], "1.2.3.4.5.6");

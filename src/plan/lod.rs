@@ -333,6 +333,7 @@ mod tests {
     fn crop_equals_the_lowpassed_interpolant() {
         let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(12);
         let mut cropped = 0;
+        let (mut worst_v, mut worst_d) = (0f64, 0f64);
         for n in [1usize, 2, 3, 4, 5, 6, 7, 8, 9, 13, 16, 17, 41, 42, 64, 97, 100] {
             let xr: Vec<f64> = (0..n).map(|_| r.gen_range(-1.0..1.0)).collect();
             let x = naive::dft(&xr.iter().map(|&v| C64::new(v, 0.0)).collect::<Vec<_>>());
@@ -369,11 +370,13 @@ mod tests {
                         assert!(want.im.abs() < 1e-12, "the low-pass of a real signal is real");
                         // the coarse inverse is unnormalised on M; values stay on the stored scale 1/N
                         let got = yi[c] / n as f64;
+                        worst_v = worst_v.max((got - want).norm());
                         assert!((got - want).norm() < 1e-12, "n {n} level {level} s {s} c {c}: {got} vs {want}");
                         let mut half = h[0].re;
                         for (b, v) in h.iter().enumerate().skip(1) {
                             half += 2.0 * (v * C64::from_polar(1.0, 2.0 * PI * (b * c) as f64 / m as f64)).re;
                         }
+                        worst_v = worst_v.max((half / n as f64 - want.re).abs());
                         assert!((half / n as f64 - want.re).abs() < 1e-12, "half axis n {n} level {level} c {c}");
                     }
                     // derivative: the coarse derivative factor 2πik/M per coarse sample × M/N is the
@@ -396,10 +399,15 @@ mod tests {
                                 * C64::from_polar(1.0, 2.0 * PI * kk as f64 * t / n as f64);
                         }
                     }
+                    worst_d = worst_d.max((dg - dw / n as f64).norm());
                     assert!((dg - dw / n as f64).norm() < 1e-11, "derivative n {n} level {level}");
                 }
             }
         }
+        println!(
+            "crop vs low-passed interpolant (naive DFT), {cropped} cropped cases: worst value error {worst_v:.2e}, \
+             worst derivative error {worst_d:.2e}"
+        );
         assert!(cropped > 40, "{cropped} cropped cases");
     }
 

@@ -459,20 +459,29 @@ mod tests {
         use std::f64::consts::TAU;
         // A sinusoid on a constant (the AR(3) roots 1, e^{±iω}) at frequencies up to just under
         // Nyquist, fitted to the default 7 samples: continued to rounding.
+        let mut worst = 0f64;
         for f in [0.005, 0.02, 0.1, 0.23, 0.41, 0.47] {
             for phase in [0.0, 0.7, 2.0] {
                 let x = |t: f64| 0.5 + 0.1 * (TAU * f * t + phase).cos();
                 let err = continuation_error(x, PREDICT_FIT, PREDICT_ORDER, PREDICT_EXTEND);
+                worst = worst.max(err);
                 assert!(err < 1e-9, "f {f} phase {phase}: {err:e}");
             }
         }
+        println!("predict: one sinusoid on a constant, 18 cases, worst continuation error {worst:.2e}");
         // Two sinusoids (orders 5: roots 1, e^{±iω1}, e^{±iω2}) from 15 samples, 8 beyond.
         let x = |t: f64| 1.0 + 0.3 * (TAU * 0.13 * t + 0.4).sin() - 0.2 * (TAU * 0.37 * t).cos();
         let err = continuation_error(x, 15, 5, 8);
+        println!("predict: two sinusoids, continuation error {err:.2e}");
         assert!(err < 1e-6, "two sinusoids: {err:e}");
         // Constants, lines (AR(2) double root 1 is within order 3) and zeros.
-        assert_eq!(continuation_error(|_| 3.25, PREDICT_FIT, PREDICT_ORDER, 4), 0.0);
-        assert!(continuation_error(|t| 2.0 - 0.3 * t, PREDICT_FIT, PREDICT_ORDER, 4) < 1e-12);
+        let (ec, el) = (
+            continuation_error(|_| 3.25, PREDICT_FIT, PREDICT_ORDER, 4),
+            continuation_error(|t| 2.0 - 0.3 * t, PREDICT_FIT, PREDICT_ORDER, 4),
+        );
+        println!("predict: a constant, continuation error {ec:e}; a line, {el:.2e}");
+        assert_eq!(ec, 0.0);
+        assert!(el < 1e-12);
         let mut out = [1.0; 4];
         continue_face(&[0.0; 7], PREDICT_ORDER, &mut out);
         assert_eq!(out, [0.0; 4]);

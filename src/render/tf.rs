@@ -437,12 +437,16 @@ mod tests {
         // Against a dense scan.
         let intervals =
             [(0.0f32, 10.0f32), (-5.0, 9.0), (12.0, 18.0), (15.0, 35.0), (25.0, 29.0), (38.0, 100.0), (41.0, 50.0)];
+        let mut worst = 0f32;
         for (lo, hi) in intervals {
             let scan = (0..=10000).map(|i| t.eval(lo + (hi - lo) * i as f32 / 10000.0)[3]).fold(0.0f32, f32::max);
             let m = t.max_alpha_in(lo, hi);
+            worst = worst.max(m - scan);
+            println!("max_alpha_in [{lo}, {hi}] = {m}, 10,001-point scan {scan}: above it by {:.1e}", m - scan);
             assert!(m >= scan && m - scan < 1e-6, "[{lo},{hi}]: {m} vs scan {scan}");
             assert_eq!(m, t.max_alpha_in(hi, lo));
         }
+        println!("max_alpha_in: worst excess over the scan {worst:.1e} in {} intervals", intervals.len());
         assert!(t.alpha_is_zero_in(-100.0, 10.0));
         assert!(t.alpha_is_zero_in(40.0, 1e9));
         assert!(!t.alpha_is_zero_in(9.0, 10.5));
@@ -500,6 +504,10 @@ mod tests {
         for (lo, hi) in [(0.0f32, 7.4f32), (0.0, 7.6), (8.0, 9.0), (12.0, 18.0), (-10.0, 30.0), (19.0, 25.0)] {
             let scan = (0..=4000).map(|i| lut.lookup(lo + (hi - lo) * i as f32 / 4000.0)[3]).fold(0.0f32, f32::max);
             let m = lut.max_alpha_in(lo, hi);
+            println!(
+                "LUT max_alpha_in [{lo}, {hi}] = {m}, 4,001-point scan of lookups {scan}: above it by {:.1e}",
+                m - scan
+            );
             assert!(m >= scan && m - scan < 2e-4, "[{lo},{hi}]: {m} vs {scan}");
         }
     }

@@ -305,6 +305,7 @@ mod tests {
                 assert!(e < 2e-5, "n={n} t0={t0} dt={dt} m={m}: err {e:.2e}");
             }
         }
+        println!("chirp-z vs direct sums, n 1–40, {} grids: worst relative error {worst:.2e}", grids.len());
         assert!(worst > 0.0);
     }
 

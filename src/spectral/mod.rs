@@ -259,6 +259,7 @@ mod tests {
     #[test]
     fn pencil_transform_is_the_interpolant_and_its_derivative() {
         // against the naive DFT and the direct interpolant sum: dens[t] = N·x(t·N/M), der[t] = N·x'(t·N/M)
+        let (mut wv, mut wd) = (0f64, 0f64);
         for n in [1usize, 2, 3, 4, 5, 7, 8, 13] {
             for m in [n, n + 1, 2 * n, 2 * n + 1, 17] {
                 if m < n {
@@ -284,6 +285,8 @@ mod tests {
                     let v = naive::interpolant(&spec, s) * n as f64;
                     let d = naive::interpolant_deriv(&spec, s) * n as f64;
                     let tol = 1e-5 * n as f64;
+                    wv = wv.max((dens[t].re as f64 - v.re).abs().max((dens[t].im as f64 - v.im).abs()) / n as f64);
+                    wd = wd.max((der[t].re as f64 - d.re).abs().max((der[t].im as f64 - d.im).abs()) / n as f64);
                     assert!(
                         (dens[t].re as f64 - v.re).abs() < tol && (dens[t].im as f64 - v.im).abs() < tol,
                         "n={n} m={m} t={t}"
@@ -295,6 +298,9 @@ mod tests {
                 }
             }
         }
+        println!(
+            "pencil transform vs naive DFT interpolant, n 1–13: worst error/N {wv:.2e} (value), {wd:.2e} (derivative)"
+        );
     }
 
     #[test]

@@ -630,7 +630,8 @@ mod tests {
         rows: Range<usize>,
         fields: SliceFields,
         seed: u64,
-    ) {
+    ) -> f64 {
+        let mut worst = 0f64;
         let (full_d, half_d) = random_slice(nf, ns, seed);
         let (full_e, half_e) = random_slice(nf, ns, seed ^ 0x5eed);
         let plan = SlicePlan::new(SliceSpec { n_fast: nf, n_slow: ns, m_fast: mf, m_slow: ms }, fields).unwrap();
@@ -676,12 +677,14 @@ mod tests {
                 let denom = max_abs(&re).max(data_max);
                 assert!(im_max < 1e-9 * denom, "reference not real");
                 let err = got.iter().zip(&re).fold(0.0f64, |a, (&g, &r)| a.max((g as f64 - r).abs())) / denom;
+                worst = worst.max(err);
                 assert!(
                     err < 1e-5,
                     "field {fi} nf={nf} ns={ns} mf={mf} ms={ms} a=({af},{a_s}) rows={rows:?}: err {err:.2e}"
                 );
             }
         }
+        worst
     }
 
     fn m_choices(n: usize) -> Vec<usize> {
@@ -705,6 +708,7 @@ mod tests {
         let shifts = [0.0, 0.37, -0.81, 1.0, 2.6, -3.45];
         let mut r = rng(42);
         let mut case = 0u64;
+        let mut worst = 0f64;
         for &nf in &SIZES {
             for &ns in &SIZES {
                 let (cf, cs) = (m_choices(nf), m_choices(ns));
@@ -717,11 +721,12 @@ mod tests {
                     let hi = r.gen_range(lo..=ms);
                     let rows = if j == 0 { 0..ms } else { lo..hi };
                     let fields = field_sets[(case % field_sets.len() as u64) as usize];
-                    check_case(nf, ns, mf, ms, af, a_s, rows, fields, case);
+                    worst = worst.max(check_case(nf, ns, mf, ms, af, a_s, rows, fields, case));
                     case += 1;
                 }
             }
         }
+        println!("slice zoom+shift vs naive DFT sums, {case} cases (sizes 1–41): worst relative error {worst:.2e}");
     }
 
     #[test]

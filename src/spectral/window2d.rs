@@ -526,7 +526,9 @@ mod tests {
                 }
             }
         }
-        eprintln!("worst relative error {worst:.2e}");
+        println!(
+            "chirp-z window vs the exact interpolant, {case} cases (sizes 1–41): worst relative error {worst:.2e}"
+        );
         assert!(worst > 0.0, "the comparison compared nothing");
     }
 

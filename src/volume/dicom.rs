@@ -130,8 +130,16 @@ fn check_transfer_syntax(path: &Path) -> Result<(String, Option<String>)> {
             format!("DICOM transfer syntax {ts} ({}) cannot be read by this build", t.name()),
         )),
         Some(t) if !t.can_decode_all() => {
-            let why =
-                format!("DICOM transfer syntax {ts} ({}): its pixel data cannot be decoded by this build", t.name());
+            // JPEG-LS is the one codec behind an optional feature (CharLS needs CMake and C++)
+            let hint = if t.name().contains("JPEG-LS") {
+                " (build fv with its default feature `jpeg-ls`, which needs CMake and a C++ compiler)"
+            } else {
+                ""
+            };
+            let why = format!(
+                "DICOM transfer syntax {ts} ({}): its pixel data cannot be decoded by this build{hint}",
+                t.name()
+            );
             Ok((ts, Some(why)))
         }
         Some(_) => Ok((ts, None)),

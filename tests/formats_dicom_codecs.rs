@@ -177,3 +177,69 @@ fn jpeg_ls_without_its_feature_is_refused_by_name() {
         assert!(s.contains(w), "{name}: error {s:?} does not name {w:?}");
     }
 }
+
+/// Damaged compressed streams (bytes flipped inside the pixel data, the file cut short) give a
+/// typed error or some values, never a panic, for every codec: RLE, JPEG, JPEG-LS, JPEG 2000.
+#[test]
+fn damaged_codec_streams_fail_cleanly() {
+    let dir = tempfile::tempdir().unwrap();
+    let names = [
+        "emri_small_RLE.dcm",
+        "emri_small_jpeg_ls_lossless.dcm",
+        "emri_small_jpeg_2k_lossless.dcm",
+        "MR2_J2KI.dcm",
+        "693_J2KR.dcm",
+        "JPGLosslessP14SV1_8b_as_CT.dcm",
+        "CT_small_jpeg_baseline_8b.dcm",
+    ];
+    let mut r = 0x9e3779b97f4a7c15u64;
+    let mut next = move || {
+        r ^= r << 13;
+        r ^= r >> 7;
+        r ^= r << 17;
+        r
+    };
+    let (mut errors, mut decoded) = (0, 0);
+    for name in names {
+        if !cfg!(feature = "jpeg-ls") && name.contains("jpeg_ls") {
+            continue;
+        }
+        let b = std::fs::read(file(name)).unwrap();
+        // the encapsulated pixel data starts after the last (7FE0,0010) tag
+        let at = b.windows(4).rposition(|w| w == [0xE0, 0x7F, 0x10, 0x00]).expect("PixelData") + 12;
+        for v in 0..24 {
+            let mut d = b.clone();
+            if v < 20 {
+                // a few bytes of the stream flipped
+                for _ in 0..1 + v % 4 {
+                    let i = at + (next() as usize) % (b.len() - at);
+                    d[i] ^= 1 << (next() % 8);
+                }
+            } else {
+                // cut inside the stream
+                d.truncate(at + (b.len() - at) * (v - 19) / 5);
+            }
+            let path = dir.path().join(format!("{v}-{name}"));
+            std::fs::write(&path, &d).unwrap();
+            let res = std::panic::catch_unwind(|| -> Result<(), String> {
+                let mut o = open(&path, &OpenOptions::default()).map_err(|e| e.to_string())?;
+                let dims = o.reader.meta().dims;
+                let mut plane = vec![0f32; dims[0] * dims[1]];
+                for z in 0..dims[2] {
+                    o.reader.read_plane(z, &mut plane).map_err(|e| e.to_string())?;
+                }
+                Ok(())
+            });
+            match res {
+                Ok(Ok(())) => decoded += 1,
+                Ok(Err(e)) => {
+                    assert!(e.contains(&format!("{v}-{name}")), "{name} variant {v}: the error names no file: {e}");
+                    errors += 1
+                }
+                Err(_) => panic!("{name} variant {v}: the reader panicked"),
+            }
+        }
+    }
+    println!("damaged streams: {errors} typed errors, {decoded} decoded to some values, no panic");
+    assert!(errors > 0);
+}

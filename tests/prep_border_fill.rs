@@ -633,6 +633,114 @@ fn rho_ml_slice_zoom_near_its_faces() {
     }
 }
 
+/// What no border fill can beat (issue #11's face criterion plane by plane). A fill sees only the
+/// samples; the best it can store is ρ_ml's own continuation. Here the y–z planes x = 0…40 are
+/// interpolated from ρ_ml's exact values on a grid continued `keep` voxels beyond every face, then
+/// tapered (a C^∞ step) to a constant over the next `margin − keep`, so that the periodic
+/// extension's seam lies `margin` voxels from the data: the trigonometric interpolant of the
+/// samples an ideal fill would store, by the periodic Dirichlet kernel (no fv code; ρ_ml written
+/// out here). Zoom 4, faces and interior as in `plane_errors`. The central plane and x = 30 stay
+/// within 2×, and so does every orientation as a whole, but planes x = 13, 17, 23 and 27 exceed 2×
+/// in both settings: there ρ_ml's chirp, near Nyquist at r ≈ 1, aliases in the samples themselves,
+/// so the per-plane ratio is a property of the sampled data, not of a fill.
+#[test]
+fn an_exact_continuation_also_exceeds_twice_the_interior_on_some_planes() {
+    use std::f64::consts::PI;
+    let rho = |x: f64, y: f64, z: f64| {
+        let r = (x * x + y * y).sqrt();
+        (1.0 - (PI * z / 2.0).sin() + 0.25 * (1.0 + (2.0 * PI * 6.0 * (PI * r / 2.0).cos()).cos())) / 2.5
+    };
+    // the formula is fv's ρ_ml on the data's voxels (voxel i ↔ −1 + i/20)
+    for p in [[0.0, 0.0, 0.0], [3.0, 17.0, 40.0], [40.0, 21.5, 9.25]] {
+        let v = rho(-1.0 + p[0] / 20.0, -1.0 + p[1] / 20.0, -1.0 + p[2] / 20.0);
+        assert!((v - MarschnerLobb.value(p)).abs() < 1e-12, "{p:?}");
+    }
+    let dirichlet = |t: f64, l: usize| {
+        let s = (PI * t / l as f64).sin();
+        if s.abs() < 1e-14 {
+            1.0
+        } else {
+            (PI * t).sin() / (l as f64 * s)
+        }
+    };
+    let step = |u: f64| {
+        let f = |u: f64| if u > 0.0 { (-1.0 / u).exp() } else { 0.0 };
+        let u = u.clamp(0.0, 1.0);
+        f(u) / (f(u) + f(1.0 - u))
+    };
+    let zoom = 4usize;
+    let m = 40 * zoom + 1;
+    for (margin, keep) in [(60i64, 20i64), (120, 60)] {
+        let l = (41 + 2 * margin) as usize; // odd
+        let idx: Vec<i64> = (-margin..41 + margin).collect();
+        let w: Vec<f64> =
+            idx.iter().map(|&i| 1.0 - step(((-i).max(i - 40) - keep).max(0) as f64 / (margin - keep) as f64)).collect();
+        // interpolation weights of the zoomed points t = k/4 on the samples idx
+        let wt: Vec<f64> = (0..m)
+            .flat_map(|k| idx.iter().map(move |&i| (k as f64 / zoom as f64, i)))
+            .map(|(t, i)| dirichlet(t - i as f64, l))
+            .collect();
+        let mut over = Vec::new();
+        let (mut face_max, mut int_max) = (0f64, 0f64);
+        let mut ratio_at = std::collections::BTreeMap::new();
+        for c in 0..41usize {
+            let x = -1.0 + c as f64 / 20.0;
+            // samples s[j][k] (y index j, z index k), tapered to 0.5 far out
+            let s: Vec<f64> = (0..l * l)
+                .map(|jk| {
+                    let (j, k) = (jk / l, jk % l);
+                    let ww = w[j] * w[k];
+                    rho(x, -1.0 + idx[j] as f64 / 20.0, -1.0 + idx[k] as f64 / 20.0) * ww + 0.5 * (1.0 - ww)
+                })
+                .collect();
+            // a[ty][k] = Σ_j wt[ty][j] s[j][k]; v[ty][tz] = Σ_k a[ty][k] wt[tz][k]
+            let mut a = vec![0f64; m * l];
+            for ty in 0..m {
+                for j in 0..l {
+                    let wj = wt[ty * l + j];
+                    let (row, src) = (&mut a[ty * l..(ty + 1) * l], &s[j * l..(j + 1) * l]);
+                    for k in 0..l {
+                        row[k] += wj * src[k];
+                    }
+                }
+            }
+            let near = |t: f64| t <= 3.0 || t >= 37.0;
+            let (mut fe, mut ie) = (0f64, 0f64);
+            for ty in 0..m {
+                for tz in 0..m {
+                    let v: f64 = (0..l).map(|k| a[ty * l + k] * wt[tz * l + k]).sum();
+                    let (py, pz) = (ty as f64 / zoom as f64, tz as f64 / zoom as f64);
+                    let e = (v - rho(x, -1.0 + py / 20.0, -1.0 + pz / 20.0)).abs();
+                    if near(py) || near(pz) {
+                        fe = fe.max(e);
+                    } else {
+                        ie = ie.max(e);
+                    }
+                }
+            }
+            face_max = face_max.max(fe);
+            int_max = int_max.max(ie);
+            ratio_at.insert(c, fe / ie);
+            if fe > 2.0 * ie {
+                over.push(c);
+            }
+        }
+        let worst = ratio_at.values().fold(0f64, |a, &b| a.max(b));
+        println!(
+            "ρ_ml continued exactly {keep} voxels beyond its faces (seam {margin} away): y–z planes with face error \
+             > 2× interior: {over:?}, largest ratio {worst:.2}; x = 20: {:.2}, x = 30: {:.2}; whole orientation \
+             {:.2} (face max {face_max:.4}, interior max {int_max:.4})",
+            ratio_at[&20],
+            ratio_at[&30],
+            face_max / int_max
+        );
+        for c in [13, 17, 23, 27] {
+            assert!(over.contains(&c), "keep {keep}: plane x = {c} within 2× ({:.3})", ratio_at[&c]);
+        }
+        assert!(ratio_at[&20] <= 2.0 && ratio_at[&30] <= 2.0 && face_max <= 2.0 * int_max);
+    }
+}
+
 /// A smooth bump that is exactly zero within 5 voxels of every face.
 struct InnerBump {
     dims: [usize; 3],

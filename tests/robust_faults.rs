@@ -229,6 +229,29 @@ fn truncated_volumes(s: &Scene) -> Vec<Outcome> {
     v
 }
 
+/// Compressed DICOM files (other tools', tests/data/pydicom) cut inside their pixel data: each
+/// codec's failure (one of them, RLE, panicked inside dicom-pixeldata before 2026-12-20) is the
+/// file's one-line error.
+fn damaged_dicom_streams(s: &Scene) -> Vec<Outcome> {
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/pydicom");
+    [
+        "emri_small_RLE.dcm",
+        "CT_small_jpeg_baseline_8b.dcm",
+        "JPGLosslessP14SV1_8b_as_CT.dcm",
+        "emri_small_jpeg_ls_lossless.dcm",
+        "693_J2KR.dcm",
+    ]
+    .iter()
+    .map(|name| {
+        let b = std::fs::read(data.join(name)).unwrap();
+        let at = b.windows(4).rposition(|w| w == [0xE0, 0x7F, 0x10, 0x00]).expect("PixelData") + 12;
+        let cut = format!("cut-{name}");
+        s.write(&cut, &b[..at + (b.len() - at) / 5]);
+        s.prep_into_prev(&cut)
+    })
+    .collect()
+}
+
 fn not_regular_inputs(s: &Scene) -> Vec<Outcome> {
     let fifo = s.path().join("pipe.nrrd");
     let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
@@ -416,6 +439,11 @@ fn fault_table_matches_docs() {
             "Volume data shorter or longer than the header says (raw, gzip, MetaImage, `--raw-dims`)",
             3,
             truncated_volumes,
+        ),
+        (
+            "Compressed DICOM pixel data cut short (RLE, JPEG baseline and lossless, JPEG-LS, JPEG 2000)",
+            3,
+            damaged_dicom_streams,
         ),
         ("Input that is not a regular file (FIFO, directory, empty file)", 3, not_regular_inputs),
         ("Missing input file", 4, missing_inputs),

@@ -739,6 +739,35 @@ fn open_multiframe(h: &FileHeader, fmt: &PixelFormat) -> Result<MultiFrame> {
     Ok(MultiFrame::Object(Box::new(obj)))
 }
 
+/// Runs a codec on a damaged stream without letting it take the process down: some of
+/// dicom-pixeldata's decoders index out of bounds on a truncated stream (RLE, found by
+/// tests/formats_dicom_codecs.rs) instead of returning an error. The panic becomes this file's
+/// typed error; the decoder owns nothing of ours that the unwinding could leave half-written.
+/// The panic's report is silenced on this thread while the codec runs (a hook installed once,
+/// chaining to the previous one for every other panic), so the user sees one line.
+fn guarded<T, E: std::fmt::Display>(
+    decode: impl FnOnce() -> std::result::Result<T, E>,
+) -> std::result::Result<T, String> {
+    use std::cell::Cell;
+    thread_local!(static IN_CODEC: Cell<bool> = const { Cell::new(false) });
+    static HOOK: std::sync::Once = std::sync::Once::new();
+    HOOK.call_once(|| {
+        let prev = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            if !IN_CODEC.with(Cell::get) {
+                prev(info)
+            }
+        }));
+    });
+    IN_CODEC.with(|c| c.set(true));
+    let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(decode));
+    IN_CODEC.with(|c| c.set(false));
+    match r {
+        Ok(r) => r.map_err(|e| e.to_string()),
+        Err(_) => Err("the codec failed on damaged pixel data".into()),
+    }
+}
+
 /// Decodes stored samples to f32 with masking to BitsStored, sign extension and rescale.
 fn convert_pixels(fmt: &PixelFormat, data: &[u8], slope: f64, intercept: f64, out: &mut [f32]) {
     let shift = (fmt.high_bit + 1 - fmt.bits_stored) as u32;
@@ -831,8 +860,7 @@ impl PlaneReader for DicomReader {
             None => {
                 let obj =
                     OpenFileOptions::new().open_file(&path).map_err(|e| dcm_err(&path, format!("cannot read: {e}")))?;
-                let d = obj
-                    .decode_pixel_data_frame(0)
+                let d = guarded(|| obj.decode_pixel_data_frame(0))
                     .map_err(|e| dcm_err(&path, format!("cannot decode pixel data: {e}")))?;
                 check_decoded(&path, &self.fmt, &d, fb)?;
                 convert_pixels(&self.fmt, &d.data()[..fb], p.slope, p.intercept, out);
@@ -846,8 +874,7 @@ impl PlaneReader for DicomReader {
                 convert_pixels(&self.fmt, &self.buf, p.slope, p.intercept, out);
             }
             Some(MultiFrame::Object(obj)) => {
-                let d = obj
-                    .decode_pixel_data_frame(p.frame)
+                let d = guarded(|| obj.decode_pixel_data_frame(p.frame))
                     .map_err(|e| dcm_err(&path, format!("cannot decode frame {}: {e}", p.frame + 1)))?;
                 check_decoded(&path, &self.fmt, &d, fb)?;
                 convert_pixels(&self.fmt, &d.data()[..fb], p.slope, p.intercept, out);

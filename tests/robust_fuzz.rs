@@ -248,3 +248,85 @@ fn fuzz_transfer_function_json() {
     println!("tf: {accepted} accepted");
     assert!(accepted > 100);
 }
+
+/// The other readers through `volume::open`, on mutants of small valid files: DICOM (other tools'
+/// files in six transfer syntaxes: explicit VR, RLE, JPEG-LS, JPEG 2000, JPEG baseline and lossless
+/// — header and pixel data alike), TIFF (uncompressed, LZW, Deflate, PackBits pages written by the
+/// tiff crate), MetaImage. Every mutant opens and reads to values or gives a typed error; none
+/// panics (a panic inside a codec would end the process of a user's fv-prep).
+#[test]
+fn fuzz_dicom_tiff_metaimage_readers() {
+    use fv::volume::{open, OpenOptions};
+    use tiff::encoder::{colortype::GrayI16, compression, TiffEncoder};
+    let d = tempfile::tempdir().unwrap();
+    let mut seeds: Vec<(String, Vec<u8>)> = Vec::new();
+    let pyd = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/pydicom");
+    for name in [
+        "MR_small.dcm",
+        "emri_small_RLE.dcm",
+        "emri_small_jpeg_ls_lossless.dcm",
+        "emri_small_jpeg_2k_lossless.dcm",
+        "CT_small_jpeg_baseline_8b.dcm",
+        "JPGLosslessP14SV1_8b_as_CT.dcm",
+    ] {
+        if !cfg!(feature = "jpeg-ls") && name.contains("jpeg_ls") {
+            continue;
+        }
+        seeds.push((format!("m-{name}"), std::fs::read(pyd.join(name)).unwrap()));
+    }
+    let (w, h) = (12u32, 9u32);
+    let pages: Vec<Vec<i16>> = (0..3).map(|p| (0..w * h).map(|i| (i as i16 * 37 - 900) * (p + 1)).collect()).collect();
+    for c in 0..4 {
+        let mut buf = std::io::Cursor::new(Vec::new());
+        {
+            let mut enc = TiffEncoder::new(&mut buf).unwrap();
+            for p in &pages {
+                match c {
+                    0 => enc.write_image::<GrayI16>(w, h, p),
+                    1 => enc.write_image_with_compression::<GrayI16, _>(w, h, compression::Lzw, p),
+                    2 => enc.write_image_with_compression::<GrayI16, _>(w, h, compression::Deflate::default(), p),
+                    _ => enc.write_image_with_compression::<GrayI16, _>(w, h, compression::Packbits, p),
+                }
+                .unwrap();
+            }
+        }
+        seeds.push((format!("m{c}.tif"), buf.into_inner()));
+    }
+    let mut mha =
+        b"ObjectType = Image\nNDims = 3\nDimSize = 6 5 4\nElementType = MET_SHORT\nElementSpacing = 1 1 2\nElementDataFile = LOCAL\n"
+            .to_vec();
+    mha.extend((0..120i16).flat_map(|v| (v * 50).to_le_bytes()));
+    seeds.push(("m.mha".into(), mha));
+    let mut rng = ChaCha8Rng::seed_from_u64(0xd1c0);
+    let (mut opened, mut read, mut errors) = (0, 0, 0);
+    for (name, seed) in &seeds {
+        // first valid
+        let path = d.path().join(name);
+        std::fs::write(&path, seed).unwrap();
+        assert!(open(&path, &OpenOptions::default()).is_ok(), "{name} seed does not open");
+        for i in 0..300 {
+            let mut b = seed.clone();
+            // hot: the first 1 kB (headers, IFDs, the DICOM meta group and data set)
+            let hot = 0..seed.len().min(1024);
+            let region = if rng.gen_bool(0.5) { hot } else { 0..seed.len() };
+            mutate_bytes(&mut rng, &mut b, region);
+            std::fs::write(&path, &b).unwrap();
+            guarded(name, i, &b, || match open(&path, &OpenOptions::default()) {
+                Err(_) => errors += 1,
+                Ok(mut o) => {
+                    opened += 1;
+                    let m = o.reader.meta().dims;
+                    if m[0].saturating_mul(m[1]).saturating_mul(m[2]) <= 1 << 22 {
+                        let mut plane = vec![0f32; m[0] * m[1]];
+                        if (0..m[2]).all(|z| o.reader.read_plane(z, &mut plane).is_ok()) {
+                            read += 1;
+                        }
+                        assert!(o.reader.read_plane(m[2], &mut plane).is_err(), "plane past the end");
+                    }
+                }
+            });
+        }
+    }
+    println!("dicom/tiff/metaimage mutants: {opened} opened ({read} read whole), {errors} refused, no panic");
+    assert!(opened > 100 && errors > 100);
+}

@@ -70,9 +70,31 @@ fn terr(path: &Path, what: &str, e: tiff::TiffError) -> Error {
     }
 }
 
+/// The tiff crate's limits while only tags are read: a tag's value count sizes an allocation
+/// before its values are read, so a damaged count must not ask for terabytes (found by
+/// tests/robust_fuzz.rs: 137 GB, the process aborted). 64 MiB holds any real tag (strip offsets
+/// of 2M strips, a long OME-XML description).
+fn tag_limits() -> Limits {
+    let mut l = Limits::default();
+    l.decoding_buffer_size = 64 << 20;
+    l.ifd_value_size = 64 << 20;
+    l.intermediate_buffer_size = 64 << 20;
+    l
+}
+
+/// The limits for decoding a page of `plane_bytes` (validated, and counted in the reader's
+/// resident bytes): the page and its compressed strips, no more.
+fn page_limits(plane_bytes: u64) -> Limits {
+    let mut l = tag_limits();
+    let n = usize::try_from(plane_bytes).unwrap_or(usize::MAX).max(64 << 20);
+    l.decoding_buffer_size = n;
+    l.intermediate_buffer_size = n;
+    l
+}
+
 fn open_decoder(path: &Path) -> Result<Dec> {
     let (f, _) = open_regular(path)?;
-    Ok(Decoder::new(BufReader::new(f)).map_err(|e| terr(path, "header", e))?.with_limits(Limits::unlimited()))
+    Ok(Decoder::new(BufReader::new(f)).map_err(|e| terr(path, "header", e))?.with_limits(tag_limits()))
 }
 
 /// What one page declares.
@@ -284,7 +306,7 @@ impl TiffReader {
                     buf: Vec::new(),
                 });
             }
-            _ => Source::Pages { dec },
+            _ => Source::Pages { dec: dec.with_limits(page_limits(plane_bytes)) },
         };
         Ok(TiffReader {
             meta: VolumeMeta { dims, spacing, dtype, source: path.to_path_buf() },
@@ -411,7 +433,8 @@ impl PlaneReader for TiffReader {
                 if p != self.page {
                     return Err(Error::invalid(&f, "slice changed since the directory was opened"));
                 }
-                let r = dec.read_image().map_err(|e| terr(&f, "page 0", e))?;
+                let plane = (self.meta.dims[0] * self.meta.dims[1] * self.meta.dtype.size()) as u64;
+                let r = dec.with_limits(page_limits(plane)).read_image().map_err(|e| terr(&f, "page 0", e))?;
                 copy_result(&f, r, out)
             }
             Source::Contiguous { file, offset, big_endian } => {

@@ -10,7 +10,7 @@ use fv::volume::{Dtype, PlaneReader, VolumeMeta};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::panic::AssertUnwindSafe;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 const INTERESTING: [u64; 12] = [0, 1, 2, 7, 8, 4095, 4096, 1 << 24, (1 << 24) + 1, 1 << 32, u64::MAX / 2, u64::MAX];
 
@@ -328,5 +328,117 @@ fn fuzz_dicom_tiff_metaimage_readers() {
         }
     }
     println!("dicom/tiff/metaimage mutants: {opened} opened ({read} read whole), {errors} refused, no panic");
+    assert!(opened > 100 && errors > 100);
+}
+
+/// NIfTI-1 (plain and gzip) and OME-Zarr v2 (zstd and zlib chunks) through `volume::open`, on
+/// mutants of small valid inputs: the header, the gzip stream, `.zattrs`, `.zarray` or a chunk.
+/// Every mutant gives values or a typed error; none panics.
+#[test]
+fn fuzz_nifti_and_ome_zarr_readers() {
+    use fv::volume::{open, OpenOptions};
+    use std::io::Write;
+    let d = tempfile::tempdir().unwrap();
+    let (nx, ny, nz) = (6usize, 5usize, 4usize);
+    let voxels: Vec<i16> = (0..nx * ny * nz).map(|i| (i as i16) * 53 - 700).collect();
+    let data: Vec<u8> = voxels.iter().flat_map(|v| v.to_le_bytes()).collect();
+    // NIfTI-1: 348-byte header, 4 extension bytes, data at 352
+    let mut h = vec![0u8; 352];
+    h[0..4].copy_from_slice(&348i32.to_le_bytes());
+    for (i, v) in [3i16, nx as i16, ny as i16, nz as i16, 1, 1, 1, 1].iter().enumerate() {
+        h[40 + 2 * i..42 + 2 * i].copy_from_slice(&v.to_le_bytes());
+    }
+    h[70..72].copy_from_slice(&4i16.to_le_bytes()); // DT_INT16
+    h[72..74].copy_from_slice(&16i16.to_le_bytes());
+    for (i, v) in [1f32, 0.8, 0.9, 2.0].iter().enumerate() {
+        h[76 + 4 * i..80 + 4 * i].copy_from_slice(&v.to_le_bytes());
+    }
+    h[108..112].copy_from_slice(&352f32.to_le_bytes());
+    h[112..116].copy_from_slice(&1f32.to_le_bytes());
+    h[344..348].copy_from_slice(b"n+1\0");
+    let nii = [h, data.clone()].concat();
+    let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
+    gz.write_all(&nii).unwrap();
+    let niigz = gz.finish().unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(0x41f7);
+    let (mut opened, mut errors) = (0, 0);
+    let mut try_open = |path: &Path, what: &str, i: usize, input: &[u8]| {
+        guarded(what, i, input, || match open(path, &OpenOptions::default()) {
+            Err(_) => errors += 1,
+            Ok(mut o) => {
+                opened += 1;
+                let m = o.reader.meta().dims;
+                if m[0].saturating_mul(m[1]).saturating_mul(m[2]) <= 1 << 22 {
+                    let mut plane = vec![0f32; m[0] * m[1]];
+                    for z in 0..m[2] {
+                        let _ = o.reader.read_plane(z, &mut plane);
+                    }
+                    assert!(o.reader.read_plane(m[2], &mut plane).is_err(), "plane past the end");
+                }
+            }
+        });
+    };
+    for (name, seed) in [("m.nii", &nii), ("m.nii.gz", &niigz)] {
+        let path = d.path().join(name);
+        std::fs::write(&path, seed).unwrap();
+        assert!(open(&path, &OpenOptions::default()).is_ok(), "{name} seed does not open");
+        for i in 0..300 {
+            let mut b = seed.clone();
+            let region = if rng.gen_bool(0.6) { 0..seed.len().min(352) } else { 0..seed.len() };
+            mutate_bytes(&mut rng, &mut b, region);
+            std::fs::write(&path, &b).unwrap();
+            try_open(&path, name, i, &b);
+        }
+    }
+    // OME-Zarr v2: chunks of 2 z-planes, '/' separator
+    for (comp, json) in [("zstd", r#"{"id": "zstd", "level": 3}"#), ("zlib", r#"{"id": "zlib", "level": 1}"#)] {
+        let store = d.path().join(format!("m-{comp}.ome.zarr"));
+        let files: Vec<(PathBuf, Vec<u8>)> = {
+            let mut f = vec![
+                (store.join(".zgroup"), br#"{"zarr_format": 2}"#.to_vec()),
+                (
+                    store.join(".zattrs"),
+                    br#"{"multiscales": [{"version": "0.4", "axes": [{"name": "z", "type": "space"}, {"name": "y", "type": "space"}, {"name": "x", "type": "space"}], "datasets": [{"path": "0", "coordinateTransformations": [{"type": "scale", "scale": [2.0, 0.9, 0.8]}]}]}]}"#.to_vec(),
+                ),
+                (
+                    store.join("0/.zarray"),
+                    format!(
+                        r#"{{"shape": [{nz}, {ny}, {nx}], "chunks": [2, {ny}, {nx}], "dtype": "<i2", "fill_value": 0, "order": "C", "filters": null, "dimension_separator": "/", "compressor": {json}, "zarr_format": 2}}"#
+                    )
+                    .into_bytes(),
+                ),
+            ];
+            let plane = nx * ny * 2;
+            for c in 0..nz / 2 {
+                let raw = &data[c * 2 * plane..(c + 1) * 2 * plane];
+                let bytes = if comp == "zstd" {
+                    zstd::encode_all(raw, 3).unwrap()
+                } else {
+                    let mut z = flate2::write::ZlibEncoder::new(Vec::new(), flate2::Compression::fast());
+                    z.write_all(raw).unwrap();
+                    z.finish().unwrap()
+                };
+                f.push((store.join(format!("0/{c}/0/0")), bytes));
+            }
+            f
+        };
+        for (p, b) in &files {
+            std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+            std::fs::write(p, b).unwrap();
+        }
+        let mut o = open(&store, &OpenOptions::default()).unwrap_or_else(|e| panic!("{comp} seed: {e}"));
+        let mut plane = vec![0f32; nx * ny];
+        o.reader.read_plane(3, &mut plane).unwrap();
+        assert_eq!(plane[0], voxels[3 * nx * ny] as f32, "{comp} seed reads its values");
+        for i in 0..300 {
+            let (p, seed) = &files[rng.gen_range(1..files.len())];
+            let mut b = seed.clone();
+            mutate_bytes(&mut rng, &mut b, 0..seed.len());
+            std::fs::write(p, &b).unwrap();
+            try_open(&store, comp, i, &b);
+            std::fs::write(p, seed).unwrap();
+        }
+    }
+    println!("nifti/ome-zarr mutants: {opened} opened, {errors} refused, no panic");
     assert!(opened > 100 && errors > 100);
 }

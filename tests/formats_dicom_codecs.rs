@@ -152,13 +152,22 @@ fn compressed_files_decode_to_their_references() {
     }
 }
 
-/// MR_small in JPEG-LS and JPEG 2000 lossless (pydicom's files, the decoders of the `jpeg-ls`
-/// feature and openjp2) decodes like its uncompressed variants.
+/// MR_small in JPEG 2000 lossless (pydicom's file, openjp2) decodes like its uncompressed variants.
+#[test]
+fn mr_small_jpeg_2000_decodes_to_the_same_pixels() {
+    let (d, got) = read("MR_small_jp2klossless.dcm");
+    assert_eq!(d, [64, 64, 1]);
+    let bad = got.iter().zip(&reference_mr()).filter(|(a, b)| a != b).count();
+    assert_eq!(bad, 0, "{bad} of 4096 voxels differ from the implicit-VR pixel data");
+}
+
+/// MR_small in JPEG-LS lossless (pydicom's file, CharLS through the `jpeg-ls` feature) decodes
+/// like its uncompressed variants. (.ci/run runs this file with `--features jpeg-ls`.)
 #[cfg(feature = "jpeg-ls")]
 #[test]
-fn mr_small_jpeg_ls_and_jpeg_2000_decode_to_the_same_pixels() {
+fn mr_small_jpeg_ls_decodes_to_the_same_pixels() {
     let want = reference_mr();
-    for name in ["MR_small_jpeg_ls_lossless.dcm", "MR_small_jp2klossless.dcm"] {
+    for name in ["MR_small_jpeg_ls_lossless.dcm"] {
         let (d, got) = read(name);
         assert_eq!(d, [64, 64, 1], "{name}");
         let bad = got.iter().zip(&want).filter(|(a, b)| a != b).count();
@@ -166,7 +175,8 @@ fn mr_small_jpeg_ls_and_jpeg_2000_decode_to_the_same_pixels() {
     }
 }
 
-/// Built without the `jpeg-ls` feature (no CMake / C++ compiler), JPEG-LS is refused by name.
+/// Built without the optional `jpeg-ls` feature (the default build), JPEG-LS is refused by name,
+/// saying which feature reads it.
 #[cfg(not(feature = "jpeg-ls"))]
 #[test]
 fn jpeg_ls_without_its_feature_is_refused_by_name() {

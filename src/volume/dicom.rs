@@ -132,7 +132,7 @@ fn check_transfer_syntax(path: &Path) -> Result<(String, Option<String>)> {
         Some(t) if !t.can_decode_all() => {
             // JPEG-LS is the one codec behind an optional feature (CharLS needs CMake and C++)
             let hint = if t.name().contains("JPEG-LS") {
-                " (build fv with its default feature `jpeg-ls`, which needs CMake and a C++ compiler)"
+                " (build fv with `--features jpeg-ls`, which needs CMake and a C++ compiler)"
             } else {
                 ""
             };

@@ -442,3 +442,51 @@ fn fuzz_nifti_and_ome_zarr_readers() {
     println!("nifti/ome-zarr mutants: {opened} opened, {errors} refused, no panic");
     assert!(opened > 100 && errors > 100);
 }
+
+/// A DICOM series (the real CT head's 108 files, `../shared/data`): one file at a time mutated in
+/// its header (positions, orientation, spacing, sizes, UIDs live there) or cut, then the whole
+/// directory opened and read through `volume::open`. Ok or a typed error; never a panic.
+#[test]
+fn fuzz_dicom_series() {
+    use fv::volume::{open, OpenOptions};
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/ct-head/dicom");
+    let mut names: Vec<PathBuf> = std::fs::read_dir(&src)
+        .unwrap_or_else(|e| panic!("{}: {e} (the real-data tests need ../shared/data)", src.display()))
+        .map(|e| e.unwrap().path())
+        .collect();
+    names.sort();
+    let d = tempfile::tempdir().unwrap();
+    let files: Vec<(PathBuf, Vec<u8>)> = names
+        .iter()
+        .map(|p| {
+            let to = d.path().join(p.file_name().unwrap());
+            let b = std::fs::read(p).unwrap();
+            std::fs::write(&to, &b).unwrap();
+            (to, b)
+        })
+        .collect();
+    let mut rng = ChaCha8Rng::seed_from_u64(0x5e71e5);
+    let (mut opened, mut errors) = (0, 0);
+    for i in 0..300 {
+        let (path, seed) = &files[rng.gen_range(0..files.len())];
+        let mut b = seed.clone();
+        // the data set's header: everything before the pixel data
+        let head = b.windows(4).rposition(|w| w == [0xE0, 0x7F, 0x10, 0x00]).unwrap_or(b.len());
+        mutate_bytes(&mut rng, &mut b, 128..head);
+        std::fs::write(path, &b).unwrap();
+        guarded("dicom-series", i, &b, || match open(d.path(), &OpenOptions::default()) {
+            Err(_) => errors += 1,
+            Ok(mut o) => {
+                opened += 1;
+                let m = o.reader.meta().dims;
+                let mut plane = vec![0f32; m[0] * m[1]];
+                for z in 0..m[2] {
+                    let _ = o.reader.read_plane(z, &mut plane);
+                }
+            }
+        });
+        std::fs::write(path, seed).unwrap();
+    }
+    println!("dicom series mutants: {opened} opened, {errors} refused, no panic");
+    assert!(opened > 10 && errors > 10);
+}

@@ -249,6 +249,20 @@ fn fuzz_transfer_function_json() {
     assert!(accepted > 100);
 }
 
+/// `volume::open` on a mutant, then every plane read (volumes up to 2^24 voxels): None when it is
+/// refused, else whether every plane read. A plane past the end must be an error.
+fn open_and_read(path: &Path) -> Option<bool> {
+    let mut o = fv::volume::open(path, &fv::volume::OpenOptions::default()).ok()?;
+    let m = o.reader.meta().dims;
+    if m[0].saturating_mul(m[1]).saturating_mul(m[2]) > 1 << 24 {
+        return Some(false);
+    }
+    let mut plane = vec![0f32; m[0] * m[1]];
+    let all = (0..m[2]).fold(true, |all, z| o.reader.read_plane(z, &mut plane).is_ok() && all);
+    assert!(o.reader.read_plane(m[2], &mut plane).is_err(), "plane past the end");
+    Some(all)
+}
+
 /// The other readers through `volume::open`, on mutants of small valid files: DICOM (other tools'
 /// files in six transfer syntaxes: explicit VR, RLE, JPEG-LS, JPEG 2000, JPEG baseline and lossless
 /// — header and pixel data alike), TIFF (uncompressed, LZW, Deflate, PackBits pages written by the
@@ -311,18 +325,11 @@ fn fuzz_dicom_tiff_metaimage_readers() {
             let region = if rng.gen_bool(0.5) { hot } else { 0..seed.len() };
             mutate_bytes(&mut rng, &mut b, region);
             std::fs::write(&path, &b).unwrap();
-            guarded(name, i, &b, || match open(&path, &OpenOptions::default()) {
-                Err(_) => errors += 1,
-                Ok(mut o) => {
+            guarded(name, i, &b, || match open_and_read(&path) {
+                None => errors += 1,
+                Some(whole) => {
                     opened += 1;
-                    let m = o.reader.meta().dims;
-                    if m[0].saturating_mul(m[1]).saturating_mul(m[2]) <= 1 << 22 {
-                        let mut plane = vec![0f32; m[0] * m[1]];
-                        if (0..m[2]).all(|z| o.reader.read_plane(z, &mut plane).is_ok()) {
-                            read += 1;
-                        }
-                        assert!(o.reader.read_plane(m[2], &mut plane).is_err(), "plane past the end");
-                    }
+                    read += whole as usize;
                 }
             });
         }
@@ -363,20 +370,10 @@ fn fuzz_nifti_and_ome_zarr_readers() {
     let mut rng = ChaCha8Rng::seed_from_u64(0x41f7);
     let (mut opened, mut errors) = (0, 0);
     let mut try_open = |path: &Path, what: &str, i: usize, input: &[u8]| {
-        guarded(what, i, input, || match open(path, &OpenOptions::default()) {
-            Err(_) => errors += 1,
-            Ok(mut o) => {
-                opened += 1;
-                let m = o.reader.meta().dims;
-                if m[0].saturating_mul(m[1]).saturating_mul(m[2]) <= 1 << 22 {
-                    let mut plane = vec![0f32; m[0] * m[1]];
-                    for z in 0..m[2] {
-                        let _ = o.reader.read_plane(z, &mut plane);
-                    }
-                    assert!(o.reader.read_plane(m[2], &mut plane).is_err(), "plane past the end");
-                }
-            }
-        });
+        guarded(what, i, input, || match open_and_read(path) {
+            None => errors += 1,
+            Some(_) => opened += 1,
+        })
     };
     for (name, seed) in [("m.nii", &nii), ("m.nii.gz", &niigz)] {
         let path = d.path().join(name);
@@ -448,7 +445,6 @@ fn fuzz_nifti_and_ome_zarr_readers() {
 /// directory opened and read through `volume::open`. Ok or a typed error; never a panic.
 #[test]
 fn fuzz_dicom_series() {
-    use fv::volume::{open, OpenOptions};
     let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/ct-head/dicom");
     let mut names: Vec<PathBuf> = std::fs::read_dir(&src)
         .unwrap_or_else(|e| panic!("{}: {e} (the real-data tests need ../shared/data)", src.display()))
@@ -474,16 +470,9 @@ fn fuzz_dicom_series() {
         let head = b.windows(4).rposition(|w| w == [0xE0, 0x7F, 0x10, 0x00]).unwrap_or(b.len());
         mutate_bytes(&mut rng, &mut b, 128..head);
         std::fs::write(path, &b).unwrap();
-        guarded("dicom-series", i, &b, || match open(d.path(), &OpenOptions::default()) {
-            Err(_) => errors += 1,
-            Ok(mut o) => {
-                opened += 1;
-                let m = o.reader.meta().dims;
-                let mut plane = vec![0f32; m[0] * m[1]];
-                for z in 0..m[2] {
-                    let _ = o.reader.read_plane(z, &mut plane);
-                }
-            }
+        guarded("dicom-series", i, &b, || match open_and_read(d.path()) {
+            None => errors += 1,
+            Some(_) => opened += 1,
         });
         std::fs::write(path, seed).unwrap();
     }

@@ -370,14 +370,16 @@ mod tests {
                         assert!(want.im.abs() < 1e-12, "the low-pass of a real signal is real");
                         // the coarse inverse is unnormalised on M; values stay on the stored scale 1/N
                         let got = yi[c] / n as f64;
-                        worst_v = worst_v.max((got - want).norm());
-                        assert!((got - want).norm() < 1e-12, "n {n} level {level} s {s} c {c}: {got} vs {want}");
+                        let e = (got - want).norm();
+                        worst_v = worst_v.max(e);
+                        assert!(e < 1e-12, "n {n} level {level} s {s} c {c}: {got} vs {want}");
                         let mut half = h[0].re;
                         for (b, v) in h.iter().enumerate().skip(1) {
                             half += 2.0 * (v * C64::from_polar(1.0, 2.0 * PI * (b * c) as f64 / m as f64)).re;
                         }
-                        worst_v = worst_v.max((half / n as f64 - want.re).abs());
-                        assert!((half / n as f64 - want.re).abs() < 1e-12, "half axis n {n} level {level} c {c}");
+                        let e = (half / n as f64 - want.re).abs();
+                        worst_v = worst_v.max(e);
+                        assert!(e < 1e-12, "half axis n {n} level {level} c {c}");
                     }
                     // derivative: the coarse derivative factor 2πik/M per coarse sample × M/N is the
                     // stored derivative 2πik/N of the low-passed interpolant
@@ -399,8 +401,9 @@ mod tests {
                                 * C64::from_polar(1.0, 2.0 * PI * kk as f64 * t / n as f64);
                         }
                     }
-                    worst_d = worst_d.max((dg - dw / n as f64).norm());
-                    assert!((dg - dw / n as f64).norm() < 1e-11, "derivative n {n} level {level}");
+                    let e = (dg - dw / n as f64).norm();
+                    worst_d = worst_d.max(e);
+                    assert!(e < 1e-11, "derivative n {n} level {level}");
                 }
             }
         }

@@ -37,6 +37,7 @@ fn bench(c: &mut Criterion) {
             slice_eval: SliceEval::Auto,
             mem: 1 << 30,
             threads: fv::util::all_threads(),
+            space_skip: true,
         };
         let plan = RenderPlan::new(&geom, &opts).unwrap();
         let tf = TransferFunction::preset("grey", 0.0, 1.0).unwrap();

@@ -259,6 +259,7 @@ fn small_dimension_with_border_renders() {
             slice_eval: SliceEval::Auto,
             mem: 1 << 30,
             threads: fv::util::all_threads(),
+            space_skip: true,
         };
         let rp = RenderPlan::new(&geom, &opts).unwrap();
         let look = fv::render::Appearance {

@@ -104,6 +104,7 @@ fn dvr_options_warp(dir: [f64; 3], zoom: f64, step: f64, warp: Warp) -> RenderOp
         slice_eval: SliceEval::Auto,
         mem: 1 << 30,
         threads: fv::util::all_threads(),
+        space_skip: true,
     }
 }
 

@@ -108,6 +108,7 @@ fn iso_depth_matches_an_independent_ray_caster() {
             slice_eval: SliceEval::Auto,
             mem: 1 << 30,
             threads: fv::util::all_threads(),
+            space_skip: true,
         };
         let plan = RenderPlan::new(&geom, &o).unwrap();
         let look = Appearance {

@@ -97,6 +97,7 @@ fn options(v: &View, step: f64, iso: Option<f64>) -> RenderOptions {
         slice_eval: SliceEval::Auto,
         mem: 1 << 30,
         threads: fv::util::all_threads(),
+        space_skip: true,
     }
 }
 
@@ -403,4 +404,76 @@ fn marschner_lobb_ext_iso_normals() {
     assert!((3.90..3.94).contains(&e_fv), "fv {e_fv}° (documented 3.92°)");
     assert!((2.54..2.58).contains(&e_ti), "interpolant {e_ti}° (documented 2.56°)");
     assert!((0.100..0.114).contains(&(e_dbg2 / k)), "surface offset {} voxel (documented 0.107)", e_dbg2 / k);
+}
+
+/// Empty-space skipping (the default) against every crossing evaluated (`space_skip: false`): the
+/// same bytes in every channel, for shaded iso (skipped crossings on either side of the surface,
+/// re-evaluated before a hit) and DVR with a transfer function transparent below 0.42 and above
+/// 0.62, band-limited volumes of odd and even sizes and ρ_mlext from the default prep, random
+/// orthographic (with roll) and perspective views. The skipping must also happen.
+#[test]
+fn space_skipping_changes_no_byte() {
+    use fv::render::tf::TfPoint;
+    use fv::synth::MarschnerLobbExt;
+    let blue = |v: f64, a: f32| TfPoint { value: v, rgba: [0.2, 0.5, 1.0, a] };
+    let tf = TransferFunction::new(
+        vec![blue(0.0, 0.0), blue(0.42, 0.0), blue(0.5, 0.6), blue(0.62, 0.0), blue(1.0, 0.0)],
+        1.0,
+        std::path::Path::new("test"),
+    )
+    .unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let ml_path = dir.path().join("ml.fvs");
+    let mut vol = common::sample(&MarschnerLobbExt);
+    common::prep(&mut vol, fv::prep::default_border(fv::prep::DEFAULT_FILL), &ml_path);
+    let mut inputs: Vec<(String, fv::store::Fvs, Option<Prepared>)> = Vec::new();
+    for (dims, seed) in [([24usize, 27, 20], 5u64), ([25, 18, 32], 6)] {
+        let p = prepare(&bandlimited(dims, seed));
+        let fvs = fv::store::Fvs::open(&p._dir.path().join("v.fvs")).unwrap();
+        inputs.push((format!("band-limited {dims:?}"), fvs, Some(p)));
+    }
+    inputs.push(("ρ_mlext".into(), fv::store::Fvs::open(&ml_path).unwrap(), None));
+    let (mut tested, mut skipped, mut images) = (0u64, 0u64, 0usize);
+    for (name, fvs, _keep) in &inputs {
+        let h = fvs.header();
+        let geom = StoredGeom { dims_orig: h.dims_orig, border: h.border, dims: h.dims, spacing: h.spacing };
+        let mut views = random_views(3, 17, false);
+        views.extend(random_views(2, 30, true));
+        for (vi, v) in views.iter().enumerate() {
+            // a coarse step too: there a skipped crossing is often followed by a hit, and is
+            // re-evaluated
+            for (iso, step) in [(Some(0.5), 0.4), (Some(0.5), 3.0), (None, 0.4)] {
+                let look = Appearance {
+                    tf: tf.clone(),
+                    shading: Some(Shading::default()),
+                    background: [0.0; 3],
+                    iso_rgb: [1.0; 3],
+                };
+                let render = |skip: bool| {
+                    let mut o = options(v, step, iso);
+                    o.space_skip = skip;
+                    let plan = RenderPlan::new(&geom, &o).unwrap();
+                    render::render_file(fvs, &plan, &look, dir.path(), true).unwrap()
+                };
+                let ((a, ra), (b, rb)) = (render(true), render(false));
+                assert_eq!(rb.crossings_tested, 0);
+                assert_eq!((a.w, a.h, &a.names), (b.w, b.h, &b.names));
+                for (c, (ca, cb)) in a.ch.iter().zip(&b.ch).enumerate() {
+                    let differ = ca.iter().zip(cb).filter(|(x, y)| x.to_bits() != y.to_bits()).count();
+                    assert_eq!(
+                        differ, 0,
+                        "{name}, view {vi} {v:?}, iso {iso:?}, step {step}: channel {} differs",
+                        a.names[c]
+                    );
+                }
+                tested += ra.crossings_tested;
+                skipped += ra.crossings_skipped;
+                images += 1;
+            }
+        }
+    }
+    println!(
+        "space skipping: {images} images byte-identical with and without; {skipped} of {tested} tested crossings skipped"
+    );
+    assert!(skipped > 0 && skipped < tested, "the skipping must engage: {skipped} of {tested}");
 }

@@ -32,6 +32,7 @@ fn opts(dir: [f64; 3], zoom: f64, step: f64) -> RenderOptions {
         slice_eval: SliceEval::Auto,
         mem: 1 << 30,
         threads: fv::util::all_threads(),
+        space_skip: true,
     }
 }
 

@@ -82,6 +82,7 @@ fn run() -> fv::Result<()> {
             slice_eval: SliceEval::Auto,
             mem: 512 << 20,
             threads: fv::util::all_threads(),
+            space_skip: true,
         };
         let plan = RenderPlan::new(&geom, &opts)?;
         let (img, rep) = render::render_file(&fvs, &plan, &look, &dir, false)?;

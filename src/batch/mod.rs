@@ -135,6 +135,11 @@ pub struct Settings {
     /// Worker threads (0 = all cores); the image does not depend on it.
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
+    /// With the exact image, evaluate every crossing, also those whose density bounds already
+    /// show that they add nothing (transparent, or no iso-surface there): the picture is the
+    /// same byte for byte; this measures what the skipping saves.
+    #[arg(long)]
+    pub no_space_skip: bool,
 }
 
 impl Settings {
@@ -154,6 +159,7 @@ impl Settings {
             slice_eval: self.slice_eval,
             mem,
             threads: if self.threads == 0 { crate::util::all_threads() } else { self.threads },
+            space_skip: !self.no_space_skip,
         }
     }
 }

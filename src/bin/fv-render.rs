@@ -62,7 +62,7 @@ fn run(comm: &fv::dist::Comm) -> Result<()> {
             let (img, report) = pool.install(|| batch.render(i))?;
             if !quiet {
                 eprintln!(
-                    "fv-render: {who}{} ({}x{}), K stage {:.3}s ({} read), slices {:.3}s ({} composited, {} skipped{}), warp {:.3}s",
+                    "fv-render: {who}{} ({}x{}), K stage {:.3}s ({} read), slices {:.3}s ({} composited, {} skipped{}), warp {:.3}s{}",
                     f.output.as_ref().map(|o| o.display().to_string()).unwrap_or_else(|| format!("frame {}", f.name)),
                     plan.width(),
                     plan.height(),
@@ -72,7 +72,15 @@ fn run(comm: &fv::dist::Comm) -> Result<()> {
                     report.slices_composited,
                     report.slices_skipped,
                     if report.stopped_early { ", stopped early: opaque" } else { "" },
-                    report.seconds_warp
+                    report.seconds_warp,
+                    if report.crossings_tested > 0 {
+                        format!(
+                            "; empty space: {} of {} tested crossings skipped",
+                            report.crossings_skipped, report.crossings_tested
+                        )
+                    } else {
+                        String::new()
+                    }
                 );
             }
             Ok(img)

@@ -153,6 +153,11 @@ pub struct RenderOptions {
     pub mem: u64,
     /// Worker threads, ≥ 1 (the caller resolves "all cores"). Never changes the output.
     pub threads: usize,
+    /// Empty-space skipping in the exact image: a crossing whose density its tap window bounds
+    /// inside the transfer function's transparent range (DVR) or away from the iso value on the
+    /// previous crossing's side (shaded iso) is not evaluated (see `render::pixels`). Never
+    /// changes the output; off only to measure it.
+    pub space_skip: bool,
 }
 
 /// Largest number of resampled slices we accept (K′); beyond it the step is absurdly small.
@@ -283,6 +288,11 @@ pub struct Compositing {
     /// Iso state channels per pixel: the previous sample, and its gradient (4EF path) or a
     /// pending-hit flag (exact image, whose hits wait for the slices after them).
     pub iso_state: usize,
+    /// The exact image skips the crossings its density bounds decide (Fourier points at full
+    /// resolution; DVR: where the transfer function is transparent; iso: on the previous
+    /// crossing's side of the iso value, shaded only, because a skipped crossing that turns out to
+    /// precede a hit is re-evaluated from the gradient stencil's kept slices).
+    pub space_skip: bool,
 }
 
 impl Compositing {
@@ -497,6 +507,7 @@ impl RenderPlan {
         let step_world = world_per_k * n_k as f64 / k_pad as f64;
         let need_gradient = opts.shading || opts.aov_normal;
         let mut samples = KStage::new(geom, perm, k_pad, need_gradient);
+        let full_resolution = lod.is_none();
         if let Some(l) = lod {
             samples = samples.cropped(l);
         }
@@ -536,6 +547,10 @@ impl RenderPlan {
                 Warp::Cubic4ef => 1 + if need_gradient { 3 } else { 0 },
                 Warp::Exact => 2,
             },
+            space_skip: opts.space_skip
+                && (opts.iso.is_none() || need_gradient)
+                && full_resolution
+                && matches!(slices, SliceStage::Points(_)),
         };
         let mut plan = RenderPlan {
             geom: *geom,
@@ -693,8 +708,14 @@ impl RenderPlan {
             }
             SliceStage::Points(p) => {
                 let m = [p.n_fast, p.n_slow].map(|n| next_smooth(((p.sigma * n as f64) - 1e-9).ceil() as usize) as u64);
-                // the grid fields, and SlicePlan's scratch (two column-major padded spectra, rows)
-                read + bytes(&[nfields, m[0], m[1], 4]) + bytes(&[(m[0] / 2 + 1), m[1], c, 2]) + bytes(&[8, m[0], c])
+                // the grid fields, and SlicePlan's scratch (two column-major padded spectra, rows),
+                // and the density's window bounds of empty-space skipping
+                let tiles = m.map(|v| v.div_ceil(crate::spectral::points::TILE as u64));
+                let bounds = if self.comp.space_skip { bytes(&[2, tiles[0], tiles[1], 4]) } else { 0 };
+                read + bytes(&[nfields, m[0], m[1], 4])
+                    + bytes(&[(m[0] / 2 + 1), m[1], c, 2])
+                    + bytes(&[8, m[0], c])
+                    + bounds
             }
             SliceStage::KernelPoints => read + bytes(&[2, ni, nj, 4]),
         }
@@ -863,14 +884,23 @@ impl RenderPlan {
                 let m = [p.n_fast, p.n_slow].map(|n| next_smooth(((p.sigma * n as f64) - 1e-9).ceil() as usize));
                 let _ = writeln!(
                     s,
-                    "slice evaluation: at each pixel's ray crossing: {}×{} stored → deapodized grid {}×{} (σ ≥ {}), {}×{} ES taps",
+                    "slice evaluation: at each pixel's ray crossing: {}×{} stored → deapodized grid {}×{} (σ ≥ {}), {}×{} ES taps{}",
                     k.n_i(),
                     k.n_j(),
                     m[0],
                     m[1],
                     p.sigma,
                     p.width,
-                    p.width
+                    p.width,
+                    if self.comp.space_skip {
+                        if self.comp.iso.is_some() {
+                            "; empty-space skipping (crossings bounded away from the iso value)"
+                        } else {
+                            "; empty-space skipping (crossings bounded inside transparent values)"
+                        }
+                    } else {
+                        ""
+                    }
                 );
             }
             _ => {

@@ -55,6 +55,10 @@ pub struct RenderReport {
     pub slices_composited: usize,
     pub slices_skipped: usize,
     pub stopped_early: bool,
+    /// Exact image: crossings whose density bounds were tested, and those not evaluated because
+    /// the bounds showed they add nothing (empty-space skipping).
+    pub crossings_tested: u64,
+    pub crossings_skipped: u64,
 }
 
 /// What to render: a prepared file (its K stage may need a scratch directory) or an exact function
@@ -252,7 +256,9 @@ fn exact<S: pixels::PointSource>(
 ) -> Result<Vec<f32>> {
     let work = pixels::ExactWork::new(plan, src, comp)
         .ok_or_else(|| crate::Error::usage("the exact image needs per-pixel rays in the plan"))?;
-    slicestage::run(plan, &work, comp, cov, skip, report, quiet)
+    let acc = slicestage::run(plan, &work, comp, cov, skip, report, quiet)?;
+    [report.crossings_tested, report.crossings_skipped] = work.skip_counts();
+    Ok(acc)
 }
 
 /// The pixels the slice stage must fill before any slice is composited: those the warp reads

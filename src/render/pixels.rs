@@ -17,13 +17,14 @@ use crate::render::composite::{Compositor, OPAQUE};
 use crate::render::coverage::Coverage;
 use crate::render::slicestage::SliceWork;
 use crate::render::slicestore::SliceStore;
-use crate::spectral::points::PointPlan;
+use crate::spectral::points::{PointPlan, WindowBounds};
 use crate::spectral::slice2d::{SliceFields, SliceOut};
 use crate::synth::Field;
 use crate::{Result, C32};
 use glam::Vec3;
 use rayon::prelude::*;
 use std::ops::Range;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Mutex;
 
 /// Tolerance of the inside test, in stored samples (the same the tests' reference uses).
@@ -54,7 +55,21 @@ pub trait PointSource: Sync {
     ) -> Result<()>;
     /// The density at (i, j) of a prepared slice; with `grad`, also the three derivatives.
     fn sample(&self, grid: &Self::Grid, i: f64, j: f64, grad: bool) -> Sample;
+    /// After `prepare`: keeps what [`density_bounds`](Self::density_bounds) needs (until the
+    /// grid is prepared again, it answers None).
+    fn prepare_bounds(&self, _grid: &mut Self::Grid) {}
+    /// Bounds [lo, hi] on the density `sample(grid, i, j, _).d` returns (rounding included)
+    /// without evaluating it, or None (then the crossing is evaluated).
+    fn density_bounds(&self, _grid: &Self::Grid, _i: f64, _j: f64) -> Option<[f64; 2]> {
+        None
+    }
 }
+
+/// What the iso state channel holds for a crossing that was not evaluated because its density
+/// bounds lie below (above) the iso value: the next evaluated crossing re-evaluates it only if
+/// the ray crossed the surface in between (see [`ExactWork`]'s compositing).
+const SKIPPED_BELOW: f32 = f32::NEG_INFINITY;
+const SKIPPED_ABOVE: f32 = f32::INFINITY;
 
 /// The per-slice geometry of the crossings: the original extent in stored I, J and the K position.
 struct Crossing {
@@ -137,7 +152,16 @@ pub struct ExactWork<'a, S: PointSource> {
     /// Iso hits waiting for later crossings, per image row (each row's list is touched only by the
     /// task compositing that row, in slice order).
     pending: Vec<Mutex<Vec<Pending>>>,
+    /// Empty-space skipping so far: crossings whose bounds were tested, and those skipped (they
+    /// decide only whether a slice's bounds are worth computing; never what a pixel gets).
+    tested: AtomicU64,
+    skipped: AtomicU64,
 }
+
+/// Skipping is tried on a slice while at least this fraction of the tested crossings was skipped
+/// (a test costs about a fifth of an evaluation), and on every [`SKIP_PROBE`]-th slice anyway.
+const SKIP_WORTH: f64 = 0.25;
+const SKIP_PROBE: usize = 16;
 
 /// An evaluated slice of the exact image.
 #[derive(Default)]
@@ -151,7 +175,12 @@ impl<'a, S: PointSource> ExactWork<'a, S> {
     pub fn new(plan: &'a RenderPlan, src: &'a S, comp: &'a Compositor) -> Option<ExactWork<'a, S>> {
         let rays = plan.rays()?;
         let pending = (0..rays.height).map(|_| Mutex::new(Vec::new())).collect();
-        Some(ExactWork { plan, rays, src, comp, pending })
+        Some(ExactWork { plan, rays, src, comp, pending, tested: AtomicU64::new(0), skipped: AtomicU64::new(0) })
+    }
+
+    /// Crossings tested by their density bounds so far, and those skipped.
+    pub fn skip_counts(&self) -> [u64; 2] {
+        [self.tested.load(Ordering::Relaxed), self.skipped.load(Ordering::Relaxed)]
     }
 
     /// Shades a completed hit into its pixel.
@@ -320,6 +349,12 @@ impl<S: PointSource> SliceWork for ExactWork<'_, S> {
         }
         buf.m = m;
         self.src.prepare(m, c.k, &j_ranges, &mut buf.grid, scratch)?;
+        if self.plan.comp().space_skip {
+            let (t, k) = (self.tested.load(Ordering::Relaxed), self.skipped.load(Ordering::Relaxed));
+            if m % SKIP_PROBE == 0 || t < 4096 || k as f64 >= SKIP_WORTH * t as f64 {
+                self.src.prepare_bounds(&mut buf.grid);
+            }
+        }
         Ok(true)
     }
 
@@ -342,6 +377,10 @@ impl<S: PointSource> SliceWork for ExactWork<'_, S> {
         let prev_c: Vec<(Crossing, &S::Grid)> = prev.iter().map(|(pm, pb)| (self.crossing(*pm), &pb.grid)).collect();
         let grad = comp.need_gradient;
         let persp = self.rays.perspective;
+        // skipping needs (in iso mode) the previous slice kept: the gradient stencil's history
+        let skip_bounds = self.plan.comp().space_skip && (comp.iso.is_none() || self.history() >= 1);
+        let mean = comp.mean as f64;
+        let iso64 = comp.iso.unwrap_or(0.0) as f64;
         // perspective: each ray's step relative to the plan's (the flattest ray's)
         let perm = self.plan.perm();
         let k_step = self.plan.samples().n_k() as f64 / self.plan.samples().k_pad() as f64;
@@ -355,6 +394,7 @@ impl<S: PointSource> SliceWork for ExactWork<'_, S> {
                 let y = r0 + dy;
                 let Some(span) = self.row_span(&c, y) else { return };
                 let yc = y as f64 + 0.5;
+                let (mut tested, mut skipped) = (0u64, 0u64);
                 for x in span {
                     if drow[x] != 0 {
                         continue;
@@ -394,8 +434,45 @@ impl<S: PointSource> SliceWork for ExactWork<'_, S> {
                                 }
                                 continue;
                             }
+                            // Empty-space skipping: a crossing whose density bounds lie on the
+                            // previous crossing's side of the iso value cannot be a hit; it is
+                            // marked, not evaluated. (Bounds are decided per crossing, whatever
+                            // the coverage or the thread, so the output stays deterministic.)
+                            if skip_bounds {
+                                let prev = px[ci];
+                                if let Some([lo, hi]) = self.src.density_bounds(&buf.grid, i, j) {
+                                    tested += 1;
+                                    let (lo, hi) = (lo + mean, hi + mean);
+                                    let tol = 1e-6 * (lo.abs().max(hi.abs()) + iso64.abs()) + 1e-30;
+                                    if hi + tol < iso64 && !(prev >= iso) {
+                                        px[ci] = SKIPPED_BELOW;
+                                        skipped += 1;
+                                        continue;
+                                    }
+                                    if lo - tol > iso64 && !(prev <= iso) {
+                                        px[ci] = SKIPPED_ABOVE;
+                                        skipped += 1;
+                                        continue;
+                                    }
+                                }
+                            }
                             // the density only: the gradient is needed at a hit alone
                             let val = self.src.sample(&buf.grid, i, j, false).d + comp.mean;
+                            if px[ci].is_infinite() && comp.iso_crossing(px[ci], val, iso).is_some() {
+                                // the surface lies between a skipped crossing and this one: the
+                                // skipped crossing (the previous slice's, kept for the gradient
+                                // stencil) is evaluated as it would have been
+                                px[ci] = match prev_c.first() {
+                                    Some((pc, pg)) => match self.cross(xc, yc, pc.k) {
+                                        Some((_, pi, pj)) if Self::inside(pc, pi, pj) => {
+                                            self.src.sample(pg, pi, pj, false).d + comp.mean
+                                        }
+                                        _ => f32::NAN,
+                                    },
+                                    None => f32::NAN,
+                                };
+                                debug_assert!(!px[ci].is_nan(), "a skipped crossing without its slice");
+                            }
                             let Some(t) = comp.iso_crossing(px[ci], val, iso) else {
                                 px[ci] = val;
                                 continue;
@@ -459,6 +536,20 @@ impl<S: PointSource> SliceWork for ExactWork<'_, S> {
                             }
                         }
                         None => {
+                            // Empty-space skipping: a crossing whose density bounds lie where the
+                            // transfer function is transparent adds nothing (`dvr` returns at
+                            // a zero opacity), so it is not evaluated.
+                            if skip_bounds {
+                                if let Some([lo, hi]) = self.src.density_bounds(&buf.grid, i, j) {
+                                    tested += 1;
+                                    let (lo, hi) = (lo + mean, hi + mean);
+                                    let tol = 1e-6 * lo.abs().max(hi.abs()) + 1e-30;
+                                    if comp.lut.cells_transparent((lo - tol) as f32, (hi + tol) as f32) {
+                                        skipped += 1;
+                                        continue;
+                                    }
+                                }
+                            }
                             let s = self.src.sample(&buf.grid, i, j, grad);
                             let val = s.d + comp.mean;
                             let g = grad.then(|| comp.world_gradient(s.g));
@@ -469,6 +560,10 @@ impl<S: PointSource> SliceWork for ExactWork<'_, S> {
                             comp.dvr(px, val, g, (lam * len) as f32, view, ratio);
                         }
                     }
+                }
+                if tested > 0 {
+                    self.tested.fetch_add(tested, Ordering::Relaxed);
+                    self.skipped.fetch_add(skipped, Ordering::Relaxed);
                 }
             });
         rows
@@ -482,6 +577,8 @@ pub struct FourierPoints<'a> {
     plan: PointPlan,
     scale: f32,
     gradient: bool,
+    /// Keep the density's window bounds (empty-space skipping, `Compositing::space_skip`).
+    bounds: bool,
 }
 
 /// A Fourier slice's grid fields and the grid rows they hold.
@@ -489,6 +586,7 @@ pub struct FourierPoints<'a> {
 pub struct PointGrid {
     out: SliceOut,
     rows: Range<usize>,
+    bounds: WindowBounds,
 }
 
 impl<'a> FourierPoints<'a> {
@@ -499,7 +597,8 @@ impl<'a> FourierPoints<'a> {
         let g = rp.comp().need_gradient;
         let plan = PointPlan::new(*spec, SliceFields { d: true, d_fast: g, d_slow: g, e: g })?;
         let n = rp.geom().dims;
-        Ok(FourierPoints { store, plan, scale: (1.0 / (n[0] as f64 * n[1] as f64 * n[2] as f64)) as f32, gradient: g })
+        let scale = (1.0 / (n[0] as f64 * n[1] as f64 * n[2] as f64)) as f32;
+        Ok(FourierPoints { store, plan, scale, gradient: g, bounds: rp.comp().space_skip })
     }
 }
 
@@ -544,7 +643,23 @@ impl PointSource for FourierPoints<'_> {
         let (d, e) = if self.gradient { (&spec[..n], Some(&spec[n..2 * n])) } else { (&spec[..n], None) };
         self.plan.grid_rows(d, e, rows.clone(), &mask, self.scale, &mut grid.out, scratch)?;
         grid.rows = rows;
+        // the bounds of the slice this buffer held before are no longer valid
+        grid.bounds.invalidate();
         Ok(())
+    }
+
+    fn prepare_bounds(&self, grid: &mut PointGrid) {
+        if self.bounds {
+            self.plan.window_bounds(&grid.out.d, grid.rows.clone(), &mut grid.bounds);
+        }
+    }
+
+    #[inline]
+    fn density_bounds(&self, grid: &PointGrid, i: f64, j: f64) -> Option<[f64; 2]> {
+        if !self.bounds {
+            return None;
+        }
+        self.plan.value_bounds(&grid.bounds, i, j)
     }
 
     #[inline]

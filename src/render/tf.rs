@@ -293,7 +293,8 @@ impl TransferFunction {
         let table: Vec<[f32; 4]> =
             (0..n).map(|i| self.eval_f64(lo as f64 + span * i as f64 / (n - 1) as f64)).collect();
         let scale = if span > 0.0 { ((n - 1) as f64 / span) as f32 } else { 0.0 };
-        Ok(Lut { lo, hi, scale, table })
+        let next_opaque = next_opaque(&table);
+        Ok(Lut { lo, hi, scale, table, next_opaque })
     }
 }
 
@@ -305,6 +306,17 @@ pub struct Lut {
     hi: f32,
     scale: f32,
     table: Vec<[f32; 4]>,
+    /// Per entry i, the first entry j ≥ i with a positive opacity (table length if none): answers
+    /// [`Lut::cells_transparent`] in O(1).
+    next_opaque: Vec<u32>,
+}
+
+fn next_opaque(table: &[[f32; 4]]) -> Vec<u32> {
+    let mut out = vec![table.len() as u32; table.len() + 1];
+    for i in (0..table.len()).rev() {
+        out[i] = if table[i][3] > 0.0 { i as u32 } else { out[i + 1] };
+    }
+    out
 }
 
 impl Lut {
@@ -378,7 +390,21 @@ impl Lut {
         for e in &mut t.table {
             e[3] = correct_alpha(e[3], step_ratio);
         }
+        t.next_opaque = next_opaque(&t.table);
         t
+    }
+
+    /// A sufficient test for a zero opacity on [lo, hi] (lo ≤ hi), cheaper than
+    /// [`max_alpha_in`](Self::max_alpha_in)` ≤ 0`, in O(1): every entry of the cells holding lo and hi
+    /// and of those between is transparent (each lookup in them interpolates two such entries).
+    #[inline]
+    pub fn cells_transparent(&self, lo: f32, hi: f32) -> bool {
+        if !(lo <= hi) {
+            return false;
+        }
+        let (i0, _) = self.position(lo);
+        let (i1, _) = self.position(hi);
+        self.next_opaque[i0] as usize > i1 + 1
     }
 }
 
@@ -423,6 +449,52 @@ mod tests {
         let one = tf(&[(3.0, [0.5, 0.5, 0.5, 0.5])]);
         assert_eq!(one.eval(-7.0), [0.5; 4]);
         assert_eq!(one.eval(3.0), [0.5; 4]);
+    }
+
+    #[test]
+    fn lut_cells_transparent_only_where_max_alpha_and_a_scan_are_zero() {
+        use rand::{Rng, SeedableRng};
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let (mut zero, mut cases, mut cells) = (0, 0, 0);
+        for n in [2usize, 3, 7, 64, 257] {
+            // opaque islands between transparent runs, the table's ends either way
+            let t = tf(&[
+                (0.0, [0.0; 4]),
+                (10.0, [0.0; 4]),
+                (12.0, [1.0, 1.0, 1.0, 0.5]),
+                (13.0, [0.0; 4]),
+                (30.0, [0.0; 4]),
+                (31.0, [1.0, 1.0, 1.0, 0.01]),
+                (32.0, [0.0; 4]),
+            ]);
+            for (lo, hi) in [(0.0f32, 32.0f32), (5.0, 40.0), (-3.0, 35.0)] {
+                let lut = t.lut(lo, hi, n).unwrap().corrected(0.5);
+                for _ in 0..2000 {
+                    let a: f32 = r.gen_range(-10.0..45.0);
+                    let b: f32 = if r.gen_bool(0.2) { a } else { r.gen_range(-10.0..45.0) };
+                    let z = lut.max_alpha_in(a, b) <= 0.0;
+                    let c = lut.cells_transparent(a.min(b), a.max(b));
+                    // sufficient: never transparent where max_alpha_in is not
+                    assert!(!c || z, "n {n} [{a}, {b}]");
+                    cells += c as usize;
+                    if c {
+                        let (a, b) = if a <= b { (a, b) } else { (b, a) };
+                        for i in 0..=1000 {
+                            let v = a + (b - a) * i as f32 / 1000.0;
+                            assert_eq!(lut.lookup(v)[3], 0.0, "n {n} [{a}, {b}] at {v}");
+                        }
+                    }
+                    zero += z as usize;
+                    cases += 1;
+                }
+                assert!(!lut.cells_transparent(f32::NAN, 1.0) && !lut.cells_transparent(2.0, 1.0));
+            }
+        }
+        println!(
+            "Lut::cells_transparent: {cases} intervals, {zero} transparent by max_alpha_in, {cells} by the cell test, \
+             each with a 1001-point scan of zeros"
+        );
+        assert!(cells > zero / 2 && zero < cases - 1000, "both answers occur: {cells} and {zero} of {cases}");
     }
 
     #[test]

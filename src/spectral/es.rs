@@ -142,14 +142,36 @@ impl EsKernel {
         self.phi_hat_all(&xi).into_iter().map(|v| 1.0 / v).collect()
     }
 
+    /// u = tau − w/2 and the first grid index q0 = ⌊u⌋ + 1 of the taps of a point at grid
+    /// coordinate `tau` (the q0 of [`weights`](Self::weights)).
+    #[inline(always)]
+    pub fn first(&self, tau: f64) -> (f64, i64) {
+        let u = tau - self.w as f64 / 2.0;
+        // floor without a libm call (u is finite and far inside i64)
+        let t = u as i64;
+        (u, if (t as f64) > u { t } else { t + 1 })
+    }
+
+    /// Bounds [s_min, s_max] on the exact sum of the f32 weights that [`weights`](Self::weights)
+    /// returns for any point (all weights are ≥ 0; each is a convex combination of two adjacent
+    /// table rows, rounded once per operation, hence the relative 1e-6 of margin).
+    pub fn weight_sum_bounds(&self) -> [f64; 2] {
+        let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
+        for pair in self.table.windows(2) {
+            let (a, b) = (&pair[0], &pair[1]);
+            let s_lo: f64 = (0..LANES).map(|l| a[l].min(b[l]) as f64).sum();
+            let s_hi: f64 = (0..LANES).map(|l| a[l].max(b[l]) as f64).sum();
+            lo = lo.min(s_lo);
+            hi = hi.max(s_hi);
+        }
+        [lo * (1.0 - 1e-6), hi * (1.0 + 1e-6)]
+    }
+
     /// The taps of a point at grid coordinate `tau`: the first grid index q0 and the weights
     /// φ(tau − q0 − l), l < LANES (zero beyond the width).
     #[inline(always)]
     pub fn weights(&self, tau: f64) -> (i64, [f32; LANES]) {
-        let u = tau - self.w as f64 / 2.0;
-        // floor without a libm call (u is finite and far inside i64)
-        let t = u as i64;
-        let q0 = if (t as f64) > u { t } else { t + 1 };
+        let (u, q0) = self.first(tau);
         // f = q0 − u ∈ (0, 1]: tap l sits at z = w/2 − f − l
         let pos = (q0 as f64 - u) * TABLE_STEPS as f64;
         let n = (pos as usize).min(TABLE_STEPS - 1);

@@ -37,7 +37,37 @@ pub struct PointPlan {
     grid: SlicePlan,
     /// The CPU has AVX (see [`eval`](Self::eval)).
     avx: bool,
+    /// Bounds on the sum of a point's 2D weights: the products of the per-axis bounds
+    /// ([`EsKernel::weight_sum_bounds`]), smallest and largest.
+    sums: [f64; 2],
 }
+
+/// Bounds on a grid field's values over the tap windows of points (see
+/// [`PointPlan::window_bounds`]): the largest and smallest value per tile of [`TILE`] × [`TILE`]
+/// grid values, combined over the 3 × 3 tiles that hold any w × w window starting in a tile. With
+/// [`PointPlan::value_bounds`] they bound what [`PointPlan::eval`] returns at a point without
+/// evaluating it (empty-space skipping).
+#[derive(Clone, Debug, Default)]
+pub struct WindowBounds {
+    /// [tile row][tile column], `cols` per row: extremes over tiles (r..r+3) × (c..c+3), clipped.
+    hi: Vec<f32>,
+    lo: Vec<f32>,
+    cols: usize,
+    /// Grid row of tile row 0, and the grid rows covered from it (0: no bounds).
+    row0: usize,
+    rows: usize,
+}
+
+impl WindowBounds {
+    /// No bounds (until [`PointPlan::window_bounds`] computes them again; the buffers stay).
+    pub fn invalidate(&mut self) {
+        self.rows = 0;
+    }
+}
+
+/// Grid points per side of a tile of [`WindowBounds`]; a window of w ≤ 2·TILE taps starting in a
+/// tile lies in that tile and the two after it on each axis.
+pub const TILE: usize = 4;
 
 /// The taps of one point: first grid index and weights per axis.
 #[derive(Clone, Copy, Debug)]
@@ -65,7 +95,9 @@ impl PointPlan {
         let avx = std::arch::is_x86_feature_detected!("avx");
         #[cfg(not(target_arch = "x86_64"))]
         let avx = false;
-        Ok(PointPlan { spec, m, rate, kernel, grid, avx })
+        let (sf, ss) = (kernel[0].weight_sum_bounds(), kernel[1].weight_sum_bounds());
+        let sums = [sf[0] * ss[0], sf[1] * ss[1]];
+        Ok(PointPlan { spec, m, rate, kernel, grid, avx, sums })
     }
 
     pub fn spec(&self) -> PointSpec {
@@ -117,6 +149,90 @@ impl PointPlan {
         scratch: &mut [C32],
     ) -> Result<()> {
         self.grid.execute_masked(d, e, 0.0, 0.0, rows, Some(mask), scale, out, scratch)
+    }
+
+    /// The bounds of `field` (grid rows `rows`, as [`grid_rows`](Self::grid_rows) left them). Rows
+    /// of `rows` that were not computed hold finite values of an earlier slice (or zeros) and only
+    /// widen the bounds; a NaN or infinity anywhere leaves no bounds (such a slice is evaluated,
+    /// never skipped). Cost: one comparison per grid value and two per tile.
+    pub fn window_bounds(&self, field: &[f32], rows: std::ops::Range<usize>, out: &mut WindowBounds) {
+        const _: () = assert!(LANES <= 2 * TILE + 1, "a window spans at most three tiles");
+        let mf = self.m[0];
+        let n = rows.len();
+        out.rows = 0;
+        out.row0 = rows.start;
+        if n == 0 || field.len() < n * mf {
+            return;
+        }
+        let (tr, tc) = (n.div_ceil(TILE), mf.div_ceil(TILE));
+        out.cols = tc;
+        out.hi.clear();
+        out.lo.clear();
+        out.hi.resize(tr * tc, f32::NEG_INFINITY);
+        out.lo.resize(tr * tc, f32::INFINITY);
+        let mut finite = true;
+        for (r, row) in field[..n * mf].chunks_exact(mf).enumerate() {
+            let (h, l) =
+                (&mut out.hi[(r / TILE) * tc..(r / TILE + 1) * tc], &mut out.lo[(r / TILE) * tc..(r / TILE + 1) * tc]);
+            for ((t, hv), lv) in row.chunks(TILE).zip(h.iter_mut()).zip(l.iter_mut()) {
+                for &v in t {
+                    finite &= v.is_finite();
+                    *hv = hv.max(v);
+                    *lv = lv.min(v);
+                }
+            }
+        }
+        if !finite {
+            return;
+        }
+        // combine each tile with the two after it, along columns, then along rows (in place:
+        // entry c reads c..c+3 before any of them is overwritten)
+        let comb = |v: &mut [f32], stride: usize, len: usize, f: fn(f32, f32) -> f32| {
+            for i in 0..len {
+                let mut a = v[i * stride];
+                for t in 1..3 {
+                    if i + t < len {
+                        a = f(a, v[(i + t) * stride]);
+                    }
+                }
+                v[i * stride] = a;
+            }
+        };
+        for r in 0..tr {
+            comb(&mut out.hi[r * tc..(r + 1) * tc], 1, tc, f32::max);
+            comb(&mut out.lo[r * tc..(r + 1) * tc], 1, tc, f32::min);
+        }
+        for c in 0..tc {
+            comb(&mut out.hi[c..], tc, tr, f32::max);
+            comb(&mut out.lo[c..], tc, tr, f32::min);
+        }
+        out.rows = n;
+    }
+
+    /// Bounds [lo, hi] on the value [`eval`](Self::eval) returns for the field of `wb` at stored
+    /// coordinates (t_fast, t_slow), f32 rounding included, or None when the point's taps wrap or
+    /// leave the bounded rows. The weights are ≥ 0 and their sums per axis lie in `sums`, so the
+    /// exact weighted sum lies between the window's extreme values times those sums; the
+    /// rounding of the 8 × 8 sum (≤ 16 operations deep) is far below the relative 1e-5 added.
+    #[inline]
+    pub fn value_bounds(&self, wb: &WindowBounds, t_fast: f64, t_slow: f64) -> Option<[f64; 2]> {
+        if wb.rows == 0 {
+            return None;
+        }
+        let (_, qf) = self.kernel[0].first(t_fast * self.rate[0]);
+        let (_, qs) = self.kernel[1].first(t_slow * self.rate[1]);
+        let (mf, w) = (self.m[0], self.spec.width);
+        let r = qs - wb.row0 as i64;
+        if qf < 0 || qf as usize + w > mf || r < 0 || r as usize + w > wb.rows {
+            return None;
+        }
+        let at = (r as usize / TILE) * wb.cols + qf as usize / TILE;
+        let (gh, gl) = (wb.hi[at] as f64, wb.lo[at] as f64);
+        let [s_lo, s_hi] = self.sums;
+        let hi = if gh >= 0.0 { s_hi * gh } else { s_lo * gh };
+        let lo = if gl <= 0.0 { s_hi * gl } else { s_lo * gl };
+        let margin = 1e-5 * s_hi * gh.abs().max(gl.abs()) + 1e-30;
+        Some([lo - margin, hi + margin])
     }
 
     /// The taps of the point at stored coordinates (t_fast, t_slow).
@@ -371,6 +487,63 @@ mod tests {
             .map(|(s, f)| C32::new(full[f + nf * s].re as f32, full[f + nf * s].im as f32))
             .collect();
         (full, half)
+    }
+
+    /// The window bounds hold what `eval` returns at every point they answer for (row subsets of
+    /// the grid, sizes 1, 2, odd, even and prime, widths 2 to 8; random data and data with a
+    /// constant offset, where the bounds are narrow); a non-finite grid value leaves no bounds.
+    #[test]
+    fn window_bounds_hold_the_evaluated_value() {
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let one = SliceFields { d: true, d_fast: false, d_slow: false, e: false };
+        let (mut answered, mut points, mut narrowest) = (0usize, 0usize, f64::INFINITY);
+        for (nf, ns) in [(1usize, 1usize), (2, 2), (3, 5), (8, 4), (13, 16), (41, 41), (64, 37)] {
+            for (sigma, width) in [(1.5, 8), (2.0, 6), (1.25, 2), (1.5, 5)] {
+                let plan = PointPlan::new(PointSpec { n_fast: nf, n_slow: ns, sigma, width }, one).unwrap();
+                let [mf, ms] = plan.grid_size();
+                let mut scratch = vec![C32::new(0.0, 0.0); plan.scratch_len()];
+                for offset in [0.0f32, 40.0] {
+                    let (_, mut half) = random_slice(nf, ns, &mut r);
+                    half[0] += C32::new(offset * (nf * ns) as f32, 0.0);
+                    let mut g = SliceOut::default();
+                    let scale = 1.0 / (nf * ns) as f32;
+                    plan.grid(&half, None, &vec![true; ms], scale, &mut g, &mut scratch).unwrap();
+                    let rows = if r.gen_bool(0.5) {
+                        0..ms
+                    } else {
+                        let a = r.gen_range(0..ms);
+                        a..r.gen_range(a..=ms)
+                    };
+                    let field = &g.d[rows.start * mf..];
+                    let mut wb = WindowBounds::default();
+                    plan.window_bounds(field, rows.clone(), &mut wb);
+                    for _ in 0..400 {
+                        let t = [
+                            r.gen_range(-0.2 * nf as f64..1.2 * nf as f64),
+                            r.gen_range(-0.2 * ns as f64..1.2 * ns as f64),
+                        ];
+                        points += 1;
+                        let Some([lo, hi]) = plan.value_bounds(&wb, t[0], t[1]) else { continue };
+                        let [v] = plan.eval([field], rows.start, t[0], t[1]);
+                        assert!(
+                            lo <= v as f64 && v as f64 <= hi,
+                            "{nf}×{ns} σ {sigma} w {width}: {v} outside [{lo}, {hi}]"
+                        );
+                        answered += 1;
+                        narrowest = narrowest.min((hi - lo) / (v as f64).abs().max(1e-30));
+                    }
+                    let mut bad = field[..rows.len() * mf].to_vec();
+                    if let Some(x) = bad.get_mut(rows.len() * mf / 2) {
+                        *x = f32::NAN;
+                        plan.window_bounds(&bad, rows.clone(), &mut wb);
+                        assert!(plan.value_bounds(&wb, nf as f64 / 2.0, ns as f64 / 2.0).is_none());
+                    }
+                }
+            }
+        }
+        println!("window bounds: {answered} of {points} random points answered, every value inside; narrowest relative width {narrowest:.1e}");
+        // (grids narrower than the taps, and wrapping taps, get no bounds)
+        assert!(answered > 2000 && narrowest < 0.2, "{answered} of {points}, narrowest {narrowest}");
     }
 
     /// Every field at random points (inside and outside one period) against the exact interpolant

@@ -113,6 +113,7 @@ impl View {
             slice_eval: SliceEval::Auto,
             mem: 4 << 30,
             threads: if self.threads == 0 { fv::util::all_threads() } else { self.threads },
+            space_skip: true,
         }
     }
 }

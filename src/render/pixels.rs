@@ -55,15 +55,24 @@ pub trait PointSource: Sync {
     ) -> Result<()>;
     /// The density at (i, j) of a prepared slice; with `grad`, also the three derivatives.
     fn sample(&self, grid: &Self::Grid, i: f64, j: f64, grad: bool) -> Sample;
-    /// After `prepare`: keeps what [`density_bounds`](Self::density_bounds) needs (until the
-    /// grid is prepared again, it answers None).
-    fn prepare_bounds(&self, _grid: &mut Self::Grid) {}
-    /// Bounds [lo, hi] on the density `sample(grid, i, j, _).d` returns (rounding included)
-    /// without evaluating it, or None (then the crossing is evaluated).
-    fn density_bounds(&self, _grid: &Self::Grid, _i: f64, _j: f64) -> Option<[f64; 2]> {
-        None
+    /// After `prepare`: bounds the density `sample(grid, i, j, _).d` returns (rounding included)
+    /// per region of the slice, and keeps `class` of each region's bounds [lo, hi] for
+    /// [`skip_class`](Self::skip_class) (until the grid is prepared again).
+    fn prepare_bounds(&self, _grid: &mut Self::Grid, _class: &dyn Fn([f64; 2]) -> u8) {}
+    /// The class of the bounds of the density at (i, j), or [`NO_BOUNDS`] (then the crossing is
+    /// evaluated).
+    fn skip_class(&self, _grid: &Self::Grid, _i: f64, _j: f64) -> u8 {
+        NO_BOUNDS
     }
 }
+
+/// Classes of a crossing's density bounds ([`PointSource::skip_class`]): none known; known but
+/// deciding nothing; below (above) the iso value; transparent in the transfer function.
+pub const NO_BOUNDS: u8 = 0;
+const UNDECIDED: u8 = 1;
+const BELOW: u8 = 2;
+const ABOVE: u8 = 3;
+const TRANSPARENT: u8 = 4;
 
 /// What the iso state channel holds for a crossing that was not evaluated because its density
 /// bounds lie below (above) the iso value: the next evaluated crossing re-evaluates it only if
@@ -352,7 +361,35 @@ impl<S: PointSource> SliceWork for ExactWork<'_, S> {
         if self.plan.comp().space_skip {
             let (t, k) = (self.tested.load(Ordering::Relaxed), self.skipped.load(Ordering::Relaxed));
             if m % SKIP_PROBE == 0 || t < 4096 || k as f64 >= SKIP_WORTH * t as f64 {
-                self.src.prepare_bounds(&mut buf.grid);
+                let comp = self.comp;
+                let mean = comp.mean as f64;
+                // the density is the bounded value plus the mean; a relative 1e-6 covers that
+                // addition's rounding (and the f32 conversion of the DVR range)
+                match comp.iso {
+                    Some(iso) => {
+                        let iso = iso as f64;
+                        self.src.prepare_bounds(&mut buf.grid, &|[lo, hi]| {
+                            let (lo, hi) = (lo + mean, hi + mean);
+                            let tol = 1e-6 * (lo.abs().max(hi.abs()) + iso.abs()) + 1e-30;
+                            if hi + tol < iso {
+                                BELOW
+                            } else if lo - tol > iso {
+                                ABOVE
+                            } else {
+                                UNDECIDED
+                            }
+                        })
+                    }
+                    None => self.src.prepare_bounds(&mut buf.grid, &|[lo, hi]| {
+                        let (lo, hi) = (lo + mean, hi + mean);
+                        let tol = 1e-6 * lo.abs().max(hi.abs()) + 1e-30;
+                        if comp.lut.cells_transparent((lo - tol) as f32, (hi + tol) as f32) {
+                            TRANSPARENT
+                        } else {
+                            UNDECIDED
+                        }
+                    }),
+                }
             }
         }
         Ok(true)
@@ -379,8 +416,6 @@ impl<S: PointSource> SliceWork for ExactWork<'_, S> {
         let persp = self.rays.perspective;
         // skipping needs (in iso mode) the previous slice kept: the gradient stencil's history
         let skip_bounds = self.plan.comp().space_skip && (comp.iso.is_none() || self.history() >= 1);
-        let mean = comp.mean as f64;
-        let iso64 = comp.iso.unwrap_or(0.0) as f64;
         // perspective: each ray's step relative to the plan's (the flattest ray's)
         let perm = self.plan.perm();
         let k_step = self.plan.samples().n_k() as f64 / self.plan.samples().k_pad() as f64;
@@ -440,16 +475,15 @@ impl<S: PointSource> SliceWork for ExactWork<'_, S> {
                             // the coverage or the thread, so the output stays deterministic.)
                             if skip_bounds {
                                 let prev = px[ci];
-                                if let Some([lo, hi]) = self.src.density_bounds(&buf.grid, i, j) {
+                                let class = self.src.skip_class(&buf.grid, i, j);
+                                if class != NO_BOUNDS {
                                     tested += 1;
-                                    let (lo, hi) = (lo + mean, hi + mean);
-                                    let tol = 1e-6 * (lo.abs().max(hi.abs()) + iso64.abs()) + 1e-30;
-                                    if hi + tol < iso64 && !(prev >= iso) {
+                                    if class == BELOW && !(prev >= iso) {
                                         px[ci] = SKIPPED_BELOW;
                                         skipped += 1;
                                         continue;
                                     }
-                                    if lo - tol > iso64 && !(prev <= iso) {
+                                    if class == ABOVE && !(prev <= iso) {
                                         px[ci] = SKIPPED_ABOVE;
                                         skipped += 1;
                                         continue;
@@ -540,11 +574,10 @@ impl<S: PointSource> SliceWork for ExactWork<'_, S> {
                             // transfer function is transparent adds nothing (`dvr` returns at
                             // a zero opacity), so it is not evaluated.
                             if skip_bounds {
-                                if let Some([lo, hi]) = self.src.density_bounds(&buf.grid, i, j) {
+                                let class = self.src.skip_class(&buf.grid, i, j);
+                                if class != NO_BOUNDS {
                                     tested += 1;
-                                    let (lo, hi) = (lo + mean, hi + mean);
-                                    let tol = 1e-6 * lo.abs().max(hi.abs()) + 1e-30;
-                                    if comp.lut.cells_transparent((lo - tol) as f32, (hi + tol) as f32) {
+                                    if class == TRANSPARENT {
                                         skipped += 1;
                                         continue;
                                     }
@@ -648,18 +681,16 @@ impl PointSource for FourierPoints<'_> {
         Ok(())
     }
 
-    fn prepare_bounds(&self, grid: &mut PointGrid) {
+    fn prepare_bounds(&self, grid: &mut PointGrid, class: &dyn Fn([f64; 2]) -> u8) {
         if self.bounds {
             self.plan.window_bounds(&grid.out.d, grid.rows.clone(), &mut grid.bounds);
+            self.plan.classify(&mut grid.bounds, class);
         }
     }
 
     #[inline]
-    fn density_bounds(&self, grid: &PointGrid, i: f64, j: f64) -> Option<[f64; 2]> {
-        if !self.bounds {
-            return None;
-        }
-        self.plan.value_bounds(&grid.bounds, i, j)
+    fn skip_class(&self, grid: &PointGrid, i: f64, j: f64) -> u8 {
+        self.plan.class_at(&grid.bounds, i, j)
     }
 
     #[inline]

@@ -56,12 +56,16 @@ pub struct WindowBounds {
     /// Grid row of tile row 0, and the grid rows covered from it (0: no bounds).
     row0: usize,
     rows: usize,
+    /// Per tile window, a caller's class of its value bounds ([`PointPlan::classify`]; empty
+    /// until then).
+    class: Vec<u8>,
 }
 
 impl WindowBounds {
     /// No bounds (until [`PointPlan::window_bounds`] computes them again; the buffers stay).
     pub fn invalidate(&mut self) {
         self.rows = 0;
+        self.class.clear();
     }
 }
 
@@ -160,6 +164,7 @@ impl PointPlan {
         let mf = self.m[0];
         let n = rows.len();
         out.rows = 0;
+        out.class.clear();
         out.row0 = rows.start;
         if n == 0 || field.len() < n * mf {
             return;
@@ -216,6 +221,35 @@ impl PointPlan {
     /// rounding of the 8 × 8 sum (≤ 16 operations deep) is far below the relative 1e-5 added.
     #[inline]
     pub fn value_bounds(&self, wb: &WindowBounds, t_fast: f64, t_slow: f64) -> Option<[f64; 2]> {
+        self.window_of(wb, t_fast, t_slow).map(|at| self.bounds_of(wb, at))
+    }
+
+    /// Sets the class of every tile window of `wb` to `f` of its value bounds (those
+    /// [`value_bounds`](Self::value_bounds) returns for a point whose taps start in the tile), so
+    /// that [`class_at`](Self::class_at) answers a point with one lookup.
+    pub fn classify(&self, wb: &mut WindowBounds, f: &dyn Fn([f64; 2]) -> u8) {
+        wb.class.clear();
+        if wb.rows == 0 {
+            return;
+        }
+        let class: Vec<u8> = (0..wb.hi.len()).map(|at| f(self.bounds_of(wb, at))).collect();
+        wb.class = class;
+    }
+
+    /// The class [`classify`](Self::classify) gave the tile window of the point at stored
+    /// coordinates (t_fast, t_slow), or 0 where the point has no bounds (as
+    /// [`value_bounds`](Self::value_bounds)) or nothing was classified.
+    #[inline]
+    pub fn class_at(&self, wb: &WindowBounds, t_fast: f64, t_slow: f64) -> u8 {
+        if wb.class.is_empty() {
+            return 0;
+        }
+        self.window_of(wb, t_fast, t_slow).map_or(0, |at| wb.class[at])
+    }
+
+    /// The tile window of the point's taps, when they need no wrap and lie in the bounded rows.
+    #[inline]
+    fn window_of(&self, wb: &WindowBounds, t_fast: f64, t_slow: f64) -> Option<usize> {
         if wb.rows == 0 {
             return None;
         }
@@ -226,13 +260,17 @@ impl PointPlan {
         if qf < 0 || qf as usize + w > mf || r < 0 || r as usize + w > wb.rows {
             return None;
         }
-        let at = (r as usize / TILE) * wb.cols + qf as usize / TILE;
+        Some((r as usize / TILE) * wb.cols + qf as usize / TILE)
+    }
+
+    #[inline]
+    fn bounds_of(&self, wb: &WindowBounds, at: usize) -> [f64; 2] {
         let (gh, gl) = (wb.hi[at] as f64, wb.lo[at] as f64);
         let [s_lo, s_hi] = self.sums;
         let hi = if gh >= 0.0 { s_hi * gh } else { s_lo * gh };
         let lo = if gl <= 0.0 { s_hi * gl } else { s_lo * gl };
         let margin = 1e-5 * s_hi * gh.abs().max(gl.abs()) + 1e-30;
-        Some([lo - margin, hi + margin])
+        [lo - margin, hi + margin]
     }
 
     /// The taps of the point at stored coordinates (t_fast, t_slow).
@@ -517,13 +555,18 @@ mod tests {
                     let field = &g.d[rows.start * mf..];
                     let mut wb = WindowBounds::default();
                     plan.window_bounds(field, rows.clone(), &mut wb);
+                    plan.classify(&mut wb, &|b| 1 + (b[1] < 0.0) as u8 + 2 * (b[0] > 0.0) as u8);
                     for _ in 0..400 {
                         let t = [
                             r.gen_range(-0.2 * nf as f64..1.2 * nf as f64),
                             r.gen_range(-0.2 * ns as f64..1.2 * ns as f64),
                         ];
                         points += 1;
-                        let Some([lo, hi]) = plan.value_bounds(&wb, t[0], t[1]) else { continue };
+                        let got = plan.value_bounds(&wb, t[0], t[1]);
+                        // the classified lookup answers exactly where and as the bounds do
+                        let cls = |b: [f64; 2]| 1 + (b[1] < 0.0) as u8 + 2 * (b[0] > 0.0) as u8;
+                        assert_eq!(plan.class_at(&wb, t[0], t[1]), got.map_or(0, cls));
+                        let Some([lo, hi]) = got else { continue };
                         let [v] = plan.eval([field], rows.start, t[0], t[1]);
                         assert!(
                             lo <= v as f64 && v as f64 <= hi,

@@ -711,7 +711,8 @@ impl RenderPlan {
                 // the grid fields, and SlicePlan's scratch (two column-major padded spectra, rows),
                 // and the density's window bounds of empty-space skipping
                 let tiles = m.map(|v| v.div_ceil(crate::spectral::points::TILE as u64));
-                let bounds = if self.comp.space_skip { bytes(&[2, tiles[0], tiles[1], 4]) } else { 0 };
+                // (largest and smallest value, f32 each, and the class byte per tile window)
+                let bounds = if self.comp.space_skip { bytes(&[tiles[0], tiles[1], 2 * 4 + 1]) } else { 0 };
                 read + bytes(&[nfields, m[0], m[1], 4])
                     + bytes(&[(m[0] / 2 + 1), m[1], c, 2])
                     + bytes(&[8, m[0], c])

@@ -178,6 +178,16 @@ impl KStage {
         let row_out = bytes(&[self.h_i as u64, self.slice_count() as u64, c, self.volumes as u64]);
         p.add("resampled pencils of the band", row_out.saturating_mul(band as u64));
         p.add("band rows gathered for the store", bytes(&[self.h_i as u64, band as u64, c]));
+        if !in_ram {
+            p.add(
+                "scratch-file blocks (each slice's partial block, aligned staging)",
+                crate::render::slicestore::SliceStore::file_overhead_bytes(
+                    self.volumes,
+                    self.slice_count(),
+                    self.h_i * band,
+                ),
+            );
+        }
         p.add("pencil FFT scratch", bytes(&[self.k_pad.max(self.n_k) as u64, c, 4, threads as u64]));
         p
     }

@@ -301,6 +301,7 @@ impl RankShare {
             self.exchange(k, &mut store, None, round, &shares, &bands, &mut gather)?;
             round += 1;
         }
+        store.seal()?;
         Ok(store)
     }
 }
@@ -355,6 +356,12 @@ fn exchange_phase(fvs: &Fvs, k: &KStage, band: usize, threads: usize) -> Phase {
     p.add(format!("boxes of {band} rows read from the file"), boxes);
     p.add("resampled pencils of a band: computed, sent, received", k_rows_bytes(k, band).saturating_mul(3));
     p.add("band rows gathered for the store", bytes(&[k.h_i() as u64, band as u64, 8]));
+    if !k.in_ram() {
+        p.add(
+            "scratch-file blocks (each slice's partial block, aligned staging)",
+            SliceStore::file_overhead_bytes(k.volumes(), k.slice_count(), k.h_i() * band),
+        );
+    }
     p.add("pencil FFT scratch", bytes(&[k.k_pad().max(k.n_k()) as u64, 8, 4, threads as u64]));
     p
 }

@@ -50,6 +50,7 @@ pub fn run(
         }
         Ok(())
     })?;
+    store.seal()?;
     Ok(store)
 }
 

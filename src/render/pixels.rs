@@ -672,8 +672,8 @@ impl PointSource for FourierPoints<'_> {
         let at = self.plan.scratch_len().min(scratch.len());
         let (scratch, buf) = scratch.split_at_mut(at);
         let spec = self.store.slice_in(m, buf)?;
-        let n = self.store.slice_elems();
-        let (d, e) = if self.gradient { (&spec[..n], Some(&spec[n..2 * n])) } else { (&spec[..n], None) };
+        let (n, v) = (self.store.slice_elems(), self.store.vol_stride());
+        let (d, e) = if self.gradient { (&spec[..n], Some(&spec[v..v + n])) } else { (&spec[..n], None) };
         self.plan.grid_rows(d, e, rows.clone(), &mask, self.scale, &mut grid.out, scratch)?;
         grid.rows = rows;
         // the bounds of the slice this buffer held before are no longer valid

@@ -148,8 +148,8 @@ impl SliceSource for FourierSource<'_> {
         let at = self.transform_len().min(scratch.len());
         let (scratch, buf) = scratch.split_at_mut(at);
         let spec = self.store.slice_in(p.m, buf)?;
-        let n = self.store.slice_elems();
-        let (d, e) = if self.gradient { (&spec[..n], Some(&spec[n..2 * n])) } else { (&spec[..n], None) };
+        let (n, v) = (self.store.slice_elems(), self.store.vol_stride());
+        let (d, e) = if self.gradient { (&spec[..n], Some(&spec[v..v + n])) } else { (&spec[..n], None) };
         match &self.transform {
             Transform::Pad(sp) => sp.execute_masked(d, e, p.a[0], p.a[1], rows, mask, self.scale, out, scratch),
             Transform::Window(wp) => {

@@ -58,6 +58,7 @@ impl<'a> SpatialSource<'a> {
         }
         let mut buf = Vec::new();
         let spec = self.store.slice(n, &mut buf)?;
+        let spec = &spec[..self.store.slice_elems()];
         let mut out = SliceOut::default();
         self.native.execute(spec, None, 0.0, 0.0, 0..self.plan.k_stage().n_j(), self.scale, &mut out, scratch)?;
         let s = Arc::new(out.d);

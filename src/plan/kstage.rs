@@ -184,11 +184,14 @@ impl KStage {
                 crate::render::slicestore::SliceStore::file_overhead_bytes(
                     self.volumes,
                     self.slice_count(),
+                    self.slice_elems(),
                     self.h_i * band,
                 ),
             );
         }
-        p.add("pencil FFT scratch", bytes(&[self.k_pad.max(self.n_k) as u64, c, 4, threads as u64]));
+        // per thread: the pencil, the FFT scratch and a block of resampled pencils (density, ∂K)
+        let block = 2 + 2 * crate::render::kpencil::PENCIL_BLOCK as u64;
+        p.add("pencil FFT scratch", bytes(&[self.k_pad.max(self.n_k) as u64, c, block, threads as u64]));
         p
     }
 

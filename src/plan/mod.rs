@@ -682,9 +682,8 @@ impl RenderPlan {
         let c = 8u64;
         let k = &self.samples;
         let nfields = if self.comp.need_gradient { 4u64 } else { 1 };
-        // a scratch-file store's volumes of a slice lie on block boundaries (render::slicestore)
-        let align = crate::render::slicestore::DIRECT_ALIGN as u64;
-        let region = (k.h_i() as u64 * k.n_j() as u64 * c).div_ceil(align) * align;
+        // a scratch-file store's volumes of a slice may lie on block boundaries (render::slicestore)
+        let region = crate::render::slicestore::file_vol_stride(k.h_i() * k.n_j()) as u64 * c;
         let read = if in_ram { 0 } else { region * self.k_stage.volumes() as u64 };
         let (ni, nj, hi) = (k.n_i() as u64, k.n_j() as u64, k.h_i() as u64);
         match &self.slices {

@@ -359,10 +359,11 @@ fn exchange_phase(fvs: &Fvs, k: &KStage, band: usize, threads: usize) -> Phase {
     if !k.in_ram() {
         p.add(
             "scratch-file blocks (each slice's partial block, aligned staging)",
-            SliceStore::file_overhead_bytes(k.volumes(), k.slice_count(), k.h_i() * band),
+            SliceStore::file_overhead_bytes(k.volumes(), k.slice_count(), k.slice_elems(), k.h_i() * band),
         );
     }
-    p.add("pencil FFT scratch", bytes(&[k.k_pad().max(k.n_k()) as u64, 8, 4, threads as u64]));
+    let block = 2 + 2 * kpencil::PENCIL_BLOCK as u64;
+    p.add("pencil FFT scratch", bytes(&[k.k_pad().max(k.n_k()) as u64, 8, block, threads as u64]));
     p
 }
 

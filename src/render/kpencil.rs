@@ -19,6 +19,10 @@ use std::sync::Arc;
 
 const ZERO: C32 = C32 { re: 0.0, im: 0.0 };
 
+/// Pencils transformed one after another before their values are stored (neighbouring I bins);
+/// the K-stage plan counts their buffers (`plan::kstage`).
+pub const PENCIL_BLOCK: usize = 8;
+
 /// Runs the K stage recipe `plan` into a new slice store.
 pub fn run(
     fvs: &Fvs,
@@ -130,43 +134,65 @@ pub fn run_rows(
         let row_len = nvol * used * h_i;
         out.resize(row_len * nb, ZERO);
         out.par_chunks_mut(row_len).enumerate().for_each_init(
-            || (vec![ZERO; n_k], vec![ZERO; k_pad], vec![ZERO; k_pad], vec![ZERO; ifft.get_inplace_scratch_len()]),
+            || {
+                (
+                    vec![ZERO; n_k],
+                    vec![ZERO; PENCIL_BLOCK * k_pad],
+                    vec![ZERO; PENCIL_BLOCK * k_pad],
+                    vec![ZERO; ifft.get_inplace_scratch_len()],
+                )
+            },
             |(pencil, dens, der, scratch), (r, orow)| {
                 let j = j0 + r;
-                for i in 0..h_i {
-                    // Gather the stored pencil along K for (I bin i, J row j).
-                    match plan.axis() {
-                        2 => {
-                            for (k, p) in pencil.iter_mut().enumerate() {
-                                *p = boxbuf[(k * nb + r) * hx + i];
+                // PENCIL_BLOCK neighbouring I bins at a time: each pencil is transformed alone, and
+                // the block's values of one slice are stored side by side (one cache line instead
+                // of one per pencil: the row's slices lie h_i values apart)
+                for i0 in (0..h_i).step_by(PENCIL_BLOCK) {
+                    let nblk = PENCIL_BLOCK.min(h_i - i0);
+                    for b in 0..nblk {
+                        let i = i0 + b;
+                        // Gather the stored pencil along K for (I bin i, J row j).
+                        match plan.axis() {
+                            2 => {
+                                for (k, p) in pencil.iter_mut().enumerate() {
+                                    *p = boxbuf[(k * nb + r) * hx + i];
+                                }
+                            }
+                            1 => {
+                                for (k, p) in pencil.iter_mut().enumerate() {
+                                    *p = boxbuf[(r * ny + k) * hx + i];
+                                }
+                            }
+                            _ => {
+                                let direct = &boxbuf[(r * h_i + i) * hx..(r * h_i + i) * hx + hx];
+                                let qm = (nz - j) % nz;
+                                let mr = mrows.binary_search(&qm).expect("mirror row was read");
+                                let pm = (ny - i) % ny;
+                                let mrow = if pm >= my0 {
+                                    let s = mr * (ny - my0) + (pm - my0);
+                                    &mhigh[s * hx..(s + 1) * hx]
+                                } else {
+                                    &mzero[mr * hx..(mr + 1) * hx]
+                                };
+                                for (k, p) in pencil.iter_mut().enumerate() {
+                                    *p = if k < hx { direct[k] } else { mrow[nx - k].conj() };
+                                }
                             }
                         }
-                        1 => {
-                            for (k, p) in pencil.iter_mut().enumerate() {
-                                *p = boxbuf[(r * ny + k) * hx + i];
-                            }
-                        }
-                        _ => {
-                            let direct = &boxbuf[(r * h_i + i) * hx..(r * h_i + i) * hx + hx];
-                            let qm = (nz - j) % nz;
-                            let mr = mrows.binary_search(&qm).expect("mirror row was read");
-                            let pm = (ny - i) % ny;
-                            let mrow = if pm >= my0 {
-                                let s = mr * (ny - my0) + (pm - my0);
-                                &mhigh[s * hx..(s + 1) * hx]
-                            } else {
-                                &mzero[mr * hx..(mr + 1) * hx]
-                            };
-                            for (k, p) in pencil.iter_mut().enumerate() {
-                                *p = if k < hx { direct[k] } else { mrow[nx - k].conj() };
-                            }
-                        }
+                        let dens = &mut dens[b * k_pad..(b + 1) * k_pad];
+                        let der = (nvol == 2).then(|| &mut der[b * k_pad..(b + 1) * k_pad]);
+                        pencil_transform(&map, &dfac, pencil, dens, der, &*ifft, scratch);
                     }
-                    pencil_transform(&map, &dfac, pencil, dens, (nvol == 2).then_some(&mut der[..]), &*ifft, scratch);
                     for m in first..end {
-                        orow[(m - first) * h_i + i] = dens[m];
+                        let at = (m - first) * h_i + i0;
+                        for (b, o) in orow[at..at + nblk].iter_mut().enumerate() {
+                            *o = dens[b * k_pad + m];
+                        }
                         if nvol == 2 {
-                            orow[(used + m - first) * h_i + i] = der[m];
+                            let at = (used + m - first) * h_i + i0;
+                            for (b, o) in orow[at..at + nblk].iter_mut().enumerate() {
+                                *o = der[b * k_pad + m];
+                            }
                         }
                     }
                 }

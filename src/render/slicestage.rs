@@ -73,6 +73,9 @@ pub fn run<W: SliceWork>(
     let keep = work.history();
     // in_flight slots for a wave, and the kept previous slices
     let mut bufs: Vec<W::Buf> = (0..in_flight + keep).map(|_| W::Buf::default()).collect();
+    // one scratch per slice of a wave, kept for the whole stage: rayon's `map_init` may call its
+    // init once per item, which allocated (and the kernel zeroed) a fresh scratch for every slice
+    let mut scratches: Vec<Vec<C32>> = (0..in_flight).map(|_| work.scratch()).collect();
     // previous composited slices (m, slot), most recent first
     let mut prev: Vec<(usize, usize)> = Vec::new();
     for (gi, grp) in order.chunks(group).enumerate() {
@@ -97,7 +100,8 @@ pub fn run<W: SliceWork>(
             let results: Vec<Result<bool>> = slots
                 .par_iter_mut()
                 .zip(ms.par_iter())
-                .map_init(|| work.scratch(), |s, ((_, b), &m)| work.evaluate(m, cov_ref, b, s))
+                .zip(scratches.par_iter_mut())
+                .map(|(((_, b), &m), s)| work.evaluate(m, cov_ref, b, s))
                 .collect();
             let used: Vec<usize> = slots.iter().map(|(s, _)| *s).collect();
             drop(slots);

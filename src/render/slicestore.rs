@@ -25,6 +25,23 @@ use std::sync::atomic::{AtomicBool, Ordering};
 pub const DIRECT_ALIGN: usize = 4096;
 /// [`DIRECT_ALIGN`] in complex values.
 const ALIGN_ELEMS: usize = DIRECT_ALIGN / 8;
+/// Regions (one volume of one slice) smaller than this are written through the page cache
+/// without block alignment: their partial blocks would take as much memory as the data.
+pub const DIRECT_MIN_BYTES: usize = 16 * DIRECT_ALIGN;
+
+/// Whether a scratch-file store of regions of `slice_elems` values aligns them for direct writes.
+pub fn blocks_used(slice_elems: usize) -> bool {
+    slice_elems.saturating_mul(8) >= DIRECT_MIN_BYTES
+}
+
+/// Values from one volume's spectra to the next's within a slice of a scratch-file store.
+pub fn file_vol_stride(slice_elems: usize) -> usize {
+    if blocks_used(slice_elems) {
+        slice_elems.div_ceil(ALIGN_ELEMS) * ALIGN_ELEMS
+    } else {
+        slice_elems
+    }
+}
 
 enum Storage {
     Ram(Vec<C32>),
@@ -91,7 +108,7 @@ impl SliceStore {
         in_ram: bool,
         scratch: &Path,
     ) -> Result<Self> {
-        let vol_stride = if in_ram { slice_elems } else { slice_elems.div_ceil(ALIGN_ELEMS) * ALIGN_ELEMS };
+        let vol_stride = if in_ram { slice_elems } else { file_vol_stride(slice_elems) };
         let total = nvol
             .checked_mul(vol_stride)
             .and_then(|v| v.checked_mul(count))
@@ -108,7 +125,9 @@ impl SliceStore {
             file.set_len(total as u64 * 8).map_err(|e| Error::io(&path, e))?;
             // a second open file description of the same (unlinked) file, without the page cache;
             // refused on file systems without direct I/O (tmpfs), which then use the first alone
-            let direct = {
+            let direct = if !blocks_used(slice_elems) {
+                None
+            } else {
                 use std::os::fd::AsRawFd;
                 std::fs::OpenOptions::new()
                     .read(true)
@@ -117,7 +136,7 @@ impl SliceStore {
                     .open(format!("/proc/self/fd/{}", file.as_raw_fd()))
                     .ok()
             };
-            let regions = nvol * count;
+            let regions = if direct.is_some() { nvol * count } else { 0 };
             Storage::File(Box::new(FileStore {
                 file,
                 direct,
@@ -132,9 +151,13 @@ impl SliceStore {
         Ok(SliceStore { nvol, slice_elems, vol_stride, first, count, storage })
     }
 
-    /// Bytes a scratch-file store of `nvol` volumes, `count` slices and K-stage bands of `band_elems`
-    /// values keeps besides the file: each region's partial block and the aligned staging buffer.
-    pub fn file_overhead_bytes(nvol: usize, count: usize, band_elems: usize) -> u64 {
+    /// Bytes a scratch-file store of `nvol` volumes, `count` slices of `slice_elems` values and
+    /// K-stage bands of `band_elems` values keeps besides the file: each region's partial block and
+    /// the aligned staging buffer (none for regions below [`DIRECT_MIN_BYTES`]).
+    pub fn file_overhead_bytes(nvol: usize, count: usize, slice_elems: usize, band_elems: usize) -> u64 {
+        if !blocks_used(slice_elems) {
+            return 0;
+        }
         (nvol * count * (DIRECT_ALIGN + 8)) as u64 + (band_elems * 8 + 2 * DIRECT_ALIGN) as u64
     }
 
@@ -176,7 +199,7 @@ impl SliceStore {
                 }
                 let bytes: &[u8] = bytemuck::cast_slice(data);
                 let (region_at, s) = (base as u64 * 8, start as u64 * 8);
-                if s != f.written[region] {
+                if f.direct.is_none() || s != f.written[region] {
                     // out of order (rows of another rank): the exact bytes through the page cache
                     return f.file.write_all_at(bytes, region_at + s).map_err(|e| Error::io(&f.path, e));
                 }
@@ -315,8 +338,10 @@ mod tests {
     fn every_value_reads_back_whatever_the_order_and_the_buffer() {
         let dir = tempfile::tempdir().unwrap();
         let mut rng = rand::rngs::StdRng::seed_from_u64(7);
-        // sizes around the block (512 values): smaller, not a multiple, several blocks
-        for (nvol, elems, band) in [(1, 1, 1), (2, 7, 3), (2, 511, 100), (1, 512, 512), (2, 1500, 97), (2, 4099, 1024)]
+        // regions below DIRECT_MIN_BYTES (plain pwrite), and above it (blocks of 512 values):
+        // bands smaller than a block, not a multiple of it, several blocks, the whole region
+        for (nvol, elems, band) in
+            [(1, 1, 1), (2, 7, 3), (2, 1500, 97), (2, 8192, 8192), (2, 8229, 100), (1, 9001, 1024), (2, 20000, 4099)]
         {
             for in_ram in [true, false] {
                 for shuffled in [false, true] {
@@ -341,7 +366,7 @@ mod tests {
                         assert!(st.slice_in(first, &mut vec![C32::new(0.0, 0.0); st.buffer_len()]).is_err());
                     }
                     st.seal().unwrap();
-                    if !in_ram && (nvol, elems) == (2, 4099) && !shuffled {
+                    if !in_ram && (nvol, elems) == (2, 20000) && !shuffled {
                         // (the fallback is tested either way; say which path this file system took)
                         eprintln!(
                             "slicestore test: direct writes {} on {}",

@@ -332,8 +332,8 @@ mod tests {
     }
 
     /// Writes every (vol, m) region in bands (in order, or in a shuffled order of bands), seals,
-    /// and reads every slice back through buffers of every alignment: the exact values, in RAM and
-    /// in a file (whether or not this file system takes direct I/O).
+    /// and reads every slice back into buffers at several offsets: the exact values, in RAM and in
+    /// a file (whether or not this file system takes direct I/O).
     #[test]
     fn every_value_reads_back_whatever_the_order_and_the_buffer() {
         let dir = tempfile::tempdir().unwrap();

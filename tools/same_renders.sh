@@ -2,7 +2,8 @@
 # Renders by two builds of fv-render, compared byte for byte (EXR with AOVs where the mode has
 # them), for changes that must not change any output. OLD and NEW are target/release directories;
 # both render the same .fvs files made by OLD's fv-synth and fv-prep: ρ_mlext, the CT head
-# (../shared/data) and a 512³ phantom (the scratch-file path at --mem 256M and 200M, K = x, y, z).
+# (../shared/data) and a 512³ phantom (K = x, y, z: the scratch-file path at --mem 256M and 200M,
+# and in RAM at --mem 6G).
 #   git worktree add /tmp/fv-old 5477927 && (cd /tmp/fv-old && cargo build --release --bins)
 #   tools/same_renders.sh /tmp/fv-old/target/release target/release
 set -u
@@ -34,6 +35,9 @@ ct --tf ct-bone --view-dir 1,0.6,0.4 --zoom 0.3
 p512 --view-dir 1,0.7,0.5 --step 1 --mem 256M
 p512 --view-dir 0.2,0.1,1 --step 1.5 --mem 200M --shading off
 p512 --view-dir 0.2,1,0.3 --step 1.5 --mem 200M --tf grey
+p512 --view-dir 1,0.7,0.5 --step 1 --mem 6G
+p512 --view-dir 0.2,0.1,1 --step 1.5 --mem 6G --shading off
+p512 --view-dir 0.2,1,0.3 --step 1.5 --mem 6G --iso 30000
 LIST
 echo "$( [ $differ -eq 0 ] && echo 'all identical' || echo 'SOME DIFFER' ) ($i renders)"
 exit $differ

@@ -192,7 +192,8 @@ pub struct RenderArgs {
     pub contact_sheet: Option<PathBuf>,
     #[command(flatten)]
     pub settings: Settings,
-    /// Print the plan (factorization, sizes, memory per stage) and exit without rendering.
+    /// Print the plan (factorization, sizes, memory per stage); with -o or --contact-sheet, then
+    /// render as well, else exit without rendering.
     #[arg(long)]
     pub print_plan: bool,
     /// With --print-plan: JSON instead of text (one object; an array of them for several frames).

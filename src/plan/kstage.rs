@@ -176,9 +176,13 @@ impl KStage {
         }
         p.add(format!("box of {band} rows read from the file"), self.box_bytes(half, band));
         let row_out = bytes(&[self.h_i as u64, self.slice_count() as u64, c, self.volumes as u64]);
-        p.add("resampled pencils of the band", row_out.saturating_mul(band as u64));
-        p.add("band rows gathered for the store", bytes(&[self.h_i as u64, band as u64, c]));
+        // in RAM the pencils go straight into the store, except at a level of detail
+        // (render::kpencil); a scratch file is written from a band buffer, row by row gathered
+        if !in_ram || self.lod.is_some() {
+            p.add("resampled pencils of the band", row_out.saturating_mul(band as u64));
+        }
         if !in_ram {
+            p.add("band rows gathered for the store", bytes(&[self.h_i as u64, band as u64, c]));
             p.add(
                 "scratch-file blocks (each slice's partial block, aligned staging)",
                 crate::render::slicestore::SliceStore::file_overhead_bytes(

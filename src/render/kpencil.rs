@@ -23,6 +23,18 @@ const ZERO: C32 = C32 { re: 0.0, im: 0.0 };
 /// the K-stage plan counts their buffers (`plan::kstage`).
 pub const PENCIL_BLOCK: usize = 8;
 
+/// Makes `v` hold `n` values whose contents do not matter (every one is overwritten): a larger
+/// buffer comes zeroed from the allocator (fresh pages, no pass over them here: the threads that
+/// fill it touch its pages first), a smaller one is cut.
+fn sized(v: &mut Vec<C32>, n: usize) {
+    if n > v.capacity() {
+        *v = Vec::new();
+        *v = bytemuck::allocation::zeroed_vec(n);
+    } else {
+        v.resize(n, ZERO);
+    }
+}
+
 /// Runs the K stage recipe `plan` into a new slice store.
 pub fn run(
     fvs: &Fvs,
@@ -38,10 +50,26 @@ pub fn run(
     }
     let (h_i, nvol) = (plan.h_i(), plan.volumes());
     let mut store = SliceStore::new(nvol, h_i * plan.n_j(), first, used, plan.in_ram(), scratch)?;
+    if plan.in_ram() && plan.lod().is_none() {
+        // in RAM, the pencils go straight into the store (no band buffer: plan::kstage)
+        transform_rows(fvs, plan, 0..plan.n_j(), plan.band(), progress, Dest::Store(&mut store))?;
+        return Ok(store);
+    }
     let mut gather: Vec<C32> = Vec::new();
     let row_len = nvol * used * h_i;
     run_rows(fvs, plan, 0..plan.n_j(), plan.band(), progress, &mut |j0, nb, out| {
         // Scatter the band's rows into the slice store: rows j0..j0+nb of each slice are contiguous there.
+        if let Some(regions) = store.ram_regions_mut() {
+            // in RAM (a level of detail): every slice's rows at once, in parallel (each region
+            // is written by one task)
+            regions.for_each(|(vol, m, dst)| {
+                for r in 0..nb {
+                    let src = r * row_len + (vol * used + m - first) * h_i;
+                    dst[(j0 + r) * h_i..(j0 + r + 1) * h_i].copy_from_slice(&out[src..src + h_i]);
+                }
+            });
+            return Ok(());
+        }
         gather.resize(nb * h_i, ZERO);
         for vol in 0..nvol {
             for m in first..end {
@@ -75,9 +103,147 @@ pub fn run_rows(
         // a level of detail reads and transforms only the kept terms (render::lodk)
         return crate::render::lodk::run_rows(fvs, plan, lod, rows, band, progress, emit);
     }
+    transform_rows(fvs, plan, rows, band, progress, Dest::Emit(emit))
+}
+
+/// Where the K stage's resampled pencils go.
+enum Dest<'d> {
+    /// Each band's rows to a callback ([`run_rows`]).
+    Emit(&'d mut dyn FnMut(usize, usize, &[C32]) -> Result<()>),
+    /// In place into an in-RAM store.
+    Store(&'d mut SliceStore),
+}
+
+/// Where one J row's values of a slice and volume go: a band buffer's row or the store itself.
+trait RowOut {
+    /// Values of I bins `i0..i0 + n` of this row in slice m, volume vol.
+    fn at(&mut self, vol: usize, m: usize, i0: usize, n: usize) -> &mut [C32];
+}
+
+impl RowOut for crate::render::slicestore::RowWriter<'_> {
+    #[inline]
+    fn at(&mut self, vol: usize, m: usize, i0: usize, n: usize) -> &mut [C32] {
+        crate::render::slicestore::RowWriter::at(self, vol, m, i0, n)
+    }
+}
+
+/// One row of a band buffer `[vol][m − first][i]`.
+struct BandRow<'a> {
+    row: &'a mut [C32],
+    first: usize,
+    used: usize,
+    h_i: usize,
+}
+
+impl RowOut for BandRow<'_> {
+    #[inline]
+    fn at(&mut self, vol: usize, m: usize, i0: usize, n: usize) -> &mut [C32] {
+        let at = (vol * self.used + m - self.first) * self.h_i + i0;
+        &mut self.row[at..at + n]
+    }
+}
+
+/// What every row of a band shares: the plan's sizes, the band's boxes read from the file, the
+/// resampling map and the inverse FFT.
+struct Band<'a> {
+    plan: &'a KStage,
+    dims: [usize; 3],
+    j0: usize,
+    nb: usize,
+    bufs: &'a [Vec<C32>; 3],
+    mrows: &'a [usize],
+    my0: usize,
+    map: &'a [MapEntry],
+    dfac: &'a [C32],
+    ifft: &'a dyn Fft<f32>,
+}
+
+/// A thread's buffers: the pencil, a block of resampled pencils (density, ∂K) and the FFT scratch.
+type PencilBufs = (Vec<C32>, Vec<C32>, Vec<C32>, Vec<C32>);
+
+impl Band<'_> {
+    fn buffers(&self) -> PencilBufs {
+        let k_pad = self.plan.k_pad();
+        (
+            vec![ZERO; self.plan.n_k()],
+            vec![ZERO; PENCIL_BLOCK * k_pad],
+            vec![ZERO; PENCIL_BLOCK * k_pad],
+            vec![ZERO; self.ifft.get_inplace_scratch_len()],
+        )
+    }
+
+    /// Resamples the pencils of band row r into `out`.
+    fn row(&self, (pencil, dens, der, scratch): &mut PencilBufs, r: usize, out: &mut impl RowOut) {
+        let [nx, ny, nz] = self.dims;
+        let hx = nx / 2 + 1;
+        let (plan, nb) = (self.plan, self.nb);
+        let (h_i, k_pad, nvol) = (plan.h_i(), plan.k_pad(), plan.volumes());
+        let [boxbuf, mhigh, mzero] = self.bufs;
+        let j = self.j0 + r;
+        // PENCIL_BLOCK neighbouring I bins at a time: each pencil is transformed alone, and
+        // the block's values of one slice are stored side by side (one cache line instead
+        // of one per pencil: the row's slices lie h_i values apart)
+        for i0 in (0..h_i).step_by(PENCIL_BLOCK) {
+            let nblk = PENCIL_BLOCK.min(h_i - i0);
+            for b in 0..nblk {
+                let i = i0 + b;
+                // Gather the stored pencil along K for (I bin i, J row j).
+                match plan.axis() {
+                    2 => {
+                        for (k, p) in pencil.iter_mut().enumerate() {
+                            *p = boxbuf[(k * nb + r) * hx + i];
+                        }
+                    }
+                    1 => {
+                        for (k, p) in pencil.iter_mut().enumerate() {
+                            *p = boxbuf[(r * ny + k) * hx + i];
+                        }
+                    }
+                    _ => {
+                        let direct = &boxbuf[(r * h_i + i) * hx..(r * h_i + i) * hx + hx];
+                        let qm = (nz - j) % nz;
+                        let mr = self.mrows.binary_search(&qm).expect("mirror row was read");
+                        let pm = (ny - i) % ny;
+                        let mrow = if pm >= self.my0 {
+                            let s = mr * (ny - self.my0) + (pm - self.my0);
+                            &mhigh[s * hx..(s + 1) * hx]
+                        } else {
+                            &mzero[mr * hx..(mr + 1) * hx]
+                        };
+                        for (k, p) in pencil.iter_mut().enumerate() {
+                            *p = if k < hx { direct[k] } else { mrow[nx - k].conj() };
+                        }
+                    }
+                }
+                let dens = &mut dens[b * k_pad..(b + 1) * k_pad];
+                let der = (nvol == 2).then(|| &mut der[b * k_pad..(b + 1) * k_pad]);
+                pencil_transform(self.map, self.dfac, pencil, dens, der, self.ifft, scratch);
+            }
+            for m in plan.first()..plan.end() {
+                for (b, o) in out.at(0, m, i0, nblk).iter_mut().enumerate() {
+                    *o = dens[b * k_pad + m];
+                }
+                if nvol == 2 {
+                    for (b, o) in out.at(1, m, i0, nblk).iter_mut().enumerate() {
+                        *o = der[b * k_pad + m];
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The K stage for the J rows `rows`, in bands of `band` rows, into `dest`.
+fn transform_rows(
+    fvs: &Fvs,
+    plan: &KStage,
+    rows: std::ops::Range<usize>,
+    band: usize,
+    progress: &indicatif::ProgressBar,
+    mut dest: Dest<'_>,
+) -> Result<()> {
     let h = fvs.header();
-    let (nx, ny, nz) = (h.dims[0], h.dims[1], h.dims[2]);
-    let hx = nx / 2 + 1;
+    let (ny, nz) = (h.dims[1], h.dims[2]);
     let n_k = plan.n_k();
     let k_pad = plan.k_pad();
     let (first, end) = (plan.first(), plan.end());
@@ -102,7 +268,7 @@ pub fn run_rows(
     // [Direct, MirrorHigh, MirrorZero] buffers
     let mut bufs: [Vec<C32>; 3] = [Vec::new(), Vec::new(), Vec::new()];
     let mut mrows: Vec<usize> = Vec::new();
-    // Band output, [row][vol][m][i].
+    // Band output, [row][vol][m][i] (when the rows go to a callback).
     let mut out: Vec<C32> = Vec::new();
     progress.set_length(rows.len() as u64);
     progress.set_message("K stage");
@@ -117,7 +283,7 @@ pub fn run_rows(
         };
         for (pi, p) in [BoxPart::Direct, BoxPart::MirrorHigh, BoxPart::MirrorZero].into_iter().enumerate() {
             let buf = &mut bufs[pi];
-            buf.resize(part_len(p), ZERO);
+            sized(buf, part_len(p));
             let mut at = 0;
             for (_, lo, hi) in boxes.iter().filter(|b| b.0 == p) {
                 let n: usize = (0..3).map(|a| hi[a] - lo[a]).product();
@@ -128,77 +294,38 @@ pub fn run_rows(
         if plan.axis() == 0 {
             mrows = mirror_rows(nz, j0, j1);
         }
-        let [boxbuf, mhigh, mzero] = &bufs;
-        let my0 = mirror_y0(ny, h_i, h.tile[1]);
-        let mrows = &mrows;
-        let row_len = nvol * used * h_i;
-        out.resize(row_len * nb, ZERO);
-        out.par_chunks_mut(row_len).enumerate().for_each_init(
-            || {
-                (
-                    vec![ZERO; n_k],
-                    vec![ZERO; PENCIL_BLOCK * k_pad],
-                    vec![ZERO; PENCIL_BLOCK * k_pad],
-                    vec![ZERO; ifft.get_inplace_scratch_len()],
-                )
-            },
-            |(pencil, dens, der, scratch), (r, orow)| {
-                let j = j0 + r;
-                // PENCIL_BLOCK neighbouring I bins at a time: each pencil is transformed alone, and
-                // the block's values of one slice are stored side by side (one cache line instead
-                // of one per pencil: the row's slices lie h_i values apart)
-                for i0 in (0..h_i).step_by(PENCIL_BLOCK) {
-                    let nblk = PENCIL_BLOCK.min(h_i - i0);
-                    for b in 0..nblk {
-                        let i = i0 + b;
-                        // Gather the stored pencil along K for (I bin i, J row j).
-                        match plan.axis() {
-                            2 => {
-                                for (k, p) in pencil.iter_mut().enumerate() {
-                                    *p = boxbuf[(k * nb + r) * hx + i];
-                                }
-                            }
-                            1 => {
-                                for (k, p) in pencil.iter_mut().enumerate() {
-                                    *p = boxbuf[(r * ny + k) * hx + i];
-                                }
-                            }
-                            _ => {
-                                let direct = &boxbuf[(r * h_i + i) * hx..(r * h_i + i) * hx + hx];
-                                let qm = (nz - j) % nz;
-                                let mr = mrows.binary_search(&qm).expect("mirror row was read");
-                                let pm = (ny - i) % ny;
-                                let mrow = if pm >= my0 {
-                                    let s = mr * (ny - my0) + (pm - my0);
-                                    &mhigh[s * hx..(s + 1) * hx]
-                                } else {
-                                    &mzero[mr * hx..(mr + 1) * hx]
-                                };
-                                for (k, p) in pencil.iter_mut().enumerate() {
-                                    *p = if k < hx { direct[k] } else { mrow[nx - k].conj() };
-                                }
-                            }
-                        }
-                        let dens = &mut dens[b * k_pad..(b + 1) * k_pad];
-                        let der = (nvol == 2).then(|| &mut der[b * k_pad..(b + 1) * k_pad]);
-                        pencil_transform(&map, &dfac, pencil, dens, der, &*ifft, scratch);
-                    }
-                    for m in first..end {
-                        let at = (m - first) * h_i + i0;
-                        for (b, o) in orow[at..at + nblk].iter_mut().enumerate() {
-                            *o = dens[b * k_pad + m];
-                        }
-                        if nvol == 2 {
-                            let at = (used + m - first) * h_i + i0;
-                            for (b, o) in orow[at..at + nblk].iter_mut().enumerate() {
-                                *o = der[b * k_pad + m];
-                            }
-                        }
-                    }
-                }
-            },
-        );
-        emit(j0, nb, &out)?;
+        let b = Band {
+            plan,
+            dims: h.dims,
+            j0,
+            nb,
+            bufs: &bufs,
+            mrows: &mrows,
+            my0: mirror_y0(ny, h_i, h.tile[1]),
+            map: &map,
+            dfac: &dfac,
+            ifft: &*ifft,
+        };
+        match &mut dest {
+            Dest::Store(store) => {
+                let writers = store
+                    .ram_rows(j0, j1, h_i)
+                    .ok_or_else(|| crate::Error::usage("K stage: the slice store is not in RAM"))?;
+                writers
+                    .into_par_iter()
+                    .enumerate()
+                    .for_each_init(|| b.buffers(), |bufs, (r, mut w)| b.row(bufs, r, &mut w));
+            }
+            Dest::Emit(emit) => {
+                let row_len = nvol * used * h_i;
+                sized(&mut out, row_len * nb);
+                out.par_chunks_mut(row_len).enumerate().for_each_init(
+                    || b.buffers(),
+                    |bufs, (r, row)| b.row(bufs, r, &mut BandRow { row, first, used, h_i }),
+                );
+                emit(j0, nb, &out)?;
+            }
+        }
         progress.inc(nb as u64);
     }
     Ok(())

@@ -17,6 +17,7 @@
 //! dropped once read. The layout and the values read are the same either way.
 
 use crate::{Error, Result, C32};
+use rayon::prelude::*;
 use std::os::unix::fs::{FileExt, OpenOptionsExt};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -98,6 +99,39 @@ fn is_einval(e: &std::io::Error) -> bool {
     e.raw_os_error() == Some(libc::EINVAL)
 }
 
+/// The values of one J row of an in-RAM store, in every slice and volume ([`SliceStore::ram_rows`]).
+pub struct RowWriter<'a> {
+    base: *mut C32,
+    len: usize,
+    j: usize,
+    row_len: usize,
+    nvol: usize,
+    first: usize,
+    count: usize,
+    vol_stride: usize,
+    _store: std::marker::PhantomData<&'a mut [C32]>,
+}
+
+// SAFETY: a writer only hands out values of its own row (checked in `at`), and `ram_rows` makes one
+// writer per row while it borrows the store mutably, so writers used from different threads never
+// alias.
+unsafe impl Send for RowWriter<'_> {}
+
+impl RowWriter<'_> {
+    /// Values `i0..i0 + n` of this row in slice m, volume vol.
+    #[inline]
+    pub fn at(&mut self, vol: usize, m: usize, i0: usize, n: usize) -> &mut [C32] {
+        assert!(
+            vol < self.nvol && m >= self.first && m < self.first + self.count && i0 + n <= self.row_len,
+            "row writer: vol {vol}, slice {m}, bins {i0}+{n} outside the store"
+        );
+        let off = ((m - self.first) * self.nvol + vol) * self.vol_stride + self.j * self.row_len + i0;
+        assert!(off + n <= self.len, "row writer: past the store");
+        // SAFETY: in bounds (above) and within this writer's row, which no other writer hands out
+        unsafe { std::slice::from_raw_parts_mut(self.base.add(off), n) }
+    }
+}
+
 impl SliceStore {
     /// `slice_elems` = (I/2+1)·J complex values per volume and slice; slices m in [first, first+count).
     pub fn new(
@@ -114,7 +148,9 @@ impl SliceStore {
             .and_then(|v| v.checked_mul(count))
             .ok_or_else(|| Error::usage("slice store size overflows"))?;
         let storage = if in_ram {
-            Storage::Ram(vec![C32::new(0.0, 0.0); total])
+            // zeroed by the allocator (fresh pages, no pass over them here): the K stage writes
+            // every value, in parallel, and its threads touch the pages first
+            Storage::Ram(bytemuck::allocation::zeroed_vec(total))
         } else {
             let file = tempfile::Builder::new()
                 .prefix(".fv-render-slices.")
@@ -229,6 +265,50 @@ impl SliceStore {
                 f.written[region] = s + bytes.len() as u64;
                 Ok(())
             }
+        }
+    }
+
+    /// In RAM: every (vol, m) region's values as `(vol, m, values)`, to be written in parallel
+    /// (each value once, as [`write`](Self::write) would). None for a scratch file.
+    pub fn ram_regions_mut(&mut self) -> Option<impl IndexedParallelIterator<Item = (usize, usize, &mut [C32])> + '_> {
+        let (nvol, first, stride) = (self.nvol, self.first, self.vol_stride);
+        match &mut self.storage {
+            Storage::Ram(v) if stride > 0 => Some(
+                v.par_chunks_mut(stride).enumerate().map(move |(region, r)| (region % nvol, first + region / nvol, r)),
+            ),
+            _ => None,
+        }
+    }
+
+    /// In RAM: one writer for each J row `j0..j1` of every slice and volume, rows of `row_len`
+    /// values (= I/2+1), for the K stage to write its pencils in place from parallel tasks (each
+    /// row's writer hands out only that row's values, so tasks holding different writers never
+    /// touch the same values). None for a scratch file.
+    pub fn ram_rows(&mut self, j0: usize, j1: usize, row_len: usize) -> Option<Vec<RowWriter<'_>>> {
+        if j1 * row_len > self.slice_elems {
+            return None;
+        }
+        let (nvol, first, count, vol_stride) = (self.nvol, self.first, self.count, self.vol_stride);
+        match &mut self.storage {
+            Storage::Ram(v) => {
+                let (base, len) = (v.as_mut_ptr(), v.len());
+                Some(
+                    (j0..j1)
+                        .map(|j| RowWriter {
+                            base,
+                            len,
+                            j,
+                            row_len,
+                            nvol,
+                            first,
+                            count,
+                            vol_stride,
+                            _store: std::marker::PhantomData,
+                        })
+                        .collect(),
+                )
+            }
+            Storage::File(_) => None,
         }
     }
 
@@ -393,6 +473,69 @@ mod tests {
                     assert!(st.write(0, first, elems, &[value(0, first, 0)]).is_err(), "past the slice");
                 }
             }
+        }
+    }
+
+    /// In RAM, the parallel writers put every value where `write` would: rows by [`RowWriter`]s
+    /// from parallel tasks (any order of rows and bins), and regions by `ram_regions_mut`; a
+    /// scratch-file store has neither, and a writer refuses values outside its row.
+    #[test]
+    fn parallel_writers_put_every_value_where_write_would() {
+        let dir = tempfile::tempdir().unwrap();
+        for (nvol, row_len, rows) in [(1, 1, 1), (2, 5, 3), (1, 145, 288), (2, 8, 17)] {
+            let (first, count, elems) = (2, 5, row_len * rows);
+            let want = |vol, m, e| value(vol, m, e);
+            let check = |st: &SliceStore| {
+                for m in first..first + count {
+                    let got = st.slice_in(m, &mut []).unwrap();
+                    for vol in 0..nvol {
+                        let at = vol * st.vol_stride();
+                        for e in 0..elems {
+                            assert_eq!(
+                                got[at + e],
+                                want(vol, m, e),
+                                "vol {vol} m {m} e {e} ({nvol}, {row_len}, {rows})"
+                            );
+                        }
+                    }
+                }
+            };
+            // rows in two bands; within a row, bins in blocks of 3 from the end
+            let mut st = SliceStore::new(nvol, elems, first, count, true, dir.path()).unwrap();
+            for (j0, j1) in [(rows / 2, rows), (0, rows / 2)] {
+                let ws = st.ram_rows(j0, j1, row_len).unwrap();
+                ws.into_par_iter().enumerate().for_each(|(r, mut w)| {
+                    let j = j0 + r;
+                    for m in (first..first + count).rev() {
+                        for vol in 0..nvol {
+                            for i0 in (0..row_len).step_by(3).rev() {
+                                let n = 3.min(row_len - i0);
+                                for (b, o) in w.at(vol, m, i0, n).iter_mut().enumerate() {
+                                    *o = want(vol, m, j * row_len + i0 + b);
+                                }
+                            }
+                        }
+                    }
+                });
+            }
+            check(&st);
+            let mut w = st.ram_rows(0, 1, row_len).unwrap().pop().unwrap();
+            let past = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                w.at(0, first, row_len, 1);
+            }));
+            assert!(past.is_err(), "a bin past the row");
+            assert!(st.ram_rows(0, rows + 1, row_len).is_none(), "rows past the slice");
+            // whole regions
+            let mut st = SliceStore::new(nvol, elems, first, count, true, dir.path()).unwrap();
+            st.ram_regions_mut().unwrap().for_each(|(vol, m, dst)| {
+                assert_eq!(dst.len(), elems);
+                for (e, o) in dst.iter_mut().enumerate() {
+                    *o = want(vol, m, e);
+                }
+            });
+            check(&st);
+            let mut f = SliceStore::new(nvol, elems, first, count, false, dir.path()).unwrap();
+            assert!(f.ram_rows(0, rows, row_len).is_none() && f.ram_regions_mut().is_none());
         }
     }
 }

@@ -122,7 +122,11 @@ impl RowWriter<'_> {
     #[inline]
     pub fn at(&mut self, vol: usize, m: usize, i0: usize, n: usize) -> &mut [C32] {
         assert!(
-            vol < self.nvol && m >= self.first && m < self.first + self.count && i0 + n <= self.row_len,
+            vol < self.nvol
+                && m >= self.first
+                && m - self.first < self.count
+                && i0 <= self.row_len
+                && n <= self.row_len - i0,
             "row writer: vol {vol}, slice {m}, bins {i0}+{n} outside the store"
         );
         let off = ((m - self.first) * self.nvol + vol) * self.vol_stride + self.j * self.row_len + i0;
@@ -285,7 +289,7 @@ impl SliceStore {
     /// row's writer hands out only that row's values, so tasks holding different writers never
     /// touch the same values). None for a scratch file.
     pub fn ram_rows(&mut self, j0: usize, j1: usize, row_len: usize) -> Option<Vec<RowWriter<'_>>> {
-        if j1 * row_len > self.slice_elems {
+        if j1.checked_mul(row_len).map_or(true, |e| e > self.slice_elems) {
             return None;
         }
         let (nvol, first, count, vol_stride) = (self.nvol, self.first, self.count, self.vol_stride);

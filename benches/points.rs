@@ -1,7 +1,8 @@
 //! The exact image's point evaluation (`spectral::points`), execution only: one field (the iso
 //! density) and four fields (density, both in-plane derivatives, ∂K) at 4096 points along a pixel
 //! row crossing a 49 × 49 slice (the standard scene's stored slice, grid 72 × 72 at σ 1.5, 8 taps),
-//! inside the slice and across its faces (the periodic wrap). Per iteration: 4096 evaluations.
+//! inside the slice and across its faces (the periodic wrap), one point at a time (`eval`) and all at
+//! once (`eval_many`). Per iteration: 4096 evaluations.
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use fv::spectral::points::{PointPlan, PointSpec};
 use fv::spectral::slice2d::{SliceFields, SliceOut};
@@ -29,6 +30,21 @@ fn bench(c: &mut Criterion) {
             .collect();
         g.bench_function(format!("1 field, {name}"), |bch| {
             bch.iter(|| path.iter().map(|&(i, j)| plan.eval([&out.d], 0, i, j)[0]).sum::<f32>())
+        });
+        let batch: Vec<[f64; 2]> = path.iter().map(|&(i, j)| [i, j]).collect();
+        let mut one = vec![[0.0f32; 1]; pts];
+        g.bench_function(format!("1 field, {name}, eval_many"), |bch| {
+            bch.iter(|| {
+                plan.eval_many([&out.d], 0, &batch, &mut one);
+                one.iter().map(|v| v[0]).sum::<f32>()
+            })
+        });
+        let mut four = vec![[0.0f32; 4]; pts];
+        g.bench_function(format!("4 fields, {name}, eval_many"), |bch| {
+            bch.iter(|| {
+                plan.eval_many([&out.d, &out.d_fast, &out.d_slow, &out.e], 0, &batch, &mut four);
+                four.iter().map(|v| v[3]).sum::<f32>()
+            })
         });
         g.bench_function(format!("4 fields, {name}"), |bch| {
             bch.iter(|| {

@@ -26,6 +26,8 @@ done <<'LIST'
 ml --iso 0.5 --view-dir 1,1,1 --step 0.1 --zoom 10
 ml --iso 0.5 --view-dir 1,1,1 --step 0.1 --zoom 10 --warp 4ef
 ml --view-dir 0.3,0.5,-0.81 --zoom 4 --perspective 40
+ml --iso 0.5 --view-dir 0.3,0.5,-0.81 --zoom 3 --perspective 30 --up 0.4,1,0
+ct --tf ct-skin --zoom 2 --eye 300,-200,150
 ct --tf ct-bone --view-dir 1,0.6,0.4 --zoom 3
 ct --iso 300 --view-dir 1,0.6,0.4 --zoom 1.5 --mem 64M
 ct --tf ct-bone --view-dir 1,0.6,0.4 --zoom 6 --size 200x200

@@ -30,6 +30,9 @@ use std::sync::Mutex;
 /// Tolerance of the inside test, in stored samples (the same the tests' reference uses).
 const INSIDE_TOL: f64 = 1e-9;
 
+/// Crossings of one image row evaluated together ([`PointSource::sample_many`]).
+const BATCH: usize = 32;
+
 /// Values of one crossing: density (mean removed) and, when asked, the derivatives per stored
 /// sample along I, J, K.
 #[derive(Clone, Copy, Debug, Default)]
@@ -55,6 +58,12 @@ pub trait PointSource: Sync {
     ) -> Result<()>;
     /// The density at (i, j) of a prepared slice; with `grad`, also the three derivatives.
     fn sample(&self, grid: &Self::Grid, i: f64, j: f64, grad: bool) -> Sample;
+    /// [`sample`](Self::sample) at every point `[i, j]` of `pts` into `out`: the same values.
+    fn sample_many(&self, grid: &Self::Grid, pts: &[[f64; 2]], grad: bool, out: &mut [Sample]) {
+        for (o, p) in out.iter_mut().zip(pts) {
+            *o = self.sample(grid, p[0], p[1], grad);
+        }
+    }
     /// After `prepare`: bounds the density `sample(grid, i, j, _).d` returns (rounding included)
     /// per region of the slice, and keeps `class` of each region's bounds [lo, hi] for
     /// [`skip_class`](Self::skip_class) (until the grid is prepared again).
@@ -430,167 +439,198 @@ impl<S: PointSource> SliceWork for ExactWork<'_, S> {
                 let Some(span) = self.row_span(&c, y) else { return };
                 let yc = y as f64 + 0.5;
                 let (mut tested, mut skipped) = (0u64, 0u64);
-                for x in span {
-                    if drow[x] != 0 {
-                        continue;
-                    }
-                    let px = &mut row[x * nch..(x + 1) * nch];
-                    if px[3] >= OPAQUE {
-                        continue;
-                    }
-                    let xc = x as f64 + 0.5;
-                    let Some((lam, i, j)) = self.cross(xc, yc, c.k) else { continue };
-                    if !Self::inside(&c, i, j) {
-                        continue;
-                    }
-                    // ray length per unit λ (perspective) and the view direction
-                    let (len, view) = if persp {
-                        let wd = self.rays.world_dir_at(xc, yc);
-                        let v = Vec3::new(wd[0] as f32, wd[1] as f32, wd[2] as f32);
-                        let l = (wd[0] * wd[0] + wd[1] * wd[1] + wd[2] * wd[2]).sqrt();
-                        (l, v / l as f32)
-                    } else {
-                        (1.0, comp.view_dir)
-                    };
-                    match comp.iso {
-                        Some(iso) => {
-                            let ci = comp.ch_iso;
-                            if px[ci + 1] != 0.0 {
-                                // a pending hit: one more stencil point
-                                let mut list = self.pending[y].lock().expect("pending lock");
-                                if let Some(q) = list.iter().position(|p| p.x == x) {
-                                    let p = &mut list[q];
-                                    p.g[p.n] = self.src.sample(&buf.grid, i, j, true).g;
-                                    p.n += 1;
-                                    if p.lo + p.n as i32 == ISO_HISTORY as i32 + 1 {
-                                        let p = list.swap_remove(q);
-                                        self.settle(px, &p);
-                                    }
-                                }
-                                continue;
-                            }
-                            // Empty-space skipping: a crossing whose density bounds lie on the
-                            // previous crossing's side of the iso value cannot be a hit; it is
-                            // marked, not evaluated. (Bounds are decided per crossing, whatever
-                            // the coverage or the thread, so the output stays deterministic.)
-                            if skip_bounds {
-                                let prev = px[ci];
-                                let class = self.src.skip_class(&buf.grid, i, j);
-                                if class != NO_BOUNDS {
-                                    tested += 1;
-                                    if class == BELOW && !(prev >= iso) {
-                                        px[ci] = SKIPPED_BELOW;
-                                        skipped += 1;
-                                        continue;
-                                    }
-                                    if class == ABOVE && !(prev <= iso) {
-                                        px[ci] = SKIPPED_ABOVE;
-                                        skipped += 1;
-                                        continue;
-                                    }
-                                }
-                            }
-                            // the density only: the gradient is needed at a hit alone
-                            let val = self.src.sample(&buf.grid, i, j, false).d + comp.mean;
-                            if px[ci].is_infinite() && comp.iso_crossing(px[ci], val, iso).is_some() {
-                                // the surface lies between a skipped crossing and this one: the
-                                // skipped crossing (the previous slice's, kept for the gradient
-                                // stencil) is evaluated as it would have been
-                                px[ci] = match prev_c.first() {
-                                    Some((pc, pg)) => match self.cross(xc, yc, pc.k) {
-                                        Some((_, pi, pj)) if Self::inside(pc, pi, pj) => {
-                                            self.src.sample(pg, pi, pj, false).d + comp.mean
+                // The crossings to evaluate, gathered in groups of BATCH and evaluated together
+                // (`PointSource::sample_many`: the same values, with the sums of neighbouring
+                // points overlapped), then composited pixel by pixel in the same order.
+                let mut xs = [0usize; BATCH];
+                let mut lams = [0.0f64; BATCH];
+                let mut pts = [[0.0f64; 2]; BATCH];
+                let mut samples = [Sample::default(); BATCH];
+                let mut next = span.start;
+                while next < span.end {
+                    let mut n = 0;
+                    while next < span.end && n < BATCH {
+                        let x = next;
+                        next += 1;
+                        if drow[x] != 0 {
+                            continue;
+                        }
+                        let px = &mut row[x * nch..(x + 1) * nch];
+                        if px[3] >= OPAQUE {
+                            continue;
+                        }
+                        let xc = x as f64 + 0.5;
+                        let Some((lam, i, j)) = self.cross(xc, yc, c.k) else { continue };
+                        if !Self::inside(&c, i, j) {
+                            continue;
+                        }
+                        match comp.iso {
+                            Some(iso) => {
+                                let ci = comp.ch_iso;
+                                if px[ci + 1] != 0.0 {
+                                    // a pending hit: one more stencil point
+                                    let mut list = self.pending[y].lock().expect("pending lock");
+                                    if let Some(q) = list.iter().position(|p| p.x == x) {
+                                        let p = &mut list[q];
+                                        p.g[p.n] = self.src.sample(&buf.grid, i, j, true).g;
+                                        p.n += 1;
+                                        if p.lo + p.n as i32 == ISO_HISTORY as i32 + 1 {
+                                            let p = list.swap_remove(q);
+                                            self.settle(px, &p);
                                         }
-                                        _ => f32::NAN,
-                                    },
-                                    None => f32::NAN,
-                                };
-                                debug_assert!(!px[ci].is_nan(), "a skipped crossing without its slice");
-                            }
-                            let Some(t) = comp.iso_crossing(px[ci], val, iso) else {
-                                px[ci] = val;
-                                continue;
-                            };
-                            let dir = self.rays.dir_at(xc, yc);
-                            let dk = dir[perm[2]];
-                            // λ per slice step along this ray
-                            let dlam = k_step / dk.abs();
-                            if !grad {
-                                let depth = ((lam - (1.0 - t as f64) * dlam) * len) as f32;
-                                comp.iso_shade(px, None, depth, view);
-                                continue;
-                            }
-                            // the previous crossings on this ray, most recent first, while inside
-                            let mut back: Vec<[f32; 3]> = Vec::with_capacity(ISO_HISTORY);
-                            for (pc, pg) in &prev_c {
-                                let Some((_, pi, pj)) = self.cross(xc, yc, pc.k) else { break };
-                                if !Self::inside(pc, pi, pj) {
-                                    break;
+                                    }
+                                    continue;
                                 }
-                                back.push(self.src.sample(pg, pi, pj, true).g);
-                            }
-                            // (the same taps and sums as the density's: the same bits as evaluating
-                            // all four fields at every crossing)
-                            let gc = self.src.sample(&buf.grid, i, j, true).g;
-                            // the root by the cubic Hermite interpolant (density and its derivative
-                            // along the ray, per slice step)
-                            let along = |g: &[f32; 3]| -> f64 {
-                                (g[0] as f64 * dir[perm[0]] + g[1] as f64 * dir[perm[1]] + g[2] as f64 * dir[perm[2]])
-                                    * dlam
-                            };
-                            let root = match back.first() {
-                                Some(gp) => {
-                                    hermite_root((px[ci] - iso) as f64, (val - iso) as f64, along(gp), along(&gc))
-                                        as f32
+                                // Empty-space skipping: a crossing whose density bounds lie on the
+                                // previous crossing's side of the iso value cannot be a hit; it is
+                                // marked, not evaluated. (Bounds are decided per crossing, whatever
+                                // the coverage or the thread, so the output stays deterministic.)
+                                if skip_bounds {
+                                    let prev = px[ci];
+                                    let class = self.src.skip_class(&buf.grid, i, j);
+                                    if class != NO_BOUNDS {
+                                        tested += 1;
+                                        if class == BELOW && !(prev >= iso) {
+                                            px[ci] = SKIPPED_BELOW;
+                                            skipped += 1;
+                                            continue;
+                                        }
+                                        if class == ABOVE && !(prev <= iso) {
+                                            px[ci] = SKIPPED_ABOVE;
+                                            skipped += 1;
+                                            continue;
+                                        }
+                                    }
                                 }
-                                None => t,
-                            };
-                            let depth = ((lam - (1.0 - root as f64) * dlam) * len) as f32;
-                            let mut p = Pending {
-                                x,
-                                s: root,
-                                depth,
-                                view,
-                                g: [[0.0; 3]; STENCIL],
-                                lo: 1 - back.len() as i32,
-                                n: 0,
-                            };
-                            for g in back.iter().rev() {
-                                p.g[p.n] = *g;
-                                p.n += 1;
                             }
-                            p.g[p.n] = gc;
-                            p.n += 1;
-                            if back.is_empty() {
-                                // no earlier crossing kept: the gradient here is all there is
-                                self.settle(px, &p);
-                            } else {
-                                px[ci + 1] = 1.0;
-                                self.pending[y].lock().expect("pending lock").push(p);
+                            None => {
+                                // Empty-space skipping: a crossing whose density bounds lie where the
+                                // transfer function is transparent adds nothing (`dvr` returns at
+                                // a zero opacity), so it is not evaluated.
+                                if skip_bounds {
+                                    let class = self.src.skip_class(&buf.grid, i, j);
+                                    if class != NO_BOUNDS {
+                                        tested += 1;
+                                        if class == TRANSPARENT {
+                                            skipped += 1;
+                                            continue;
+                                        }
+                                    }
+                                }
                             }
                         }
-                        None => {
-                            // Empty-space skipping: a crossing whose density bounds lie where the
-                            // transfer function is transparent adds nothing (`dvr` returns at
-                            // a zero opacity), so it is not evaluated.
-                            if skip_bounds {
-                                let class = self.src.skip_class(&buf.grid, i, j);
-                                if class != NO_BOUNDS {
-                                    tested += 1;
-                                    if class == TRANSPARENT {
-                                        skipped += 1;
-                                        continue;
+                        xs[n] = x;
+                        lams[n] = lam;
+                        pts[n] = [i, j];
+                        n += 1;
+                    }
+                    // the density only in iso mode: the gradient is needed at a hit alone
+                    self.src.sample_many(&buf.grid, &pts[..n], grad && comp.iso.is_none(), &mut samples[..n]);
+                    for b in 0..n {
+                        let (x, lam, [i, j], s) = (xs[b], lams[b], pts[b], samples[b]);
+                        let px = &mut row[x * nch..(x + 1) * nch];
+                        let xc = x as f64 + 0.5;
+                        // ray length per unit λ (perspective) and the view direction
+                        let (len, view) = if persp {
+                            let wd = self.rays.world_dir_at(xc, yc);
+                            let v = Vec3::new(wd[0] as f32, wd[1] as f32, wd[2] as f32);
+                            let l = (wd[0] * wd[0] + wd[1] * wd[1] + wd[2] * wd[2]).sqrt();
+                            (l, v / l as f32)
+                        } else {
+                            (1.0, comp.view_dir)
+                        };
+                        match comp.iso {
+                            Some(iso) => {
+                                let ci = comp.ch_iso;
+                                let val = s.d + comp.mean;
+                                if px[ci].is_infinite() && comp.iso_crossing(px[ci], val, iso).is_some() {
+                                    // the surface lies between a skipped crossing and this one: the
+                                    // skipped crossing (the previous slice's, kept for the gradient
+                                    // stencil) is evaluated as it would have been
+                                    px[ci] = match prev_c.first() {
+                                        Some((pc, pg)) => match self.cross(xc, yc, pc.k) {
+                                            Some((_, pi, pj)) if Self::inside(pc, pi, pj) => {
+                                                self.src.sample(pg, pi, pj, false).d + comp.mean
+                                            }
+                                            _ => f32::NAN,
+                                        },
+                                        None => f32::NAN,
+                                    };
+                                    debug_assert!(!px[ci].is_nan(), "a skipped crossing without its slice");
+                                }
+                                let Some(t) = comp.iso_crossing(px[ci], val, iso) else {
+                                    px[ci] = val;
+                                    continue;
+                                };
+                                let dir = self.rays.dir_at(xc, yc);
+                                let dk = dir[perm[2]];
+                                // λ per slice step along this ray
+                                let dlam = k_step / dk.abs();
+                                if !grad {
+                                    let depth = ((lam - (1.0 - t as f64) * dlam) * len) as f32;
+                                    comp.iso_shade(px, None, depth, view);
+                                    continue;
+                                }
+                                // the previous crossings on this ray, most recent first, while inside
+                                let mut back: Vec<[f32; 3]> = Vec::with_capacity(ISO_HISTORY);
+                                for (pc, pg) in &prev_c {
+                                    let Some((_, pi, pj)) = self.cross(xc, yc, pc.k) else { break };
+                                    if !Self::inside(pc, pi, pj) {
+                                        break;
                                     }
+                                    back.push(self.src.sample(pg, pi, pj, true).g);
+                                }
+                                // (the same taps and sums as the density's: the same bits as evaluating
+                                // all four fields at every crossing)
+                                let gc = self.src.sample(&buf.grid, i, j, true).g;
+                                // the root by the cubic Hermite interpolant (density and its derivative
+                                // along the ray, per slice step)
+                                let along = |g: &[f32; 3]| -> f64 {
+                                    (g[0] as f64 * dir[perm[0]]
+                                        + g[1] as f64 * dir[perm[1]]
+                                        + g[2] as f64 * dir[perm[2]])
+                                        * dlam
+                                };
+                                let root = match back.first() {
+                                    Some(gp) => {
+                                        hermite_root((px[ci] - iso) as f64, (val - iso) as f64, along(gp), along(&gc))
+                                            as f32
+                                    }
+                                    None => t,
+                                };
+                                let depth = ((lam - (1.0 - root as f64) * dlam) * len) as f32;
+                                let mut p = Pending {
+                                    x,
+                                    s: root,
+                                    depth,
+                                    view,
+                                    g: [[0.0; 3]; STENCIL],
+                                    lo: 1 - back.len() as i32,
+                                    n: 0,
+                                };
+                                for g in back.iter().rev() {
+                                    p.g[p.n] = *g;
+                                    p.n += 1;
+                                }
+                                p.g[p.n] = gc;
+                                p.n += 1;
+                                if back.is_empty() {
+                                    // no earlier crossing kept: the gradient here is all there is
+                                    self.settle(px, &p);
+                                } else {
+                                    px[ci + 1] = 1.0;
+                                    self.pending[y].lock().expect("pending lock").push(p);
                                 }
                             }
-                            let s = self.src.sample(&buf.grid, i, j, grad);
-                            let val = s.d + comp.mean;
-                            let g = grad.then(|| comp.world_gradient(s.g));
-                            let ratio = persp.then(|| {
-                                let dk = self.rays.dir_at(xc, yc)[perm[2]];
-                                ((k_step / dk.abs()) * len / step_plan) as f32
-                            });
-                            comp.dvr(px, val, g, (lam * len) as f32, view, ratio);
+                            None => {
+                                let val = s.d + comp.mean;
+                                let g = grad.then(|| comp.world_gradient(s.g));
+                                let ratio = persp.then(|| {
+                                    let dk = self.rays.dir_at(xc, yc)[perm[2]];
+                                    ((k_step / dk.abs()) * len / step_plan) as f32
+                                });
+                                comp.dvr(px, val, g, (lam * len) as f32, view, ratio);
+                            }
                         }
                     }
                 }
@@ -691,6 +731,26 @@ impl PointSource for FourierPoints<'_> {
     #[inline]
     fn skip_class(&self, grid: &PointGrid, i: f64, j: f64) -> u8 {
         self.plan.class_at(&grid.bounds, i, j)
+    }
+
+    fn sample_many(&self, grid: &PointGrid, pts: &[[f64; 2]], grad: bool, out: &mut [Sample]) {
+        let (o, r0) = (&grid.out, grid.rows.start);
+        for (pts, out) in pts.chunks(BATCH).zip(out.chunks_mut(BATCH)) {
+            let n = pts.len();
+            if !grad {
+                let mut d = [[0.0f32; 1]; BATCH];
+                self.plan.eval_many([&o.d], r0, pts, &mut d[..n]);
+                for (s, d) in out.iter_mut().zip(&d[..n]) {
+                    *s = Sample { d: d[0], g: [0.0; 3] };
+                }
+            } else {
+                let mut v = [[0.0f32; 4]; BATCH];
+                self.plan.eval_many([&o.d, &o.d_fast, &o.d_slow, &o.e], r0, pts, &mut v[..n]);
+                for (s, [d, gi, gj, gk]) in out.iter_mut().zip(&v[..n]) {
+                    *s = Sample { d: *d, g: [*gi, *gj, *gk] };
+                }
+            }
+        }
     }
 
     #[inline]

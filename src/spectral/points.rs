@@ -351,6 +351,100 @@ impl PointPlan {
         self.eval_inline(fields, row0, t_fast, t_slow)
     }
 
+    /// [`eval`](Self::eval) at every point of `pts` (stored coordinates `[t_fast, t_slow]`) into
+    /// `out`, the same bits point by point. With AVX, four points at a time share one horizontal
+    /// reduction (its additions in the same order as one point's), so that the sums of consecutive
+    /// points overlap instead of each waiting for its own reduction.
+    pub fn eval_many<const N: usize>(&self, fields: [&[f32]; N], row0: usize, pts: &[[f64; 2]], out: &mut [[f32; N]]) {
+        assert_eq!(pts.len(), out.len(), "one output per point");
+        #[cfg(target_arch = "x86_64")]
+        if self.avx {
+            // SAFETY: `avx` is set only when the CPU reports AVX
+            return unsafe { self.eval_many_avx(fields, row0, pts, out) };
+        }
+        for (o, p) in out.iter_mut().zip(pts) {
+            *o = self.eval_inline(fields, row0, p[0], p[1]);
+        }
+    }
+
+    /// The first value of the taps' window in each field, when the taps need no wrap and every
+    /// field holds the whole window (the common case of [`eval_avx`](Self::eval_avx)).
+    #[inline(always)]
+    fn window_base<const N: usize>(&self, fields: &[&[f32]; N], row0: usize, t: &Taps) -> Option<usize> {
+        let (mf, ms) = (self.m[0], self.m[1]);
+        let w = self.spec.width;
+        if t.q[0] >= 0 && t.q[0] as usize + LANES <= mf && t.q[1] >= row0 as i64 && t.q[1] as usize + w <= ms {
+            let base = (t.q[1] as usize - row0) * mf + t.q[0] as usize;
+            let last = base + (w - 1) * mf + LANES;
+            if fields.iter().all(|f| last <= f.len()) {
+                return Some(base);
+            }
+        }
+        None
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn eval_many_avx<const N: usize>(
+        &self,
+        fields: [&[f32]; N],
+        row0: usize,
+        pts: &[[f64; 2]],
+        out: &mut [[f32; N]],
+    ) {
+        use std::arch::x86_64::*;
+        let (mf, w) = (self.m[0], self.spec.width);
+        let mut chunks = pts.chunks_exact(4).zip(out.chunks_exact_mut(4));
+        for (pc, oc) in &mut chunks {
+            // (plain loops, no closures: a closure would not inherit this function's AVX)
+            let mut t = [Taps { q: [0; 2], w: [[0.0; LANES]; 2] }; 4];
+            let mut b = [0usize; 4];
+            let mut common = true;
+            for a in 0..4 {
+                t[a] = self.taps(pc[a][0], pc[a][1]);
+                match self.window_base(&fields, row0, &t[a]) {
+                    Some(base) => b[a] = base,
+                    None => common = false,
+                }
+            }
+            if !common {
+                for a in 0..4 {
+                    oc[a] = self.eval_avx(fields, row0, pc[a][0], pc[a][1]);
+                }
+                continue;
+            }
+            for (n, f) in fields.iter().enumerate() {
+                let p = f.as_ptr();
+                // SAFETY: every row's LANES values end at or before the window's last ≤ f.len()
+                let s = if w == LANES {
+                    // (the width as a constant in the common case: the row loop unrolled)
+                    [
+                        weighted_rows_avx(|r| p.add(b[0] + r * mf), LANES, &t[0].w),
+                        weighted_rows_avx(|r| p.add(b[1] + r * mf), LANES, &t[1].w),
+                        weighted_rows_avx(|r| p.add(b[2] + r * mf), LANES, &t[2].w),
+                        weighted_rows_avx(|r| p.add(b[3] + r * mf), LANES, &t[3].w),
+                    ]
+                } else {
+                    [
+                        weighted_rows_avx(|r| p.add(b[0] + r * mf), w, &t[0].w),
+                        weighted_rows_avx(|r| p.add(b[1] + r * mf), w, &t[1].w),
+                        weighted_rows_avx(|r| p.add(b[2] + r * mf), w, &t[2].w),
+                        weighted_rows_avx(|r| p.add(b[3] + r * mf), w, &t[3].w),
+                    ]
+                };
+                let mut r = [0.0f32; 4];
+                _mm_storeu_ps(r.as_mut_ptr(), reduce4_avx(s));
+                for a in 0..4 {
+                    oc[a][n] = r[a];
+                }
+            }
+        }
+        let rest = pts.len() / 4 * 4;
+        for (o, p) in out[rest..].iter_mut().zip(&pts[rest..]) {
+            *o = self.eval_avx(fields, row0, p[0], p[1]);
+        }
+    }
+
     /// The same plan evaluating without SIMD dispatch (to test that both agree).
     pub fn without_simd(mut self) -> PointPlan {
         self.avx = false;
@@ -490,6 +584,23 @@ unsafe fn combine_avx<const W: usize>(row: impl Fn(usize) -> *const f32, tw: &[[
 #[inline]
 unsafe fn combine_avx_w(row: impl Fn(usize) -> *const f32, w: usize, tw: &[[f32; LANES]; 2]) -> f32 {
     use std::arch::x86_64::*;
+    let s = weighted_rows_avx(row, w, tw);
+    // lanes (s0+s1, s2+s3, ·, ·, s4+s5, s6+s7, ·, ·), then ((s0+s1)+(s2+s3)) and ((s4+s5)+(s6+s7))
+    let h = _mm256_hadd_ps(s, s);
+    let h = _mm256_hadd_ps(h, h);
+    _mm_cvtss_f32(_mm_add_ss(_mm256_castps256_ps128(h), _mm256_extractf128_ps(h, 1)))
+}
+
+/// The lanes of [`combine`] before its final dot: (Σ_b w_s[b]·row(b)[a])·w_f[a], a < LANES.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+#[inline]
+unsafe fn weighted_rows_avx(
+    row: impl Fn(usize) -> *const f32,
+    w: usize,
+    tw: &[[f32; LANES]; 2],
+) -> std::arch::x86_64::__m256 {
+    use std::arch::x86_64::*;
     let (mut e, mut o) = (_mm256_setzero_ps(), _mm256_setzero_ps());
     let mut b = 0;
     while b + 1 < w {
@@ -501,11 +612,22 @@ unsafe fn combine_avx_w(row: impl Fn(usize) -> *const f32, w: usize, tw: &[[f32;
     if b < w {
         e = _mm256_add_ps(e, _mm256_mul_ps(_mm256_set1_ps(tw[1][b]), _mm256_loadu_ps(row(b))));
     }
-    let s = _mm256_mul_ps(_mm256_add_ps(e, o), _mm256_loadu_ps(tw[0].as_ptr()));
-    // lanes (s0+s1, s2+s3, ·, ·, s4+s5, s6+s7, ·, ·), then ((s0+s1)+(s2+s3)) and ((s4+s5)+(s6+s7))
-    let h = _mm256_hadd_ps(s, s);
-    let h = _mm256_hadd_ps(h, h);
-    _mm_cvtss_f32(_mm_add_ss(_mm256_castps256_ps128(h), _mm256_extractf128_ps(h, 1)))
+    _mm256_mul_ps(_mm256_add_ps(e, o), _mm256_loadu_ps(tw[0].as_ptr()))
+}
+
+/// Four points' [`weighted_rows_avx`] lanes reduced at once, each as [`combine_avx_w`] reduces
+/// one: ((s0+s1)+(s2+s3)) + ((s4+s5)+(s6+s7)), so the same bits.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+#[inline]
+unsafe fn reduce4_avx(s: [std::arch::x86_64::__m256; 4]) -> std::arch::x86_64::__m128 {
+    use std::arch::x86_64::*;
+    // (p0: s0+s1, s2+s3, p1: s0+s1, s2+s3 | p0: s4+s5, s6+s7, p1: s4+s5, s6+s7), the same for p2, p3
+    let h01 = _mm256_hadd_ps(s[0], s[1]);
+    let h23 = _mm256_hadd_ps(s[2], s[3]);
+    // (p0..p3: (s0+s1)+(s2+s3) | p0..p3: (s4+s5)+(s6+s7))
+    let h = _mm256_hadd_ps(h01, h23);
+    _mm_add_ps(_mm256_castps256_ps128(h), _mm256_extractf128_ps(h, 1))
 }
 
 #[cfg(test)]
@@ -641,6 +763,72 @@ mod tests {
                 );
                 for c in 0..4 {
                     assert!(worst[c] < tol, "{nf}×{ns} σ {sigma}: field {c} error {:.2e}", worst[c]);
+                }
+            }
+        }
+    }
+
+    /// `eval_many` gives `eval`'s bits at every point, in both dispatches: points inside, near and
+    /// across the faces (where the taps wrap), on a field holding a subset of the grid rows, for
+    /// every width, on sizes 1, 2, odd, even and prime, and any number of points (the groups of
+    /// four and the rest).
+    #[test]
+    fn eval_many_gives_the_bits_of_eval() {
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let all = SliceFields { d: true, d_fast: true, d_slow: true, e: true };
+        for (nf, ns) in [(1usize, 1usize), (2, 2), (7, 3), (16, 12), (41, 41), (37, 64)] {
+            for width in [2, 3, 5, 7, 8] {
+                let spec = PointSpec { n_fast: nf, n_slow: ns, sigma: 2.0, width };
+                let (_, half_d) = random_slice(nf, ns, &mut r);
+                let (_, half_e) = random_slice(nf, ns, &mut r);
+                let plan = PointPlan::new(spec, all).unwrap();
+                let [_, ms] = plan.grid_size();
+                let mut scratch = vec![C32::new(0.0, 0.0); plan.scratch_len()];
+                let mut g = SliceOut::default();
+                plan.grid(&half_d, Some(&half_e), &vec![true; ms], 1.0, &mut g, &mut scratch).unwrap();
+                let fields = [&g.d[..], &g.d_fast[..], &g.d_slow[..], &g.e[..]];
+                for plain in [false, true] {
+                    let plan = if plain {
+                        PointPlan::new(spec, all).unwrap().without_simd()
+                    } else {
+                        PointPlan::new(spec, all).unwrap()
+                    };
+                    for count in [0usize, 1, 3, 4, 5, 8, 63] {
+                        // half of the points inside (well away from the faces), half anywhere
+                        let pts: Vec<[f64; 2]> = (0..count)
+                            .map(|p| {
+                                let (f, s) = if p % 2 == 0 { (0.3..0.7, 0.3..0.7) } else { (-1.5..2.5, -1.5..2.5) };
+                                [r.gen_range(f) * nf as f64, r.gen_range(s) * ns as f64]
+                            })
+                            .collect();
+                        let mut one = vec![[0.0f32; 1]; count];
+                        plan.eval_many([fields[0]], 0, &pts, &mut one);
+                        let mut four = vec![[0.0f32; 4]; count];
+                        plan.eval_many(fields, 0, &pts, &mut four);
+                        for (p, t) in pts.iter().enumerate() {
+                            let want = plan.eval(fields, 0, t[0], t[1]).map(f32::to_bits);
+                            assert_eq!(four[p].map(f32::to_bits), want, "{nf}×{ns} w {width} point {t:?}");
+                            assert_eq!(one[p][0].to_bits(), want[0], "{nf}×{ns} w {width} point {t:?}");
+                        }
+                        // a field holding grid rows row0.. only: points whose taps lie in them
+                        let row0 = ms / 3;
+                        let sub: Vec<&[f32]> = fields.iter().map(|f| &f[row0 * plan.grid_size()[0]..]).collect();
+                        let sub = [sub[0], sub[1], sub[2], sub[3]];
+                        let inside: Vec<[f64; 2]> = pts
+                            .iter()
+                            .copied()
+                            .filter(|t| {
+                                let rows = plan.rows_of(t[1]);
+                                rows.start >= row0 as i64 && rows.end <= ms as i64
+                            })
+                            .collect();
+                        let mut got = vec![[0.0f32; 4]; inside.len()];
+                        plan.eval_many(sub, row0, &inside, &mut got);
+                        for (p, t) in inside.iter().enumerate() {
+                            let want = plan.eval(sub, row0, t[0], t[1]).map(f32::to_bits);
+                            assert_eq!(got[p].map(f32::to_bits), want, "rows {row0}.., point {t:?}");
+                        }
+                    }
                 }
             }
         }

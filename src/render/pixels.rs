@@ -239,6 +239,31 @@ impl<'a, S: PointSource> ExactWork<'a, S> {
         Some((lam, o[perm[0]] + lam * d[perm[0]], o[perm[1]] + lam * d[perm[1]]))
     }
 
+    /// [`cross`](Self::cross) for the pixels x0, x0 + 1, … of row position y, one per entry of
+    /// `lam`, `i`, `j` (of one length): the same operations in the same order (so the same bits),
+    /// in a loop without branches that the compiler vectorises; λ is NaN where `cross` answers None.
+    fn cross_row(&self, x0: usize, y: f64, k: f64, lam: &mut [f64], i: &mut [f64], j: &mut [f64]) {
+        let perm = self.plan.perm();
+        let (o, d) = (&self.rays.origin, &self.rays.dir);
+        // the affine coefficients of each stored axis (see `plan::image::at`)
+        let co = |a: &[[f64; 3]; 3], t: usize| [a[0][perm[t]], a[1][perm[t]], a[2][perm[t]]];
+        let (oi, oj, ok) = (co(o, 0), co(o, 1), co(o, 2));
+        let (di, dj, dk) = (co(d, 0), co(d, 1), co(d, 2));
+        let persp = self.rays.perspective;
+        let n = lam.len();
+        let (i, j) = (&mut i[..n], &mut j[..n]);
+        for q in 0..n {
+            let x = (x0 + q) as f64 + 0.5;
+            let at = |a: [f64; 3]| a[0] + x * a[1] + y * a[2];
+            let dkx = at(dk);
+            let l = (k - at(ok)) / dkx;
+            let none = dkx == 0.0 || (persp && !(l > 0.0));
+            lam[q] = if none { f64::NAN } else { l };
+            i[q] = at(oi) + l * at(di);
+            j[q] = at(oj) + l * at(dj);
+        }
+    }
+
     fn inside(c: &Crossing, i: f64, j: f64) -> bool {
         i >= c.lo[0] - INSIDE_TOL && i <= c.hi[0] + INSIDE_TOL && j >= c.lo[1] - INSIDE_TOL && j <= c.hi[1] + INSIDE_TOL
     }
@@ -446,12 +471,12 @@ impl<S: PointSource> SliceWork for ExactWork<'_, S> {
                 let mut lams = [0.0f64; BATCH];
                 let mut pts = [[0.0f64; 2]; BATCH];
                 let mut samples = [Sample::default(); BATCH];
-                let mut next = span.start;
-                while next < span.end {
+                let (mut cl, mut ci, mut cj) = ([0.0f64; BATCH], [0.0f64; BATCH], [0.0f64; BATCH]);
+                for x0 in span.clone().step_by(BATCH) {
+                    let x1 = (x0 + BATCH).min(span.end);
+                    self.cross_row(x0, yc, c.k, &mut cl[..x1 - x0], &mut ci, &mut cj);
                     let mut n = 0;
-                    while next < span.end && n < BATCH {
-                        let x = next;
-                        next += 1;
+                    for x in x0..x1 {
                         if drow[x] != 0 {
                             continue;
                         }
@@ -459,9 +484,9 @@ impl<S: PointSource> SliceWork for ExactWork<'_, S> {
                         if px[3] >= OPAQUE {
                             continue;
                         }
-                        let xc = x as f64 + 0.5;
-                        let Some((lam, i, j)) = self.cross(xc, yc, c.k) else { continue };
-                        if !Self::inside(&c, i, j) {
+                        let (lam, i, j) = (cl[x - x0], ci[x - x0], cj[x - x0]);
+                        // (a NaN λ: no crossing; a NaN coordinate fails the test too)
+                        if lam.is_nan() || !Self::inside(&c, i, j) {
                             continue;
                         }
                         match comp.iso {

@@ -257,7 +257,7 @@ impl<'a, S: PointSource> ExactWork<'a, S> {
             let at = |a: [f64; 3]| a[0] + x * a[1] + y * a[2];
             let dkx = at(dk);
             let l = (k - at(ok)) / dkx;
-            let none = dkx == 0.0 || (persp && !(l > 0.0));
+            let none = (dkx == 0.0) | (persp & !(l > 0.0));
             lam[q] = if none { f64::NAN } else { l };
             i[q] = at(oi) + l * at(di);
             j[q] = at(oj) + l * at(dj);

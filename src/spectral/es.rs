@@ -185,12 +185,97 @@ impl EsKernel {
     }
 }
 
+impl EsKernel {
+    /// [`weights`](Self::weights) of four points at once, the same operations lane by lane (so the
+    /// same bits): the first grid indices and the weights per point. None unless every `tau` is
+    /// well inside ±2³⁰ (then the scalar function is the one to call).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    #[inline]
+    pub unsafe fn weights4_avx(&self, tau: [f64; 4]) -> Option<([i64; 4], [[f32; LANES]; 4])> {
+        use std::arch::x86_64::*;
+        let u = _mm256_sub_pd(_mm256_loadu_pd(tau.as_ptr()), _mm256_set1_pd(self.w as f64 / 2.0));
+        // (false for NaN: the ordered comparisons)
+        let lim = (1u64 << 30) as f64;
+        let inside = _mm256_and_pd(
+            _mm256_cmp_pd(u, _mm256_set1_pd(-lim), _CMP_GT_OQ),
+            _mm256_cmp_pd(u, _mm256_set1_pd(lim), _CMP_LT_OQ),
+        );
+        if _mm256_movemask_pd(inside) != 0b1111 {
+            return None;
+        }
+        // q0 = ⌊u⌋ + 1, exactly what `first` computes for these u
+        let q0 = _mm256_add_pd(_mm256_floor_pd(u), _mm256_set1_pd(1.0));
+        let pos = _mm256_mul_pd(_mm256_sub_pd(q0, u), _mm256_set1_pd(TABLE_STEPS as f64));
+        // pos > 0: truncation is `as usize`
+        let n = _mm256_min_pd(
+            _mm256_round_pd(pos, _MM_FROUND_TO_ZERO | _MM_FROUND_NO_EXC),
+            _mm256_set1_pd((TABLE_STEPS - 1) as f64),
+        );
+        let fr = _mm256_cvtpd_ps(_mm256_sub_pd(pos, n));
+        let (mut qi, mut ni, mut frs) = ([0i32; 4], [0i32; 4], [0.0f32; 4]);
+        _mm_storeu_si128(qi.as_mut_ptr() as *mut __m128i, _mm256_cvttpd_epi32(q0));
+        _mm_storeu_si128(ni.as_mut_ptr() as *mut __m128i, _mm256_cvttpd_epi32(n));
+        _mm_storeu_ps(frs.as_mut_ptr(), fr);
+        let mut w = [[0.0f32; LANES]; 4];
+        for p in 0..4 {
+            let n = ni[p] as usize;
+            let (a, b) = (&self.table[n], &self.table[n + 1]);
+            let (a, b) = (_mm256_loadu_ps(a.as_ptr()), _mm256_loadu_ps(b.as_ptr()));
+            let v = _mm256_add_ps(a, _mm256_mul_ps(_mm256_sub_ps(b, a), _mm256_set1_ps(frs[p])));
+            _mm256_storeu_ps(w[p].as_mut_ptr(), v);
+        }
+        Some((qi.map(i64::from), w))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::spectral::{full_terms, naive};
     use crate::C64;
     use rand::{Rng, SeedableRng};
+
+    /// `weights4_avx` gives `weights`' bits: points at and near integers, both signs, ±0, tiny and
+    /// large offsets; None for points it does not answer (NaN, infinities, beyond ±2³⁰).
+    #[test]
+    fn four_points_at_once_give_the_bits_of_one() {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if !std::arch::is_x86_feature_detected!("avx") {
+                eprintln!("SKIPPED: this CPU has no AVX, so weights4_avx is never called");
+                return;
+            }
+            let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+            for w in 2..=LANES {
+                let k = EsKernel::new(w, 2.0).unwrap();
+                let mut taus: Vec<f64> = vec![0.0, -0.0, 1.0, -1.0, 0.5, -0.5, 3.0, 1e-300, -1e-300, 1e6 + 0.25, -7.75];
+                taus.extend(
+                    [1.0f64, 2.0, 5.0, 100.0]
+                        .iter()
+                        .flat_map(|&v| [v.next_up(), v.next_down(), -v.next_up(), -v.next_down()]),
+                );
+                for _ in 0..400 {
+                    taus.push(r.gen_range(-300.0..300.0));
+                    taus.push(r.gen_range(-3.0..3.0f64).round() + r.gen_range(-1e-12..1e-12));
+                }
+                for c in taus.chunks_exact(4) {
+                    let tau = [c[0], c[1], c[2], c[3]];
+                    // SAFETY: AVX is present (checked above)
+                    let (q, wt) = unsafe { k.weights4_avx(tau) }.expect("finite points inside ±2³⁰");
+                    for p in 0..4 {
+                        let (q1, w1) = k.weights(tau[p]);
+                        assert_eq!(q[p], q1, "w {w} tau {}", tau[p]);
+                        assert_eq!(wt[p].map(f32::to_bits), w1.map(f32::to_bits), "w {w} tau {}", tau[p]);
+                    }
+                }
+                for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY, 2e9, -2e9] {
+                    // SAFETY: as above
+                    assert!(unsafe { k.weights4_avx([0.5, bad, 1.0, 2.0]) }.is_none());
+                }
+            }
+        }
+    }
 
     #[test]
     fn gauss_legendre_integrates_polynomials_and_the_kernel_transform_is_consistent() {

@@ -398,10 +398,24 @@ impl PointPlan {
         for (pc, oc) in &mut chunks {
             // (plain loops, no closures: a closure would not inherit this function's AVX)
             let mut t = [Taps { q: [0; 2], w: [[0.0; LANES]; 2] }; 4];
+            // the four points' taps at once (the same bits as `taps`), or one by one
+            let tf = [0, 1, 2, 3].map(|a| pc[a][0] * self.rate[0]);
+            let ts = [0, 1, 2, 3].map(|a| pc[a][1] * self.rate[1]);
+            match (self.kernel[0].weights4_avx(tf), self.kernel[1].weights4_avx(ts)) {
+                (Some((qf, wf)), Some((qs, ws))) => {
+                    for a in 0..4 {
+                        t[a] = Taps { q: [qf[a], qs[a]], w: [wf[a], ws[a]] };
+                    }
+                }
+                _ => {
+                    for a in 0..4 {
+                        t[a] = self.taps(pc[a][0], pc[a][1]);
+                    }
+                }
+            }
             let mut b = [0usize; 4];
             let mut common = true;
             for a in 0..4 {
-                t[a] = self.taps(pc[a][0], pc[a][1]);
                 match self.window_base(&fields, row0, &t[a]) {
                     Some(base) => b[a] = base,
                     None => common = false,

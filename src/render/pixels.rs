@@ -15,7 +15,7 @@ use crate::plan::ISO_HISTORY;
 use crate::plan::{Rays, RenderPlan};
 use crate::render::composite::{Compositor, OPAQUE};
 use crate::render::coverage::Coverage;
-use crate::render::slicestage::SliceWork;
+use crate::render::slicestage::{SliceWork, WaveSlice};
 use crate::render::slicestore::SliceStore;
 use crate::spectral::points::{PointPlan, WindowBounds};
 use crate::spectral::slice2d::{SliceFields, SliceOut};
@@ -94,6 +94,15 @@ struct Crossing {
     k: f64,
     lo: [f64; 2],
     hi: [f64; 2],
+}
+
+/// One slice of a wave being composited: its crossing geometry, the image rows it may touch, its
+/// grid and the kept previous slices' (most recent first).
+struct SliceRows<'b, G> {
+    c: Crossing,
+    rows: Range<usize>,
+    grid: &'b G,
+    prev_c: Vec<(Crossing, &'b G)>,
 }
 
 /// Points of an iso hit's gradient stencil: the crossings at slices m−P … m+P−1 around a root
@@ -237,6 +246,221 @@ impl<'a, S: PointSource> ExactWork<'a, S> {
             return None;
         }
         Some((lam, o[perm[0]] + lam * d[perm[0]], o[perm[1]] + lam * d[perm[1]]))
+    }
+
+    /// One image row y (`row`: its accumulators; `drow`: its pixels finished before the group) of
+    /// one slice's compositing (see [`SliceWork::composite`]).
+    fn composite_row(&self, sl: &SliceRows<'_, S::Grid>, y: usize, row: &mut [f32], drow: &[u8]) {
+        let (c, grid, prev_c) = (&sl.c, sl.grid, &sl.prev_c);
+        let comp = self.comp;
+        let nch = comp.nch;
+        let grad = comp.need_gradient;
+        let persp = self.rays.perspective;
+        // skipping needs (in iso mode) the previous slice kept: the gradient stencil's history
+        let skip_bounds = self.plan.comp().space_skip && (comp.iso.is_none() || self.history() >= 1);
+        // perspective: each ray's step relative to the plan's (the flattest ray's)
+        let perm = self.plan.perm();
+        let k_step = self.plan.samples().n_k() as f64 / self.plan.samples().k_pad() as f64;
+        let step_plan = self.plan.comp().step_world;
+        let Some(span) = self.row_span(c, y) else { return };
+        let yc = y as f64 + 0.5;
+        let (mut tested, mut skipped) = (0u64, 0u64);
+        // The crossings to evaluate, gathered in groups of BATCH and evaluated together
+        // (`PointSource::sample_many`: the same values, with the sums of neighbouring
+        // points overlapped), then composited pixel by pixel in the same order.
+        let mut xs = [0usize; BATCH];
+        let mut lams = [0.0f64; BATCH];
+        let mut pts = [[0.0f64; 2]; BATCH];
+        let mut samples = [Sample::default(); BATCH];
+        let (mut cl, mut ci, mut cj) = ([0.0f64; BATCH], [0.0f64; BATCH], [0.0f64; BATCH]);
+        for x0 in span.clone().step_by(BATCH) {
+            let x1 = (x0 + BATCH).min(span.end);
+            self.cross_row(x0, yc, c.k, &mut cl[..x1 - x0], &mut ci, &mut cj);
+            let mut n = 0;
+            for x in x0..x1 {
+                if drow[x] != 0 {
+                    continue;
+                }
+                let px = &mut row[x * nch..(x + 1) * nch];
+                if px[3] >= OPAQUE {
+                    continue;
+                }
+                let (lam, i, j) = (cl[x - x0], ci[x - x0], cj[x - x0]);
+                // (a NaN λ: no crossing; a NaN coordinate fails the test too)
+                if lam.is_nan() || !Self::inside(c, i, j) {
+                    continue;
+                }
+                match comp.iso {
+                    Some(iso) => {
+                        let ci = comp.ch_iso;
+                        if px[ci + 1] != 0.0 {
+                            // a pending hit: one more stencil point
+                            let mut list = self.pending[y].lock().expect("pending lock");
+                            if let Some(q) = list.iter().position(|p| p.x == x) {
+                                let p = &mut list[q];
+                                p.g[p.n] = self.src.sample(grid, i, j, true).g;
+                                p.n += 1;
+                                if p.lo + p.n as i32 == ISO_HISTORY as i32 + 1 {
+                                    let p = list.swap_remove(q);
+                                    self.settle(px, &p);
+                                }
+                            }
+                            continue;
+                        }
+                        // Empty-space skipping: a crossing whose density bounds lie on the
+                        // previous crossing's side of the iso value cannot be a hit; it is
+                        // marked, not evaluated. (Bounds are decided per crossing, whatever
+                        // the coverage or the thread, so the output stays deterministic.)
+                        if skip_bounds {
+                            let prev = px[ci];
+                            let class = self.src.skip_class(grid, i, j);
+                            if class != NO_BOUNDS {
+                                tested += 1;
+                                if class == BELOW && !(prev >= iso) {
+                                    px[ci] = SKIPPED_BELOW;
+                                    skipped += 1;
+                                    continue;
+                                }
+                                if class == ABOVE && !(prev <= iso) {
+                                    px[ci] = SKIPPED_ABOVE;
+                                    skipped += 1;
+                                    continue;
+                                }
+                            }
+                        }
+                    }
+                    None => {
+                        // Empty-space skipping: a crossing whose density bounds lie where the
+                        // transfer function is transparent adds nothing (`dvr` returns at
+                        // a zero opacity), so it is not evaluated.
+                        if skip_bounds {
+                            let class = self.src.skip_class(grid, i, j);
+                            if class != NO_BOUNDS {
+                                tested += 1;
+                                if class == TRANSPARENT {
+                                    skipped += 1;
+                                    continue;
+                                }
+                            }
+                        }
+                    }
+                }
+                xs[n] = x;
+                lams[n] = lam;
+                pts[n] = [i, j];
+                n += 1;
+            }
+            // the density only in iso mode: the gradient is needed at a hit alone
+            self.src.sample_many(grid, &pts[..n], grad && comp.iso.is_none(), &mut samples[..n]);
+            for b in 0..n {
+                let (x, lam, [i, j], s) = (xs[b], lams[b], pts[b], samples[b]);
+                let px = &mut row[x * nch..(x + 1) * nch];
+                let xc = x as f64 + 0.5;
+                // ray length per unit λ (perspective) and the view direction
+                let (len, view) = if persp {
+                    let wd = self.rays.world_dir_at(xc, yc);
+                    let v = Vec3::new(wd[0] as f32, wd[1] as f32, wd[2] as f32);
+                    let l = (wd[0] * wd[0] + wd[1] * wd[1] + wd[2] * wd[2]).sqrt();
+                    (l, v / l as f32)
+                } else {
+                    (1.0, comp.view_dir)
+                };
+                match comp.iso {
+                    Some(iso) => {
+                        let ci = comp.ch_iso;
+                        let val = s.d + comp.mean;
+                        if px[ci].is_infinite() && comp.iso_crossing(px[ci], val, iso).is_some() {
+                            // the surface lies between a skipped crossing and this one: the
+                            // skipped crossing (the previous slice's, kept for the gradient
+                            // stencil) is evaluated as it would have been
+                            px[ci] = match prev_c.first() {
+                                Some((pc, pg)) => match self.cross(xc, yc, pc.k) {
+                                    Some((_, pi, pj)) if Self::inside(pc, pi, pj) => {
+                                        self.src.sample(pg, pi, pj, false).d + comp.mean
+                                    }
+                                    _ => f32::NAN,
+                                },
+                                None => f32::NAN,
+                            };
+                            debug_assert!(!px[ci].is_nan(), "a skipped crossing without its slice");
+                        }
+                        let Some(t) = comp.iso_crossing(px[ci], val, iso) else {
+                            px[ci] = val;
+                            continue;
+                        };
+                        let dir = self.rays.dir_at(xc, yc);
+                        let dk = dir[perm[2]];
+                        // λ per slice step along this ray
+                        let dlam = k_step / dk.abs();
+                        if !grad {
+                            let depth = ((lam - (1.0 - t as f64) * dlam) * len) as f32;
+                            comp.iso_shade(px, None, depth, view);
+                            continue;
+                        }
+                        // the previous crossings on this ray, most recent first, while inside
+                        let mut back: Vec<[f32; 3]> = Vec::with_capacity(ISO_HISTORY);
+                        for (pc, pg) in prev_c.iter() {
+                            let Some((_, pi, pj)) = self.cross(xc, yc, pc.k) else { break };
+                            if !Self::inside(pc, pi, pj) {
+                                break;
+                            }
+                            back.push(self.src.sample(pg, pi, pj, true).g);
+                        }
+                        // (the same taps and sums as the density's: the same bits as evaluating
+                        // all four fields at every crossing)
+                        let gc = self.src.sample(grid, i, j, true).g;
+                        // the root by the cubic Hermite interpolant (density and its derivative
+                        // along the ray, per slice step)
+                        let along = |g: &[f32; 3]| -> f64 {
+                            (g[0] as f64 * dir[perm[0]] + g[1] as f64 * dir[perm[1]] + g[2] as f64 * dir[perm[2]])
+                                * dlam
+                        };
+                        let root = match back.first() {
+                            Some(gp) => {
+                                hermite_root((px[ci] - iso) as f64, (val - iso) as f64, along(gp), along(&gc)) as f32
+                            }
+                            None => t,
+                        };
+                        let depth = ((lam - (1.0 - root as f64) * dlam) * len) as f32;
+                        let mut p = Pending {
+                            x,
+                            s: root,
+                            depth,
+                            view,
+                            g: [[0.0; 3]; STENCIL],
+                            lo: 1 - back.len() as i32,
+                            n: 0,
+                        };
+                        for g in back.iter().rev() {
+                            p.g[p.n] = *g;
+                            p.n += 1;
+                        }
+                        p.g[p.n] = gc;
+                        p.n += 1;
+                        if back.is_empty() {
+                            // no earlier crossing kept: the gradient here is all there is
+                            self.settle(px, &p);
+                        } else {
+                            px[ci + 1] = 1.0;
+                            self.pending[y].lock().expect("pending lock").push(p);
+                        }
+                    }
+                    None => {
+                        let val = s.d + comp.mean;
+                        let g = grad.then(|| comp.world_gradient(s.g));
+                        let ratio = persp.then(|| {
+                            let dk = self.rays.dir_at(xc, yc)[perm[2]];
+                            ((k_step / dk.abs()) * len / step_plan) as f32
+                        });
+                        comp.dvr(px, val, g, (lam * len) as f32, view, ratio);
+                    }
+                }
+            }
+        }
+        if tested > 0 {
+            self.tested.fetch_add(tested, Ordering::Relaxed);
+            self.skipped.fetch_add(skipped, Ordering::Relaxed);
+        }
     }
 
     /// [`cross`](Self::cross) for the pixels x0, x0 + 1, … of row position y, one per entry of
@@ -437,234 +661,39 @@ impl<S: PointSource> SliceWork for ExactWork<'_, S> {
         img: &mut [f32],
         done: &[u8],
     ) -> Range<usize> {
-        let c = self.crossing(m);
-        let rows = self.row_bounds(&c);
-        if rows.is_empty() {
-            return rows;
-        }
-        let comp = self.comp;
-        let nch = comp.nch;
+        self.composite_wave(&[(m, buf, prev.to_vec())], img, done)
+    }
+
+    /// The wave's slices row by row: each image row takes every slice of the wave in order before
+    /// the next row, so each pixel sees the same operations in the same order as slice by slice
+    /// (rows are independent), while the accumulators are swept once per wave, not once per slice.
+    fn composite_wave(&self, wave: &[WaveSlice<'_, Self::Buf>], img: &mut [f32], done: &[u8]) -> Range<usize> {
+        let slices: Vec<SliceRows<'_, S::Grid>> = wave
+            .iter()
+            .filter_map(|(m, buf, prev)| {
+                let c = self.crossing(*m);
+                let rows = self.row_bounds(&c);
+                let prev_c = prev.iter().map(|(pm, pb)| (self.crossing(*pm), &pb.grid)).collect();
+                (!rows.is_empty()).then_some(SliceRows { c, rows, grid: &buf.grid, prev_c })
+            })
+            .collect();
+        let (Some(r0), Some(r1)) = (slices.iter().map(|s| s.rows.start).min(), slices.iter().map(|s| s.rows.end).max())
+        else {
+            return 0..0;
+        };
+        let nch = self.comp.nch;
         let w = self.rays.width;
-        let prev_c: Vec<(Crossing, &S::Grid)> = prev.iter().map(|(pm, pb)| (self.crossing(*pm), &pb.grid)).collect();
-        let grad = comp.need_gradient;
-        let persp = self.rays.perspective;
-        // skipping needs (in iso mode) the previous slice kept: the gradient stencil's history
-        let skip_bounds = self.plan.comp().space_skip && (comp.iso.is_none() || self.history() >= 1);
-        // perspective: each ray's step relative to the plan's (the flattest ray's)
-        let perm = self.plan.perm();
-        let k_step = self.plan.samples().n_k() as f64 / self.plan.samples().k_pad() as f64;
-        let step_plan = self.plan.comp().step_world;
-        let (r0, r1) = (rows.start, rows.end);
         img[r0 * w * nch..r1 * w * nch]
             .par_chunks_mut(w * nch)
             .zip(done[r0 * w..r1 * w].par_chunks(w))
             .enumerate()
             .for_each(|(dy, (row, drow))| {
                 let y = r0 + dy;
-                let Some(span) = self.row_span(&c, y) else { return };
-                let yc = y as f64 + 0.5;
-                let (mut tested, mut skipped) = (0u64, 0u64);
-                // The crossings to evaluate, gathered in groups of BATCH and evaluated together
-                // (`PointSource::sample_many`: the same values, with the sums of neighbouring
-                // points overlapped), then composited pixel by pixel in the same order.
-                let mut xs = [0usize; BATCH];
-                let mut lams = [0.0f64; BATCH];
-                let mut pts = [[0.0f64; 2]; BATCH];
-                let mut samples = [Sample::default(); BATCH];
-                let (mut cl, mut ci, mut cj) = ([0.0f64; BATCH], [0.0f64; BATCH], [0.0f64; BATCH]);
-                for x0 in span.clone().step_by(BATCH) {
-                    let x1 = (x0 + BATCH).min(span.end);
-                    self.cross_row(x0, yc, c.k, &mut cl[..x1 - x0], &mut ci, &mut cj);
-                    let mut n = 0;
-                    for x in x0..x1 {
-                        if drow[x] != 0 {
-                            continue;
-                        }
-                        let px = &mut row[x * nch..(x + 1) * nch];
-                        if px[3] >= OPAQUE {
-                            continue;
-                        }
-                        let (lam, i, j) = (cl[x - x0], ci[x - x0], cj[x - x0]);
-                        // (a NaN λ: no crossing; a NaN coordinate fails the test too)
-                        if lam.is_nan() || !Self::inside(&c, i, j) {
-                            continue;
-                        }
-                        match comp.iso {
-                            Some(iso) => {
-                                let ci = comp.ch_iso;
-                                if px[ci + 1] != 0.0 {
-                                    // a pending hit: one more stencil point
-                                    let mut list = self.pending[y].lock().expect("pending lock");
-                                    if let Some(q) = list.iter().position(|p| p.x == x) {
-                                        let p = &mut list[q];
-                                        p.g[p.n] = self.src.sample(&buf.grid, i, j, true).g;
-                                        p.n += 1;
-                                        if p.lo + p.n as i32 == ISO_HISTORY as i32 + 1 {
-                                            let p = list.swap_remove(q);
-                                            self.settle(px, &p);
-                                        }
-                                    }
-                                    continue;
-                                }
-                                // Empty-space skipping: a crossing whose density bounds lie on the
-                                // previous crossing's side of the iso value cannot be a hit; it is
-                                // marked, not evaluated. (Bounds are decided per crossing, whatever
-                                // the coverage or the thread, so the output stays deterministic.)
-                                if skip_bounds {
-                                    let prev = px[ci];
-                                    let class = self.src.skip_class(&buf.grid, i, j);
-                                    if class != NO_BOUNDS {
-                                        tested += 1;
-                                        if class == BELOW && !(prev >= iso) {
-                                            px[ci] = SKIPPED_BELOW;
-                                            skipped += 1;
-                                            continue;
-                                        }
-                                        if class == ABOVE && !(prev <= iso) {
-                                            px[ci] = SKIPPED_ABOVE;
-                                            skipped += 1;
-                                            continue;
-                                        }
-                                    }
-                                }
-                            }
-                            None => {
-                                // Empty-space skipping: a crossing whose density bounds lie where the
-                                // transfer function is transparent adds nothing (`dvr` returns at
-                                // a zero opacity), so it is not evaluated.
-                                if skip_bounds {
-                                    let class = self.src.skip_class(&buf.grid, i, j);
-                                    if class != NO_BOUNDS {
-                                        tested += 1;
-                                        if class == TRANSPARENT {
-                                            skipped += 1;
-                                            continue;
-                                        }
-                                    }
-                                }
-                            }
-                        }
-                        xs[n] = x;
-                        lams[n] = lam;
-                        pts[n] = [i, j];
-                        n += 1;
-                    }
-                    // the density only in iso mode: the gradient is needed at a hit alone
-                    self.src.sample_many(&buf.grid, &pts[..n], grad && comp.iso.is_none(), &mut samples[..n]);
-                    for b in 0..n {
-                        let (x, lam, [i, j], s) = (xs[b], lams[b], pts[b], samples[b]);
-                        let px = &mut row[x * nch..(x + 1) * nch];
-                        let xc = x as f64 + 0.5;
-                        // ray length per unit λ (perspective) and the view direction
-                        let (len, view) = if persp {
-                            let wd = self.rays.world_dir_at(xc, yc);
-                            let v = Vec3::new(wd[0] as f32, wd[1] as f32, wd[2] as f32);
-                            let l = (wd[0] * wd[0] + wd[1] * wd[1] + wd[2] * wd[2]).sqrt();
-                            (l, v / l as f32)
-                        } else {
-                            (1.0, comp.view_dir)
-                        };
-                        match comp.iso {
-                            Some(iso) => {
-                                let ci = comp.ch_iso;
-                                let val = s.d + comp.mean;
-                                if px[ci].is_infinite() && comp.iso_crossing(px[ci], val, iso).is_some() {
-                                    // the surface lies between a skipped crossing and this one: the
-                                    // skipped crossing (the previous slice's, kept for the gradient
-                                    // stencil) is evaluated as it would have been
-                                    px[ci] = match prev_c.first() {
-                                        Some((pc, pg)) => match self.cross(xc, yc, pc.k) {
-                                            Some((_, pi, pj)) if Self::inside(pc, pi, pj) => {
-                                                self.src.sample(pg, pi, pj, false).d + comp.mean
-                                            }
-                                            _ => f32::NAN,
-                                        },
-                                        None => f32::NAN,
-                                    };
-                                    debug_assert!(!px[ci].is_nan(), "a skipped crossing without its slice");
-                                }
-                                let Some(t) = comp.iso_crossing(px[ci], val, iso) else {
-                                    px[ci] = val;
-                                    continue;
-                                };
-                                let dir = self.rays.dir_at(xc, yc);
-                                let dk = dir[perm[2]];
-                                // λ per slice step along this ray
-                                let dlam = k_step / dk.abs();
-                                if !grad {
-                                    let depth = ((lam - (1.0 - t as f64) * dlam) * len) as f32;
-                                    comp.iso_shade(px, None, depth, view);
-                                    continue;
-                                }
-                                // the previous crossings on this ray, most recent first, while inside
-                                let mut back: Vec<[f32; 3]> = Vec::with_capacity(ISO_HISTORY);
-                                for (pc, pg) in &prev_c {
-                                    let Some((_, pi, pj)) = self.cross(xc, yc, pc.k) else { break };
-                                    if !Self::inside(pc, pi, pj) {
-                                        break;
-                                    }
-                                    back.push(self.src.sample(pg, pi, pj, true).g);
-                                }
-                                // (the same taps and sums as the density's: the same bits as evaluating
-                                // all four fields at every crossing)
-                                let gc = self.src.sample(&buf.grid, i, j, true).g;
-                                // the root by the cubic Hermite interpolant (density and its derivative
-                                // along the ray, per slice step)
-                                let along = |g: &[f32; 3]| -> f64 {
-                                    (g[0] as f64 * dir[perm[0]]
-                                        + g[1] as f64 * dir[perm[1]]
-                                        + g[2] as f64 * dir[perm[2]])
-                                        * dlam
-                                };
-                                let root = match back.first() {
-                                    Some(gp) => {
-                                        hermite_root((px[ci] - iso) as f64, (val - iso) as f64, along(gp), along(&gc))
-                                            as f32
-                                    }
-                                    None => t,
-                                };
-                                let depth = ((lam - (1.0 - root as f64) * dlam) * len) as f32;
-                                let mut p = Pending {
-                                    x,
-                                    s: root,
-                                    depth,
-                                    view,
-                                    g: [[0.0; 3]; STENCIL],
-                                    lo: 1 - back.len() as i32,
-                                    n: 0,
-                                };
-                                for g in back.iter().rev() {
-                                    p.g[p.n] = *g;
-                                    p.n += 1;
-                                }
-                                p.g[p.n] = gc;
-                                p.n += 1;
-                                if back.is_empty() {
-                                    // no earlier crossing kept: the gradient here is all there is
-                                    self.settle(px, &p);
-                                } else {
-                                    px[ci + 1] = 1.0;
-                                    self.pending[y].lock().expect("pending lock").push(p);
-                                }
-                            }
-                            None => {
-                                let val = s.d + comp.mean;
-                                let g = grad.then(|| comp.world_gradient(s.g));
-                                let ratio = persp.then(|| {
-                                    let dk = self.rays.dir_at(xc, yc)[perm[2]];
-                                    ((k_step / dk.abs()) * len / step_plan) as f32
-                                });
-                                comp.dvr(px, val, g, (lam * len) as f32, view, ratio);
-                            }
-                        }
-                    }
-                }
-                if tested > 0 {
-                    self.tested.fetch_add(tested, Ordering::Relaxed);
-                    self.skipped.fetch_add(skipped, Ordering::Relaxed);
+                for sl in slices.iter().filter(|s| s.rows.contains(&y)) {
+                    self.composite_row(sl, y, row, drow);
                 }
             });
-        rows
+        r0..r1
     }
 }
 

@@ -21,6 +21,10 @@ use rayon::prelude::*;
 use std::ops::Range;
 use std::time::Instant;
 
+/// One slice of a wave to composite: its index m, its evaluated buffer and the consecutive
+/// previous slices' (m, buffer), most recent first.
+pub type WaveSlice<'a, B> = (usize, &'a B, Vec<(usize, &'a B)>);
+
 /// One slice's evaluation and compositing.
 pub trait SliceWork: Sync {
     /// What an evaluated slice holds (reused across slices).
@@ -46,6 +50,22 @@ pub trait SliceWork: Sync {
         img: &mut [f32],
         done: &[u8],
     ) -> Range<usize>;
+    /// Composites a wave's evaluated slices, in traversal order, each with its previous slices as
+    /// [`composite`](Self::composite) takes them: the same result as compositing them one after
+    /// the other (which is what this default does). Returns the rows of `img` touched.
+    fn composite_wave(&self, wave: &[WaveSlice<'_, Self::Buf>], img: &mut [f32], done: &[u8]) -> Range<usize> {
+        let mut touched: Option<Range<usize>> = None;
+        for (m, buf, prev) in wave {
+            let rows = self.composite(*m, buf, prev, img, done);
+            if !rows.is_empty() {
+                touched = Some(match touched {
+                    None => rows,
+                    Some(t) => t.start.min(rows.start)..t.end.max(rows.end),
+                });
+            }
+        }
+        touched.unwrap_or(0..0)
+    }
     /// After the last slice: completes what composite left pending in the accumulators.
     fn finish(&self, _acc: &mut [f32]) {}
 }
@@ -105,33 +125,39 @@ pub fn run<W: SliceWork>(
                 .collect();
             let used: Vec<usize> = slots.iter().map(|(s, _)| *s).collect();
             drop(slots);
+            // the wave's slices to composite, each with its consecutive previous slices
+            let mut todo: Vec<(usize, usize, Vec<(usize, usize)>)> = Vec::with_capacity(ms.len());
             for ((&m, r), slot) in ms.iter().zip(results).zip(used) {
                 if !r? {
                     report.slices_skipped += 1;
                     prev.clear();
                     continue;
                 }
-                // the consecutive previous slices only
-                let mut pv: Vec<(usize, &W::Buf)> = Vec::with_capacity(prev.len());
+                let mut pv: Vec<(usize, usize)> = Vec::with_capacity(prev.len());
                 let mut want = m;
                 for &(pm, s) in &prev {
                     if pm.abs_diff(want) != 1 {
                         break;
                     }
-                    pv.push((pm, &bufs[s]));
+                    pv.push((pm, s));
                     want = pm;
                 }
-                let rows = work.composite(m, &bufs[slot], &pv, &mut acc, &cov.done);
-                if !rows.is_empty() {
-                    touched = Some(match touched {
-                        None => rows,
-                        Some(t) => t.start.min(rows.start)..t.end.max(rows.end),
-                    });
-                }
+                todo.push((m, slot, pv));
                 report.slices_composited += 1;
                 // the new slot is fresh (not a kept one), so `prev` holds distinct slots
                 prev.insert(0, (m, slot));
                 prev.truncate(keep);
+            }
+            let wave_bufs: Vec<WaveSlice<'_, W::Buf>> = todo
+                .iter()
+                .map(|(m, slot, pv)| (*m, &bufs[*slot], pv.iter().map(|&(pm, s)| (pm, &bufs[s])).collect()))
+                .collect();
+            let rows = work.composite_wave(&wave_bufs, &mut acc, &cov.done);
+            if !rows.is_empty() {
+                touched = Some(match touched {
+                    None => rows,
+                    Some(t) => t.start.min(rows.start)..t.end.max(rows.end),
+                });
             }
             pb.inc(wave.len() as u64);
         }

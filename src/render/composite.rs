@@ -167,6 +167,7 @@ impl Compositor {
         Vec3::from_array(g)
     }
 
+    #[inline(always)]
     fn normal_of(&self, g: Vec3) -> Option<Vec3> {
         let l = g.length();
         if l > self.grad_floor && l.is_finite() {
@@ -176,6 +177,9 @@ impl Compositor {
         }
     }
 
+    // (inline: a call returns the colour through memory, and the blend's wider load of it then
+    // waits for the store to retire)
+    #[inline(always)]
     fn shade(&self, rgb: [f32; 3], grad: Option<Vec3>, view: Vec3) -> [f32; 3] {
         match (&self.shading, grad.and_then(|g| self.normal_of(g))) {
             (Some(s), Some(n)) => s.shade(rgb, n.to_array(), view.to_array()),

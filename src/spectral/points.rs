@@ -422,8 +422,9 @@ impl PointPlan {
                 }
             }
             if !common {
+                // (the taps are computed: one point at a time from them)
                 for a in 0..4 {
-                    oc[a] = self.eval_avx(fields, row0, pc[a][0], pc[a][1]);
+                    oc[a] = self.eval_avx_taps(fields, row0, &t[a]);
                 }
                 continue;
             }
@@ -470,28 +471,31 @@ impl PointPlan {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx")]
     unsafe fn eval_avx<const N: usize>(&self, fields: [&[f32]; N], row0: usize, tf: f64, ts: f64) -> [f32; N] {
-        let t = self.taps(tf, ts);
-        let (mf, ms) = (self.m[0], self.m[1]);
+        self.eval_avx_taps(fields, row0, &self.taps(tf, ts))
+    }
+
+    /// [`eval_avx`](Self::eval_avx) with the point's taps given.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    #[inline]
+    unsafe fn eval_avx_taps<const N: usize>(&self, fields: [&[f32]; N], row0: usize, t: &Taps) -> [f32; N] {
+        let mf = self.m[0];
         let w = self.spec.width;
         // the common case: no wrap on either axis, the rows in place one after the other
-        if t.q[0] >= 0 && t.q[0] as usize + LANES <= mf && t.q[1] >= row0 as i64 && t.q[1] as usize + w <= ms {
-            let base = (t.q[1] as usize - row0) * mf + t.q[0] as usize;
-            let last = base + (w - 1) * mf + LANES;
-            if fields.iter().all(|f| last <= f.len()) {
-                let mut out = [0.0f32; N];
-                for (o, f) in out.iter_mut().zip(fields) {
-                    *o = if w == LANES {
-                        // SAFETY: every row's LANES values end at or before `last` ≤ f.len()
-                        combine_avx::<LANES>(|b| f.as_ptr().add(base + b * mf), &t.w)
-                    } else {
-                        // SAFETY: as above
-                        combine_avx_w(|b| f.as_ptr().add(base + b * mf), w, &t.w)
-                    };
-                }
-                return out;
+        if let Some(base) = self.window_base(&fields, row0, t) {
+            let mut out = [0.0f32; N];
+            for (o, f) in out.iter_mut().zip(fields) {
+                *o = if w == LANES {
+                    // SAFETY: every row's LANES values end at or before the window's last ≤ f.len()
+                    combine_avx::<LANES>(|b| f.as_ptr().add(base + b * mf), &t.w)
+                } else {
+                    // SAFETY: as above
+                    combine_avx_w(|b| f.as_ptr().add(base + b * mf), w, &t.w)
+                };
             }
+            return out;
         }
-        self.eval_avx_wrapped(fields, row0, &t)
+        self.eval_avx_wrapped(fields, row0, t)
     }
 
     /// [`eval_avx`](Self::eval_avx) for the taps that wrap (points near a face of the volume) or

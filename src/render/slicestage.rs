@@ -4,7 +4,8 @@
 //!
 //! Slices go in fixed groups of [`GROUP`](crate::plan::GROUP) consecutive slices. Within a group,
 //! up to `in_flight` slices are evaluated at once (the expensive, independent part), then
-//! composited in order straight into the accumulators, each pixel front to back until it is
+//! composited in order straight into the accumulators (a [`SliceWork`] may composite the slices
+//! evaluated together in one pass, [`SliceWork::composite_wave`]), each pixel front to back until it is
 //! finished (DVR: opaque; iso: hit). Which pixels a slice evaluates is decided from the coverage at
 //! the start of its group only, and evaluating a pixel that is not needed never changes a value
 //! (the compositor skips finished pixels itself), so every pixel sees the same operations in the

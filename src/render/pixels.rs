@@ -272,10 +272,11 @@ impl<'a, S: PointSource> ExactWork<'a, S> {
         let mut lams = [0.0f64; BATCH];
         let mut pts = [[0.0f64; 2]; BATCH];
         let mut samples = [Sample::default(); BATCH];
-        let (mut cl, mut ci, mut cj) = ([0.0f64; BATCH], [0.0f64; BATCH], [0.0f64; BATCH]);
+        // λ, i and j of the chunk's pixels (`cross_row`)
+        let (mut ray_lam, mut ray_i, mut ray_j) = ([0.0f64; BATCH], [0.0f64; BATCH], [0.0f64; BATCH]);
         for x0 in span.clone().step_by(BATCH) {
             let x1 = (x0 + BATCH).min(span.end);
-            self.cross_row(x0, yc, c.k, &mut cl[..x1 - x0], &mut ci, &mut cj);
+            self.cross_row(x0, yc, c.k, &mut ray_lam[..x1 - x0], &mut ray_i, &mut ray_j);
             let mut n = 0;
             for x in x0..x1 {
                 if drow[x] != 0 {
@@ -285,7 +286,7 @@ impl<'a, S: PointSource> ExactWork<'a, S> {
                 if px[3] >= OPAQUE {
                     continue;
                 }
-                let (lam, i, j) = (cl[x - x0], ci[x - x0], cj[x - x0]);
+                let (lam, i, j) = (ray_lam[x - x0], ray_i[x - x0], ray_j[x - x0]);
                 // (a NaN λ: no crossing; a NaN coordinate fails the test too)
                 if lam.is_nan() || !Self::inside(c, i, j) {
                     continue;

@@ -57,18 +57,23 @@ pub trait SliceWork: Sync {
     fn composite_wave(&self, wave: &[WaveSlice<'_, Self::Buf>], img: &mut [f32], done: &[u8]) -> Range<usize> {
         let mut touched: Option<Range<usize>> = None;
         for (m, buf, prev) in wave {
-            let rows = self.composite(*m, buf, prev, img, done);
-            if !rows.is_empty() {
-                touched = Some(match touched {
-                    None => rows,
-                    Some(t) => t.start.min(rows.start)..t.end.max(rows.end),
-                });
-            }
+            touched = widen(touched, self.composite(*m, buf, prev, img, done));
         }
         touched.unwrap_or(0..0)
     }
     /// After the last slice: completes what composite left pending in the accumulators.
     fn finish(&self, _acc: &mut [f32]) {}
+}
+
+/// The smallest range holding `touched` and `rows` (an empty `rows` adds nothing).
+fn widen(touched: Option<Range<usize>>, rows: Range<usize>) -> Option<Range<usize>> {
+    if rows.is_empty() {
+        return touched;
+    }
+    Some(match touched {
+        None => rows,
+        Some(t) => t.start.min(rows.start)..t.end.max(rows.end),
+    })
 }
 
 /// Runs the slice stage: every slice of the plan, front to back, in fixed groups.
@@ -154,12 +159,7 @@ pub fn run<W: SliceWork>(
                 .map(|(m, slot, pv)| (*m, &bufs[*slot], pv.iter().map(|&(pm, s)| (pm, &bufs[s])).collect()))
                 .collect();
             let rows = work.composite_wave(&wave_bufs, &mut acc, &cov.done);
-            if !rows.is_empty() {
-                touched = Some(match touched {
-                    None => rows,
-                    Some(t) => t.start.min(rows.start)..t.end.max(rows.end),
-                });
-            }
+            touched = widen(touched, rows);
             pb.inc(wave.len() as u64);
         }
         // the group's end: the coverage follows the accumulators

@@ -272,21 +272,24 @@ impl<'a, S: PointSource> ExactWork<'a, S> {
         let mut lams = [0.0f64; BATCH];
         let mut pts = [[0.0f64; 2]; BATCH];
         let mut samples = [Sample::default(); BATCH];
-        // λ, i and j of the chunk's pixels (`cross_row`)
+        // the chunk's unfinished pixels, and their λ, i and j (`cross_row`)
+        let mut open = [0u32; BATCH];
         let (mut ray_lam, mut ray_i, mut ray_j) = ([0.0f64; BATCH], [0.0f64; BATCH], [0.0f64; BATCH]);
         for x0 in span.clone().step_by(BATCH) {
             let x1 = (x0 + BATCH).min(span.end);
-            self.cross_row(x0, yc, c.k, &mut ray_lam[..x1 - x0], &mut ray_i, &mut ray_j);
-            let mut n = 0;
+            // (without branches: finished pixels lie in holes of every size)
+            let mut n_open = 0;
             for x in x0..x1 {
-                if drow[x] != 0 {
-                    continue;
-                }
+                open[n_open] = x as u32;
+                n_open += usize::from(drow[x] == 0 && !(row[x * nch + 3] >= OPAQUE));
+            }
+            let open = &open[..n_open];
+            self.cross_row(open, yc, c.k, &mut ray_lam[..n_open], &mut ray_i, &mut ray_j);
+            let mut n = 0;
+            for (q, &x) in open.iter().enumerate() {
+                let x = x as usize;
                 let px = &mut row[x * nch..(x + 1) * nch];
-                if px[3] >= OPAQUE {
-                    continue;
-                }
-                let (lam, i, j) = (ray_lam[x - x0], ray_i[x - x0], ray_j[x - x0]);
+                let (lam, i, j) = (ray_lam[q], ray_i[q], ray_j[q]);
                 // (a NaN λ: no crossing; a NaN coordinate fails the test too)
                 if lam.is_nan() || !Self::inside(c, i, j) {
                     continue;
@@ -464,10 +467,10 @@ impl<'a, S: PointSource> ExactWork<'a, S> {
         }
     }
 
-    /// [`cross`](Self::cross) for the pixels x0, x0 + 1, … of row position y, one per entry of
-    /// `lam`, `i`, `j` (of one length): the same operations in the same order (so the same bits),
-    /// in a loop without branches that the compiler vectorises; λ is NaN where `cross` answers None.
-    fn cross_row(&self, x0: usize, y: f64, k: f64, lam: &mut [f64], i: &mut [f64], j: &mut [f64]) {
+    /// [`cross`](Self::cross) for the pixels `xs` of row position y, one per entry of `lam`, `i`,
+    /// `j` (as long as `xs`): the same operations in the same order (so the same bits), in a loop
+    /// without branches that the compiler vectorises; λ is NaN where `cross` answers None.
+    fn cross_row(&self, xs: &[u32], y: f64, k: f64, lam: &mut [f64], i: &mut [f64], j: &mut [f64]) {
         let perm = self.plan.perm();
         let (o, d) = (&self.rays.origin, &self.rays.dir);
         // the affine coefficients of each stored axis (see `plan::image::at`)
@@ -475,10 +478,10 @@ impl<'a, S: PointSource> ExactWork<'a, S> {
         let (oi, oj, ok) = (co(o, 0), co(o, 1), co(o, 2));
         let (di, dj, dk) = (co(d, 0), co(d, 1), co(d, 2));
         let persp = self.rays.perspective;
-        let n = lam.len();
-        let (i, j) = (&mut i[..n], &mut j[..n]);
+        let n = xs.len();
+        let (lam, i, j) = (&mut lam[..n], &mut i[..n], &mut j[..n]);
         for q in 0..n {
-            let x = (x0 + q) as f64 + 0.5;
+            let x = xs[q] as f64 + 0.5;
             let at = |a: [f64; 3]| a[0] + x * a[1] + y * a[2];
             let dkx = at(dk);
             let l = (k - at(ok)) / dkx;

@@ -183,6 +183,8 @@ pub struct ExactWork<'a, S: PointSource> {
     /// decide only whether a slice's bounds are worth computing; never what a pixel gets).
     tested: AtomicU64,
     skipped: AtomicU64,
+    /// The CPU has AVX: [`cross_row`](ExactWork::cross_row) runs four pixels per instruction.
+    avx: bool,
 }
 
 /// Skipping is tried on a slice while at least this fraction of the tested crossings was skipped
@@ -202,7 +204,12 @@ impl<'a, S: PointSource> ExactWork<'a, S> {
     pub fn new(plan: &'a RenderPlan, src: &'a S, comp: &'a Compositor) -> Option<ExactWork<'a, S>> {
         let rays = plan.rays()?;
         let pending = (0..rays.height).map(|_| Mutex::new(Vec::new())).collect();
-        Some(ExactWork { plan, rays, src, comp, pending, tested: AtomicU64::new(0), skipped: AtomicU64::new(0) })
+        #[cfg(target_arch = "x86_64")]
+        let avx = std::arch::is_x86_feature_detected!("avx");
+        #[cfg(not(target_arch = "x86_64"))]
+        let avx = false;
+        let (tested, skipped) = (AtomicU64::new(0), AtomicU64::new(0));
+        Some(ExactWork { plan, rays, src, comp, pending, tested, skipped, avx })
     }
 
     /// Crossings tested by their density bounds so far, and those skipped.
@@ -471,6 +478,24 @@ impl<'a, S: PointSource> ExactWork<'a, S> {
     /// `j` (as long as `xs`): the same operations in the same order (so the same bits), in a loop
     /// without branches that the compiler vectorises; λ is NaN where `cross` answers None.
     fn cross_row(&self, xs: &[u32], y: f64, k: f64, lam: &mut [f64], i: &mut [f64], j: &mut [f64]) {
+        #[cfg(target_arch = "x86_64")]
+        if self.avx {
+            // SAFETY: the CPU has AVX
+            return unsafe { self.cross_row_avx(xs, y, k, lam, i, j) };
+        }
+        self.cross_row_body(xs, y, k, lam, i, j)
+    }
+
+    /// [`cross_row`](Self::cross_row) compiled for AVX: the same operations (AVX without FMA
+    /// rounds every one as SSE2 does), four lanes wide.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn cross_row_avx(&self, xs: &[u32], y: f64, k: f64, lam: &mut [f64], i: &mut [f64], j: &mut [f64]) {
+        self.cross_row_body(xs, y, k, lam, i, j)
+    }
+
+    #[inline(always)]
+    fn cross_row_body(&self, xs: &[u32], y: f64, k: f64, lam: &mut [f64], i: &mut [f64], j: &mut [f64]) {
         let perm = self.plan.perm();
         let (o, d) = (&self.rays.origin, &self.rays.dir);
         // the affine coefficients of each stored axis (see `plan::image::at`)

@@ -28,7 +28,8 @@ pub struct EsKernel {
     w: usize,
     beta: f64,
     /// (TABLE_STEPS + 1) rows of LANES weights: row n holds φ(w/2 − n/TABLE_STEPS − l), l < w.
-    table: Vec<[f32; LANES]>,
+    /// (A fixed length, so that an index clamped below TABLE_STEPS needs no bounds check.)
+    table: Box<[[f32; LANES]; TABLE_STEPS + 1]>,
 }
 
 /// Gauss–Legendre nodes and weights on [−1, 1] (Newton on the Legendre recurrence).
@@ -67,8 +68,8 @@ impl EsKernel {
             return Err(Error::invalid("<ES kernel>", format!("oversampling {sigma} must be ≥ 1.25")));
         }
         let beta = 0.97 * std::f64::consts::PI * w as f64 * (1.0 - 0.5 / sigma);
-        let mut k = EsKernel { w, beta, table: Vec::new() };
-        k.table = (0..=TABLE_STEPS)
+        let mut k = EsKernel { w, beta, table: Box::new([[0.0; LANES]; TABLE_STEPS + 1]) };
+        let rows: Vec<[f32; LANES]> = (0..=TABLE_STEPS)
             .map(|n| {
                 let f = n as f64 / TABLE_STEPS as f64;
                 let mut row = [0.0f32; LANES];
@@ -78,6 +79,7 @@ impl EsKernel {
                 row
             })
             .collect();
+        k.table.copy_from_slice(&rows);
         Ok(k)
     }
 
@@ -219,7 +221,8 @@ impl EsKernel {
         _mm_storeu_ps(frs.as_mut_ptr(), fr);
         let mut w = [[0.0f32; LANES]; 4];
         for p in 0..4 {
-            let n = ni[p] as usize;
+            // (n ≤ TABLE_STEPS − 1 already: the clamp only tells the compiler)
+            let n = (ni[p] as usize).min(TABLE_STEPS - 1);
             let (a, b) = (&self.table[n], &self.table[n + 1]);
             let (a, b) = (_mm256_loadu_ps(a.as_ptr()), _mm256_loadu_ps(b.as_ptr()));
             let v = _mm256_add_ps(a, _mm256_mul_ps(_mm256_sub_ps(b, a), _mm256_set1_ps(frs[p])));

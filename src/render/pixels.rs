@@ -367,14 +367,17 @@ impl<'a, S: PointSource> ExactWork<'a, S> {
                 let (x, lam, [i, j], s) = (xs[b], lams[b], pts[b], samples[b]);
                 let px = &mut row[x * nch..(x + 1) * nch];
                 let xc = x as f64 + 0.5;
-                // ray length per unit λ (perspective) and the view direction
-                let (len, view) = if persp {
-                    let wd = self.rays.world_dir_at(xc, yc);
-                    let v = Vec3::new(wd[0] as f32, wd[1] as f32, wd[2] as f32);
-                    let l = (wd[0] * wd[0] + wd[1] * wd[1] + wd[2] * wd[2]).sqrt();
-                    (l, v / l as f32)
-                } else {
-                    (1.0, comp.view_dir)
+                // ray length per unit λ (perspective) and the view direction (asked for only
+                // where a sample is composited: most iso crossings are not hits)
+                let len_view = || {
+                    if persp {
+                        let wd = self.rays.world_dir_at(xc, yc);
+                        let v = Vec3::new(wd[0] as f32, wd[1] as f32, wd[2] as f32);
+                        let l = (wd[0] * wd[0] + wd[1] * wd[1] + wd[2] * wd[2]).sqrt();
+                        (l, v / l as f32)
+                    } else {
+                        (1.0, comp.view_dir)
+                    }
                 };
                 match comp.iso {
                     Some(iso) => {
@@ -399,6 +402,7 @@ impl<'a, S: PointSource> ExactWork<'a, S> {
                             px[ci] = val;
                             continue;
                         };
+                        let (len, view) = len_view();
                         let dir = self.rays.dir_at(xc, yc);
                         let dk = dir[perm[2]];
                         // λ per slice step along this ray
@@ -457,6 +461,7 @@ impl<'a, S: PointSource> ExactWork<'a, S> {
                         }
                     }
                     None => {
+                        let (len, view) = len_view();
                         let val = s.d + comp.mean;
                         let g = grad.then(|| comp.world_gradient(s.g));
                         let ratio = persp.then(|| {

@@ -170,6 +170,67 @@ fn hermite_root(v0: f64, v1: f64, d0: f64, d1: f64) -> f64 {
     0.5 * (a + b)
 }
 
+/// The ray parameter λ and the crossing (i, j) of pixel position (x, y) of `rays` with the plane at
+/// k, for the stored axes `perm` (None behind a perspective eye or on a ray parallel to the slices).
+#[inline]
+fn cross(rays: &Rays, perm: [usize; 3], x: f64, y: f64, k: f64) -> Option<(f64, f64, f64)> {
+    let o = rays.origin_at(x, y);
+    let d = rays.dir_at(x, y);
+    let dk = d[perm[2]];
+    if dk == 0.0 {
+        return None;
+    }
+    let lam = (k - o[perm[2]]) / dk;
+    if rays.perspective && !(lam > 0.0) {
+        return None;
+    }
+    Some((lam, o[perm[0]] + lam * d[perm[0]], o[perm[1]] + lam * d[perm[1]]))
+}
+
+/// [`cross`] for the pixels `xs` of row position y, one per entry of `lam`, `i`, `j` (as long as
+/// `xs`): the same operations in the same order (so the same bits), in a loop without branches
+/// that the compiler vectorises; λ is NaN where `cross` answers None.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn cross_row(rays: &Rays, perm: [usize; 3], xs: &[u32], y: f64, k: f64, lam: &mut [f64], i: &mut [f64], j: &mut [f64]) {
+    let (o, d) = (&rays.origin, &rays.dir);
+    // the affine coefficients of each stored axis (see `plan::image::at`)
+    let co = |a: &[[f64; 3]; 3], t: usize| [a[0][perm[t]], a[1][perm[t]], a[2][perm[t]]];
+    let (oi, oj, ok) = (co(o, 0), co(o, 1), co(o, 2));
+    let (di, dj, dk) = (co(d, 0), co(d, 1), co(d, 2));
+    let persp = rays.perspective;
+    let n = xs.len();
+    let (lam, i, j) = (&mut lam[..n], &mut i[..n], &mut j[..n]);
+    for q in 0..n {
+        let x = xs[q] as f64 + 0.5;
+        let at = |a: [f64; 3]| a[0] + x * a[1] + y * a[2];
+        let dkx = at(dk);
+        let l = (k - at(ok)) / dkx;
+        let none = (dkx == 0.0) | (persp & !(l > 0.0));
+        lam[q] = if none { f64::NAN } else { l };
+        i[q] = at(oi) + l * at(di);
+        j[q] = at(oj) + l * at(dj);
+    }
+}
+
+/// [`cross_row`] compiled for AVX: the same operations (AVX without FMA rounds every one as SSE2
+/// does), four lanes wide.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn cross_row_avx(
+    rays: &Rays,
+    perm: [usize; 3],
+    xs: &[u32],
+    y: f64,
+    k: f64,
+    lam: &mut [f64],
+    i: &mut [f64],
+    j: &mut [f64],
+) {
+    cross_row(rays, perm, xs, y, k, lam, i, j)
+}
+
 /// The exact image's slice work over any point source.
 pub struct ExactWork<'a, S: PointSource> {
     pub plan: &'a RenderPlan,
@@ -183,7 +244,7 @@ pub struct ExactWork<'a, S: PointSource> {
     /// decide only whether a slice's bounds are worth computing; never what a pixel gets).
     tested: AtomicU64,
     skipped: AtomicU64,
-    /// The CPU has AVX: [`cross_row`](ExactWork::cross_row) runs four pixels per instruction.
+    /// The CPU has AVX: [`cross_row`] runs four pixels per instruction.
     avx: bool,
 }
 
@@ -241,18 +302,7 @@ impl<'a, S: PointSource> ExactWork<'a, S> {
     /// (None behind a perspective eye or on a ray parallel to the slices).
     #[inline]
     fn cross(&self, x: f64, y: f64, k: f64) -> Option<(f64, f64, f64)> {
-        let perm = self.plan.perm();
-        let o = self.rays.origin_at(x, y);
-        let d = self.rays.dir_at(x, y);
-        let dk = d[perm[2]];
-        if dk == 0.0 {
-            return None;
-        }
-        let lam = (k - o[perm[2]]) / dk;
-        if self.rays.perspective && !(lam > 0.0) {
-            return None;
-        }
-        Some((lam, o[perm[0]] + lam * d[perm[0]], o[perm[1]] + lam * d[perm[1]]))
+        cross(self.rays, self.plan.perm(), x, y, k)
     }
 
     /// One image row y (`row`: its accumulators; `drow`: its pixels finished before the group) of
@@ -479,47 +529,14 @@ impl<'a, S: PointSource> ExactWork<'a, S> {
         }
     }
 
-    /// [`cross`](Self::cross) for the pixels `xs` of row position y, one per entry of `lam`, `i`,
-    /// `j` (as long as `xs`): the same operations in the same order (so the same bits), in a loop
-    /// without branches that the compiler vectorises; λ is NaN where `cross` answers None.
+    /// [`cross_row`] for this work's rays.
     fn cross_row(&self, xs: &[u32], y: f64, k: f64, lam: &mut [f64], i: &mut [f64], j: &mut [f64]) {
         #[cfg(target_arch = "x86_64")]
         if self.avx {
             // SAFETY: the CPU has AVX
-            return unsafe { self.cross_row_avx(xs, y, k, lam, i, j) };
+            return unsafe { cross_row_avx(self.rays, self.plan.perm(), xs, y, k, lam, i, j) };
         }
-        self.cross_row_body(xs, y, k, lam, i, j)
-    }
-
-    /// [`cross_row`](Self::cross_row) compiled for AVX: the same operations (AVX without FMA
-    /// rounds every one as SSE2 does), four lanes wide.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx")]
-    unsafe fn cross_row_avx(&self, xs: &[u32], y: f64, k: f64, lam: &mut [f64], i: &mut [f64], j: &mut [f64]) {
-        self.cross_row_body(xs, y, k, lam, i, j)
-    }
-
-    #[inline(always)]
-    fn cross_row_body(&self, xs: &[u32], y: f64, k: f64, lam: &mut [f64], i: &mut [f64], j: &mut [f64]) {
-        let perm = self.plan.perm();
-        let (o, d) = (&self.rays.origin, &self.rays.dir);
-        // the affine coefficients of each stored axis (see `plan::image::at`)
-        let co = |a: &[[f64; 3]; 3], t: usize| [a[0][perm[t]], a[1][perm[t]], a[2][perm[t]]];
-        let (oi, oj, ok) = (co(o, 0), co(o, 1), co(o, 2));
-        let (di, dj, dk) = (co(d, 0), co(d, 1), co(d, 2));
-        let persp = self.rays.perspective;
-        let n = xs.len();
-        let (lam, i, j) = (&mut lam[..n], &mut i[..n], &mut j[..n]);
-        for q in 0..n {
-            let x = xs[q] as f64 + 0.5;
-            let at = |a: [f64; 3]| a[0] + x * a[1] + y * a[2];
-            let dkx = at(dk);
-            let l = (k - at(ok)) / dkx;
-            let none = (dkx == 0.0) | (persp & !(l > 0.0));
-            lam[q] = if none { f64::NAN } else { l };
-            i[q] = at(oi) + l * at(di);
-            j[q] = at(oj) + l * at(dj);
-        }
+        cross_row(self.rays, self.plan.perm(), xs, y, k, lam, i, j)
     }
 
     fn inside(c: &Crossing, i: f64, j: f64) -> bool {
@@ -885,5 +902,84 @@ impl PointSource for AnalyticPoints<'_> {
         }
         let gr = self.field.gradient(idx);
         Sample { d, g: [gr[perm[0]] as f32, gr[perm[1]] as f32, gr[perm[2]] as f32] }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::factor::StoredGeom;
+    use crate::view::{Camera, Projection, ViewSpec};
+
+    /// `cross_row` (and its AVX copy) gives `cross`'s bits at every pixel: views with roll, both
+    /// projections and an eye, every slice axis order, planes in front of and behind a perspective
+    /// eye, and pixels in any order.
+    #[test]
+    fn a_row_of_crossings_gives_the_bits_of_one() {
+        let g = StoredGeom { dims_orig: [20, 17, 11], border: [1, 2, 1], dims: [24, 21, 14], spacing: [0.8, 1.0, 1.7] };
+        #[cfg(target_arch = "x86_64")]
+        let avx = std::arch::is_x86_feature_detected!("avx");
+        #[cfg(target_arch = "x86_64")]
+        if !avx {
+            eprintln!("SKIPPED: this CPU has no AVX, so cross_row_avx is never called (the scalar row is tested)");
+        }
+        let bits = |v: Option<(f64, f64, f64)>| v.map(|(l, i, j)| [l.to_bits(), i.to_bits(), j.to_bits()]);
+        let mut cases = 0;
+        for projection in [
+            Projection::Orthographic,
+            Projection::Perspective { fov_deg: 40.0 },
+            Projection::Eye { eye: [-30.0, 5.0, 9.0] },
+            Projection::Eye { eye: [10.0, 8.0, 5.0] },
+        ] {
+            for (dir, up) in
+                [([0.3, -0.8, 0.4], Some([0.1, 0.0, 1.0])), ([0.0, 0.0, 1.0], None), ([1.0, 1.0, 1.0], None)]
+            {
+                let spec = ViewSpec { dir, up, center: None, zoom: 1.3, size: Some([37, 23]), projection };
+                let cam = Camera::new(&spec, &g.volume_box()).unwrap();
+                let rays = Rays::new(&cam, &g);
+                for perm in [[0, 1, 2], [1, 2, 0], [2, 0, 1], [1, 0, 2]] {
+                    // pixels in a gathered order, with gaps, of every count up to 32
+                    let xs: Vec<u32> = (0..37u32).filter(|x| x % 3 != 1).chain([36, 0, 5]).collect();
+                    for py in [0usize, 11, 22] {
+                        let y = py as f64 + 0.5;
+                        for k in [-40.0, -0.5, 0.0, 3.25, 12.0, 55.0] {
+                            for n in [0, 1, 2, 3, 5, 17, 32] {
+                                let xs = &xs[..n.min(xs.len())];
+                                let mut lam = [[7.0f64; 32]; 2];
+                                let mut i = [[7.0f64; 32]; 2];
+                                let mut j = [[7.0f64; 32]; 2];
+                                cross_row(&rays, perm, xs, y, k, &mut lam[0], &mut i[0], &mut j[0]);
+                                #[cfg(target_arch = "x86_64")]
+                                if avx {
+                                    // SAFETY: the CPU has AVX
+                                    unsafe { cross_row_avx(&rays, perm, xs, y, k, &mut lam[1], &mut i[1], &mut j[1]) };
+                                }
+                                for (q, &x) in xs.iter().enumerate() {
+                                    let want = bits(cross(&rays, perm, x as f64 + 0.5, y, k));
+                                    for v in 0..2 {
+                                        #[cfg(target_arch = "x86_64")]
+                                        if v == 1 && !avx {
+                                            continue;
+                                        }
+                                        #[cfg(not(target_arch = "x86_64"))]
+                                        if v == 1 {
+                                            continue;
+                                        }
+                                        let got = (!lam[v][q].is_nan()).then_some((lam[v][q], i[v][q], j[v][q]));
+                                        assert_eq!(
+                                            bits(got),
+                                            want,
+                                            "{projection:?} {dir:?} {perm:?} x {x} y {y} k {k}"
+                                        );
+                                        cases += 1;
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        assert!(cases > 10_000, "{cases} crossings compared");
     }
 }

@@ -937,7 +937,7 @@ mod tests {
                 let spec = ViewSpec { dir, up, center: None, zoom: 1.3, size: Some([37, 23]), projection };
                 let cam = Camera::new(&spec, &g.volume_box()).unwrap();
                 let rays = Rays::new(&cam, &g);
-                for perm in [[0, 1, 2], [1, 2, 0], [2, 0, 1], [1, 0, 2]] {
+                for perm in [[0, 1, 2], [1, 2, 0], [2, 0, 1], [1, 0, 2], [0, 2, 1], [2, 1, 0]] {
                     // pixels in a gathered order, with gaps, of every count up to 32
                     let xs: Vec<u32> = (0..37u32).filter(|x| x % 3 != 1).chain([36, 0, 5]).collect();
                     for py in [0usize, 11, 22] {

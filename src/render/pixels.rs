@@ -919,10 +919,13 @@ mod tests {
         let g = StoredGeom { dims_orig: [20, 17, 11], border: [1, 2, 1], dims: [24, 21, 14], spacing: [0.8, 1.0, 1.7] };
         #[cfg(target_arch = "x86_64")]
         let avx = std::arch::is_x86_feature_detected!("avx");
-        #[cfg(target_arch = "x86_64")]
+        #[cfg(not(target_arch = "x86_64"))]
+        let avx = false;
         if !avx {
             eprintln!("SKIPPED: this CPU has no AVX, so cross_row_avx is never called (the scalar row is tested)");
         }
+        // the scalar row, and the AVX row where the CPU has it
+        let variants = if avx { 2 } else { 1 };
         let bits = |v: Option<(f64, f64, f64)>| v.map(|(l, i, j)| [l.to_bits(), i.to_bits(), j.to_bits()]);
         let mut cases = 0;
         for projection in [
@@ -938,7 +941,7 @@ mod tests {
                 let cam = Camera::new(&spec, &g.volume_box()).unwrap();
                 let rays = Rays::new(&cam, &g);
                 for perm in [[0, 1, 2], [1, 2, 0], [2, 0, 1], [1, 0, 2], [0, 2, 1], [2, 1, 0]] {
-                    // pixels in a gathered order, with gaps, of every count up to 32
+                    // pixels in a gathered order, with gaps; counts from 0 to 32
                     let xs: Vec<u32> = (0..37u32).filter(|x| x % 3 != 1).chain([36, 0, 5]).collect();
                     for py in [0usize, 11, 22] {
                         let y = py as f64 + 0.5;
@@ -956,15 +959,7 @@ mod tests {
                                 }
                                 for (q, &x) in xs.iter().enumerate() {
                                     let want = bits(cross(&rays, perm, x as f64 + 0.5, y, k));
-                                    for v in 0..2 {
-                                        #[cfg(target_arch = "x86_64")]
-                                        if v == 1 && !avx {
-                                            continue;
-                                        }
-                                        #[cfg(not(target_arch = "x86_64"))]
-                                        if v == 1 {
-                                            continue;
-                                        }
+                                    for v in 0..variants {
                                         let got = (!lam[v][q].is_nan()).then_some((lam[v][q], i[v][q], j[v][q]));
                                         assert_eq!(
                                             bits(got),

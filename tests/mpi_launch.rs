@@ -203,13 +203,36 @@ fn mpirun_prep_with_a_rank_killed_mid_run_leaves_the_previous_output_and_no_file
     assert_eq!(std::fs::read_dir(scratch.path()).unwrap().count(), 0, "scratch left");
 }
 
-/// Peak RSS in bytes of each rank, from GNU time's report on stderr.
-fn peaks(stderr: &str) -> Vec<u64> {
-    stderr
-        .lines()
-        .filter_map(|l| l.trim().strip_prefix("Maximum resident set size (kbytes): "))
-        .map(|k| k.trim().parse::<u64>().unwrap() * 1024)
-        .collect()
+/// `cmd` under GNU time on every rank, each rank's report in its own file `time.RANK` of `dir`
+/// (Open MPI names the rank): mpirun forwards the ranks' stderr in chunks, and two reports written
+/// at once can interleave within a line there.
+fn timed(dir: &Path, cmd: &[&str]) -> Vec<String> {
+    let script = r#"exec /usr/bin/time -v -o "$0/time.$OMPI_COMM_WORLD_RANK" "$@""#;
+    let mut v: Vec<String> = vec!["sh".into(), "-c".into(), script.into(), dir.display().to_string()];
+    v.extend(cmd.iter().map(|a| a.to_string()));
+    v
+}
+
+/// Peak RSS in bytes of each rank, from the GNU time reports that [`timed`] left in `dir` (which
+/// it then empties for the next run).
+fn peaks(dir: &Path) -> Vec<u64> {
+    let mut reports: Vec<_> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()).collect();
+    reports.sort();
+    let p = reports
+        .iter()
+        .map(|f| {
+            let text = std::fs::read_to_string(f).unwrap();
+            let kb = text
+                .lines()
+                .find_map(|l| l.trim().strip_prefix("Maximum resident set size (kbytes): "))
+                .unwrap_or_else(|| panic!("no peak RSS in {}: {text}", f.display()));
+            kb.trim().parse::<u64>().unwrap() * 1024
+        })
+        .collect();
+    for f in &reports {
+        std::fs::remove_file(f).unwrap();
+    }
+    p
 }
 
 #[test]
@@ -221,25 +244,26 @@ fn mpirun_ranks_stay_within_their_memory_budget() {
     write_raw(&input, dims, 11, None);
     let out = d.path().join("vol.fvs");
     let mem: u64 = 48 << 20;
-    let mut cmd: Vec<String> = vec!["/usr/bin/time".into(), "-v".into(), PREP.into(), input.display().to_string()];
+    let reports = tempfile::tempdir().unwrap();
+    let mut cmd: Vec<String> = vec![PREP.into(), input.display().to_string()];
     cmd.extend(raw_args(dims));
     cmd.extend(["-o", out.to_str().unwrap(), "--threads", "1", "--mem", "48M", "-q"].map(String::from));
-    let o = run(mpirun(2, &s(&cmd)));
+    let o = run(mpirun(2, &s(&timed(reports.path(), &s(&cmd)))));
     ok(&o, "mpirun -n 2 time fv-prep");
-    let p = peaks(&String::from_utf8_lossy(&o.stderr));
+    let p = peaks(reports.path());
     assert_eq!(p.len(), 2, "one report per rank");
     for (r, &b) in p.iter().enumerate() {
         assert!(b <= mem, "fv-prep rank {r}: peak RSS {b} > --mem {mem}");
     }
     // fv-render, a batch split by frames, under a budget.
-    let mut cmd: Vec<String> = vec!["/usr/bin/time".into(), "-v".into(), RENDER.into(), out.display().to_string()];
+    let mut cmd: Vec<String> = vec![RENDER.into(), out.display().to_string()];
     let png = d.path().join("f.png");
     cmd.extend(
         ["-o", png.to_str().unwrap(), "--turntable", "2", "--threads", "1", "--mem", "64M", "-q"].map(String::from),
     );
-    let o = run(mpirun(2, &s(&cmd)));
+    let o = run(mpirun(2, &s(&timed(reports.path(), &s(&cmd)))));
     ok(&o, "mpirun -n 2 time fv-render");
-    let p = peaks(&String::from_utf8_lossy(&o.stderr));
+    let p = peaks(reports.path());
     assert_eq!(p.len(), 2, "one report per rank");
     for (r, &b) in p.iter().enumerate() {
         assert!(b <= 64 << 20, "fv-render rank {r}: peak RSS {b} > --mem 64M");
@@ -517,15 +541,15 @@ fn mpirun_ranks_of_one_frame_stay_within_their_memory_budget() {
     let d = tempfile::tempdir().unwrap();
     let fvs = prep_blob(d.path(), [128, 128, 128]);
     let png = d.path().join("one.png");
+    let reports = tempfile::tempdir().unwrap();
     for (mem, extra) in [(64u64 << 20, vec!["--shading", "on"]), (48 << 20, vec!["--iso", "1500", "--warp", "4ef"])] {
         let m = format!("{}M", mem >> 20);
-        let mut cmd: Vec<&str> =
-            vec!["/usr/bin/time", "-v", RENDER, fvs.to_str().unwrap(), "-o", png.to_str().unwrap()];
+        let mut cmd: Vec<&str> = vec![RENDER, fvs.to_str().unwrap(), "-o", png.to_str().unwrap()];
         cmd.extend(["--threads", "1", "--mem", &m, "-q"]);
         cmd.extend(extra.iter().copied());
-        let o = run(mpirun(2, &cmd));
+        let o = run(mpirun(2, &s(&timed(reports.path(), &cmd))));
         ok(&o, "mpirun -n 2 time fv-render (one frame)");
-        let p = peaks(&String::from_utf8_lossy(&o.stderr));
+        let p = peaks(reports.path());
         assert_eq!(p.len(), 2, "one report per rank");
         eprintln!("one frame {extra:?} under --mem {m}: peak RSS per rank {p:?} bytes");
         for (r, &b) in p.iter().enumerate() {
